@@ -1,0 +1,93 @@
+"""The one seam between the services and a transport.
+
+A service subscribes handlers to key expressions and publishes messages; the
+transport calls the handlers from :meth:`Bus.poll`, in the thread that polls, one
+message at a time. The in-memory bus here runs a whole team in one process; the
+Zenoh bus (``dilic.agents.zenoh_bus``) runs each service in its own.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections import deque
+from collections.abc import Callable
+
+from dilic.protocol.messages import Message
+
+Handler = Callable[[str, Message], None]
+
+
+def key_matches(pattern: str, key: str) -> bool:
+    """Zenoh-style match of a key against a pattern whose chunks may be ``*``."""
+    p, k = pattern.split("/"), key.split("/")
+    return len(p) == len(k) and all(a == "*" or a == b for a, b in zip(p, k))
+
+
+class Bus(ABC):
+    @abstractmethod
+    def publish(self, key: str, message: Message) -> None:
+        """Send ``message`` on ``key`` to every subscriber (none may be listening)."""
+
+    @abstractmethod
+    def subscribe(self, pattern: str, handler: Handler) -> None:
+        """Call ``handler(key, message)`` for every message on a key matching ``pattern``."""
+
+    @abstractmethod
+    def poll(self, timeout: float) -> bool:
+        """Deliver pending messages, waiting up to ``timeout`` s for the first; True if any."""
+
+    def run_until(self, done: Callable[[], bool], timeout: float) -> bool:
+        """Poll until ``done()`` or ``timeout`` s pass; returns ``done()``."""
+        deadline = time.monotonic() + timeout
+        while not done():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            self.poll(min(left, 0.1))
+        return done()
+
+    def close(self) -> None:
+        """Release the transport."""
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class InMemoryBus(Bus):
+    """Every service in one process and one thread; delivery in publish order.
+
+    ``log``, when a list, records every (key, message) published: tests use it to
+    see exactly what crossed the bus.
+    """
+
+    def __init__(self, log: list[tuple[str, Message]] | None = None) -> None:
+        self._subs: list[tuple[str, Handler]] = []
+        self._routes: dict[str, list[Handler]] = {}  # key -> handlers, filled on first use
+        self._queue: deque[tuple[Handler, str, Message]] = deque()
+        self.log = log
+
+    def publish(self, key: str, message: Message) -> None:
+        if self.log is not None:
+            self.log.append((key, message))
+        route = self._routes.get(key)
+        if route is None:
+            route = self._routes[key] = [h for p, h in self._subs if key_matches(p, key)]
+        for h in route:
+            self._queue.append((h, key, message))
+
+    def subscribe(self, pattern: str, handler: Handler) -> None:
+        self._subs.append((pattern, handler))
+        self._routes.clear()
+
+    def poll(self, timeout: float = 0.0) -> bool:
+        """Deliver until the queue is empty (handlers may publish more); never waits."""
+        q = self._queue
+        delivered = bool(q)
+        while q:
+            h, key, msg = q.popleft()
+            h(key, msg)
+        return delivered

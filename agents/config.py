@@ -1,0 +1,310 @@
+"""The experiment: one typed, validated description of a run, read from TOML.
+
+The paper's experiment (ALGORITHM.md, name ``paper``) is the default of every
+field. :func:`load` and :func:`parse` refuse a bad configuration before anything
+runs, with a :class:`ConfigError` that names the field and the fix.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli_w
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from . import trial_length as tl
+from .errors import ConfigError
+from .graph import Graph, make_graph
+from .impedance import ImpedanceGains, split
+from .plant import N_JOINTS, TwoLink
+from .signals import JointSignal, Signal, Sinusoid
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _sin(amplitude: float, freq_hz: float, fn: str = "sin") -> Sinusoid:
+    return Sinusoid(amplitude=amplitude, freq_hz=freq_hz, fn=fn)
+
+
+class Arm(Strict):
+    """Parameters of one planar 2-link arm (the paper's model)."""
+
+    model: Literal["two_link"] = "two_link"  # the plant model; only the paper's for now
+    m: float = Field(default=1.0, gt=0)  # link mass [kg]
+    l: float = Field(default=1.0, gt=0)  # link length [m]
+    lc: float = Field(default=0.5, gt=0)  # joint to centre of mass [m]
+    I: float = Field(default=0.5, gt=0)  # link inertia about its centre of mass [kg m^2]
+    g: float = 9.81  # gravity [m/s^2]
+
+    def plant(self) -> TwoLink:
+        return TwoLink(m=self.m, l=self.l, lc=self.lc, I=self.I, g=self.g)
+
+
+class AgentSpec(Strict):
+    """One manipulator of the team."""
+
+    id: int = Field(ge=1)  # agent id, from 1
+    offset: list[float]  # formation offset eps_i0 (n,) [rad]
+    arm: Arm = Arm()  # arm parameters
+    interaction_force: Signal | None = None  # tau_e,i(t) [N m]; omitted = the experiment's
+    disturbance: Signal | None = None  # d_i(t) [N m]; omitted = the experiment's
+
+
+class Term(Strict):
+    """A diagonal matrix that varies with the iteration k: ``value + per_k / k``."""
+
+    value: list[float]  # (n,) diagonal at k = infinity
+    per_k: list[float]  # (n,) coefficient of 1/k
+
+    def at(self, k: int) -> list[float]:
+        return [v + c / k for v, c in zip(self.value, self.per_k)]
+
+
+class Impedance(Strict):
+    """Desired impedance M_d x'' + C_d x' + K_d x = -tau_e (eq. 3), diagonal."""
+
+    M_d: Term = Term(value=[1.0, 1.0], per_k=[0.0, 0.0])  # inertia [kg m^2]
+    C_d: Term = Term(value=[15.4, 15.4], per_k=[0.1, 0.1])  # damping [N m s/rad]
+    K_d: Term = Term(value=[6.0, 6.0], per_k=[1.5, 1.5])  # stiffness [N m/rad]
+
+    def at(self, k: int) -> tuple[list[float], list[float], list[float]]:
+        return self.M_d.at(k), self.C_d.at(k), self.K_d.at(k)
+
+
+class Gains(Strict):
+    """Feedback gain and learning rates (ALGORITHM.md sections 5-6)."""
+
+    P: float | list[float] = 10.0  # diagonal of P: one value for every joint, or (n,)
+    eta_alpha: float = Field(default=0.1, ge=0)  # rate of alpha_hat
+    eta_theta: float = Field(default=0.1, ge=0)  # rate of theta_hat
+    eta_sigma: float = Field(default=0.1, ge=0)  # rate of sigma_hat
+    eta_r: float = Field(default=10.0, ge=0)  # rate of r_hat (followers)
+
+    def P_at(self, k: int, n: int) -> list[float]:
+        """Diagonal of P at iteration k."""
+        return [float(self.P)] * n if isinstance(self.P, (int, float)) else list(self.P)
+
+
+class Bounds(Strict):
+    """Saturation bounds of the learned profiles (the paper's P(.))."""
+
+    alpha_min: float = Field(default=0.1, gt=0)  # lower bound of alpha_hat
+    alpha_max: float = Field(default=20.0, gt=0)  # upper bound of alpha_hat
+    theta: float = Field(default=20.0, gt=0)  # |theta_hat| <= theta
+    sigma: float = Field(default=20.0, gt=0)  # |sigma_hat| <= sigma
+    r: float = Field(default=50.0, gt=0)  # |r_hat| <= r
+
+
+class QFilter(Strict):
+    """Zero-phase low-pass of the learned profiles between trials (section 5b)."""
+
+    f_q: float = Field(default=10.0, ge=0)  # cut-off [Hz]; 0 = off, the paper's exact law
+
+
+def _paper_agents() -> list[AgentSpec]:
+    return [AgentSpec(id=1, offset=[0.1, 0.1]), AgentSpec(id=2, offset=[0.2, 0.2])]
+
+
+class Experiment(Strict):
+    """One experiment. Every default is the paper's (ALGORITHM.md)."""
+
+    name: str = Field(default="paper", pattern=r"^[A-Za-z0-9_\-]+$")  # key-expression-safe name
+    agents: list[AgentSpec] = Field(default_factory=_paper_agents)  # the team
+    edges: list[tuple[int, int, float]] = [(1, 2, 1.0)]  # undirected edges [i, j] or [i, j, a_ij]
+    leaders: list[int] = [1]  # agents that know the reference (l_i = 1)
+    reference: Signal = Signal(joints=[
+        JointSignal(offset=0.27, terms=[_sin(0.27, 0.25)]),
+        JointSignal(offset=0.27, terms=[_sin(0.27, 0.25, "cos")]),
+    ])  # q_0(t) [rad]
+    interaction_force: Signal = Signal(joints=[
+        JointSignal(terms=[_sin(2.5, 0.25)]), JointSignal(terms=[_sin(2.5, 0.25)]),
+    ])  # tau_e(t) [N m], measured
+    disturbance: Signal = Signal(joints=[
+        JointSignal(terms=[_sin(0.1, 2.0)]), JointSignal(terms=[_sin(0.2, 2.5, "cos")]),
+    ])  # d(t) [N m], unknown to the controller
+    impedance: Impedance = Impedance()  # iteration-varying desired impedance
+    gains: Gains = Gains()  # feedback gain and learning rates
+    bounds: Bounds = Bounds()  # saturation bounds of the profiles
+    q_filter: QFilter = QFilter()  # between-trial filter; f_q = 0 is the exact law
+    trial_length: tl.TrialLength = tl.Mixture()  # distribution of T_k
+    T: float = Field(default=12.0, gt=0)  # nominal trial length [s]
+    dt: float = Field(default=0.001)  # sample time [s]
+    iterations: int = Field(default=50, ge=1)  # number of trials
+    seed: int = Field(default=0, ge=0)  # seed of the trial-length draws
+
+    @field_validator("edges", mode="before")
+    @classmethod
+    def _edge_weights(cls, v: Any) -> Any:
+        if isinstance(v, list):
+            return [list(e) + [1.0] if isinstance(e, (list, tuple)) and len(e) == 2 else e for e in v]
+        return v
+
+    @model_validator(mode="after")
+    def _check(self) -> Experiment:
+        _check_experiment(self)
+        return self
+
+    # derived values
+
+    @property
+    def n(self) -> int:
+        return N_JOINTS
+
+    @property
+    def samples(self) -> int:
+        """S = T / dt, samples of the nominal trial."""
+        return round(self.T / self.dt)
+
+    @property
+    def graph(self) -> Graph:
+        return make_graph([a.id for a in self.agents], self.edges, self.leaders)
+
+    def agent(self, i: int) -> AgentSpec:
+        for a in self.agents:
+            if a.id == i:
+                return a
+        raise KeyError(i)
+
+    def gains_at(self, k: int) -> ImpedanceGains:
+        return split(*self.impedance.at(k))
+
+    def to_toml(self) -> str:
+        return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True))
+
+
+def _check_experiment(e: Experiment) -> None:
+    n = N_JOINTS
+    if not (e.dt > 0 and math.isfinite(e.dt)):
+        raise ValueError(f"dt = {e.dt}: the sample time must be > 0 (seconds), e.g. dt = 0.001")
+    S = round(e.T / e.dt)
+    if S < 1 or abs(S * e.dt - e.T) > 1e-9 * max(1.0, e.T):
+        raise ValueError(
+            f"T = {e.T} is not a whole number of samples of dt = {e.dt} "
+            f"(T / dt = {e.T / e.dt!r}); choose T as a multiple of dt, e.g. T = {max(S, 1) * e.dt!r}"
+        )
+
+    def length(field: str, v: list[Any]) -> None:
+        if len(v) != n:
+            raise ValueError(f"{field} has {len(v)} entries; the arms have n = {n} joints, give {n}")
+
+    for idx, a in enumerate(e.agents):
+        length(f"agents[{idx}].offset", a.offset)
+        for fld in ("interaction_force", "disturbance"):
+            sig = getattr(a, fld)
+            if sig is not None:
+                length(f"agents[{idx}].{fld}.joints", sig.joints)
+    for fld in ("reference", "interaction_force", "disturbance"):
+        length(f"{fld}.joints", getattr(e, fld).joints)
+    for fld in ("M_d", "C_d", "K_d"):
+        term = getattr(e.impedance, fld)
+        length(f"impedance.{fld}.value", term.value)
+        length(f"impedance.{fld}.per_k", term.per_k)
+    if isinstance(e.gains.P, list):
+        length("gains.P", e.gains.P)
+    e.graph  # raises GraphError naming the component without a leader
+    for k in range(1, e.iterations + 1):
+        try:
+            split(*e.impedance.at(k))
+        except ConfigError as err:
+            raise ValueError(f"{err} (at iteration {k})") from None
+    if e.bounds.alpha_min >= e.bounds.alpha_max:
+        raise ValueError(
+            f"bounds: alpha_min = {e.bounds.alpha_min} is not below alpha_max = {e.bounds.alpha_max}"
+        )
+    if e.q_filter.f_q > 0 and not 2 * e.q_filter.f_q * e.dt < 1:
+        raise ValueError(
+            f"q_filter.f_q = {e.q_filter.f_q} Hz is at or above the Nyquist frequency "
+            f"1/(2 dt) = {0.5 / e.dt} Hz; lower f_q or dt (f_q = 0 turns the filter off)"
+        )
+    why = tl.check(e.trial_length, e.T)
+    if why:
+        raise ValueError(f"trial_length: {why}")
+
+
+# loading, with errors a person can act on
+
+
+def _describe(err: ValidationError) -> str:
+    lines = []
+    for item in err.errors():
+        loc = ".".join(str(p) for p in item["loc"])
+        msg = item["msg"].removeprefix("Value error, ")
+        if item["type"] == "extra_forbidden":
+            msg = f"unknown field '{item['loc'][-1]}'; remove it or check its spelling"
+        elif item["type"] == "union_tag_invalid":
+            msg = f"{msg}; give kind = \"mixture\", \"fixed\", \"uniform\" or \"truncnormal\""
+        lines.append(f"{loc}: {msg}" if loc else msg)
+    return "invalid configuration:\n  " + "\n  ".join(lines)
+
+
+def parse(data: dict[str, Any]) -> Experiment:
+    """An experiment from a dict (e.g. parsed TOML); raises :class:`ConfigError`."""
+    try:
+        return Experiment.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_describe(err)) from None
+    except ConfigError:
+        raise
+
+
+def load(path: str | Path | None = None, overrides: list[str] | None = None) -> Experiment:
+    """The experiment of a TOML file (or the paper's with no file), with ``key=value`` overrides."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"{p}: no such configuration file") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"{p}: not valid TOML ({err})") from None
+    else:
+        data = Experiment().model_dump(mode="json", exclude_none=True)
+    for item in overrides or []:
+        apply_override(data, item)
+    return parse(data)
+
+
+_INDEX = re.compile(r"^\d+$")
+
+
+def apply_override(data: dict[str, Any], item: str) -> None:
+    """Set ``dotted.path=value`` in ``data``; the value is read as TOML (a bare word as text).
+
+    List entries are addressed by position: ``agents.1.offset=[0.2, 0.3]``.
+    """
+    if "=" not in item:
+        raise ConfigError(f"--set {item!r}: expected FIELD=VALUE, e.g. --set gains.P=20")
+    path, raw = item.split("=", 1)
+    path = path.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    parts = path.split(".")
+    node: Any = data
+    for depth, part in enumerate(parts):
+        last = depth == len(parts) - 1
+        where = ".".join(parts[: depth + 1])
+        if isinstance(node, list):
+            if not _INDEX.match(part) or int(part) >= len(node):
+                raise ConfigError(f"--set {path}: {where} is not an entry of a list of {len(node)}")
+            part = int(part)
+        elif not isinstance(node, dict):
+            raise ConfigError(f"--set {path}: {'.'.join(parts[:depth])} is a value, not a table")
+        if last:
+            node[part] = value
+        else:
+            if isinstance(node, dict) and part not in node:
+                node[part] = {}
+            node = node[part]
+
+
+def defaults_toml() -> str:
+    return Experiment().to_toml()

@@ -1,0 +1,140 @@
+"""The coordinator: serves each agent its slice, draws T_k, starts and stops trials,
+collects the agents' reports and computes the metrics (it alone knows q_0 and
+every eps_i0)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dilic.protocol import keys
+from dilic.protocol.messages import (
+    AgentConfig, AgentReport, LeaderSlice, Message, NeighbourSlice, TrialStart, TrialStop,
+)
+
+from .bus import Bus
+from .config import Experiment
+from .metrics import impedance_error, reference_table, trial_metrics
+from .trial_length import draw_length, samples_of
+
+
+def agent_slice(exp: Experiment, i: int) -> AgentConfig:
+    """What agent i may know: its plant, its neighbours with eps_ij, and (a leader
+    only) the reference and eps_i0."""
+    spec = exp.agent(i)
+    graph = exp.graph
+    eps = {a.id: a.offset for a in exp.agents}
+    q0 = exp.reference.value(0.0, 0)
+    q0d = exp.reference.value(0.0, 1)
+    leader = None
+    if i in graph.leaders:
+        leader = LeaderSlice(weight=1.0, eps=spec.offset, reference=exp.reference)
+    return AgentConfig(
+        experiment=exp.name, agent=i, dt=exp.dt, samples=exp.samples, arm=spec.arm,
+        # The plant starts aligned (A3): the robot is placed at q_0(0) + eps_i0. This is
+        # the plant's initial condition; the controller never reads it.
+        initial_q=[a + b for a, b in zip(q0, spec.offset)], initial_qd=q0d,
+        interaction_force=spec.interaction_force or exp.interaction_force,
+        disturbance=spec.disturbance or exp.disturbance,
+        neighbours=[
+            NeighbourSlice(id=j, weight=w, eps=[a - b for a, b in zip(eps[i], eps[j])])
+            for j, w in graph.neighbours(i)
+        ],
+        leader=leader,
+        eta_alpha=exp.gains.eta_alpha, eta_theta=exp.gains.eta_theta,
+        eta_sigma=exp.gains.eta_sigma, eta_r=exp.gains.eta_r,
+        bounds=exp.bounds, q_filter=exp.q_filter,
+    )
+
+
+@dataclass
+class AgentResult:
+    """One agent's trial as the coordinator records it."""
+
+    report: AgentReport
+    gamma: np.ndarray  # (S_k, n) impedance error at t_s
+    metrics: dict[str, float]  # section 8
+
+
+@dataclass
+class TrialResult:
+    iteration: int
+    samples: int  # S_k drawn
+    trial_length: float  # T_k drawn [s]
+    agents: dict[int, AgentResult]
+
+    def rows(self, dt: float) -> list[dict]:
+        """The metrics.csv rows of this trial, one per agent (columns: metrics.COLUMNS)."""
+        return [
+            {"iteration": self.iteration, "agent": i, "samples": a.report.samples,
+             "trial_length": a.report.samples * dt, **a.metrics, "status": a.report.status}
+            for i, a in sorted(self.agents.items())
+        ]
+
+
+class Coordinator:
+    """Drives the experiment over a bus; call :meth:`serve`, then :meth:`start` per trial."""
+
+    def __init__(self, *, experiment: Experiment, bus: Bus) -> None:
+        self.exp, self.bus = experiment, bus
+        self.ids = [a.id for a in experiment.agents]
+        self._q0, self._q0d = reference_table(experiment.reference, experiment.samples, experiment.dt)
+        self._reports: dict[int, AgentReport] = {}
+        self._running: TrialStart | None = None
+        self._length = 0.0
+        bus.subscribe(keys.agent_reports(experiment.name), self._on_report)
+
+    def serve(self) -> None:
+        """Publish every agent its configuration slice."""
+        for i in self.ids:
+            self.bus.publish(keys.agent_config(self.exp.name, i), agent_slice(self.exp, i))
+
+    def draw(self, k: int) -> tuple[float, int]:
+        """(T_k, S_k) of iteration k."""
+        e = self.exp
+        T_k = draw_length(e.trial_length, T=e.T, seed=e.seed, iteration=k)
+        S_k = samples_of(T_k, e.dt, e.samples)
+        return S_k * e.dt, S_k
+
+    def start(self, k: int) -> TrialStart:
+        e = self.exp
+        self._length, S_k = self.draw(k)
+        M_d, C_d, K_d = e.impedance.at(k)
+        msg = TrialStart(experiment=e.name, iteration=k, samples=S_k, M_d=M_d, C_d=C_d, K_d=K_d,
+                         P=e.gains.P_at(k, e.n))
+        self._reports = {}
+        self._running = msg
+        self.bus.publish(keys.trial_start(e.name), msg)
+        return msg
+
+    def stop(self, reason: str) -> None:
+        if self._running is not None:
+            self.bus.publish(keys.trial_stop(self.exp.name),
+                             TrialStop(experiment=self.exp.name, iteration=self._running.iteration, reason=reason))
+
+    def _on_report(self, key: str, msg: Message) -> None:
+        if (isinstance(msg, AgentReport) and self._running is not None
+                and msg.iteration == self._running.iteration and msg.agent in self.ids):
+            self._reports[msg.agent] = msg
+
+    def missing(self) -> list[int]:
+        """Agents whose report of the running trial has not arrived."""
+        return [i for i in self.ids if i not in self._reports]
+
+    def complete(self) -> bool:
+        return self._running is not None and not self.missing()
+
+    def result(self) -> TrialResult:
+        """Metrics of the running trial from every report (call when :meth:`complete`)."""
+        start = self._running
+        gains = self.exp.gains_at(start.iteration)
+        agents = {}
+        for i in self.ids:
+            rep = self._reports[i]
+            gamma = impedance_error(rep.q, rep.qd, rep.tau_l, self._q0, self._q0d,
+                                    self.exp.agent(i).offset, gains.lam)
+            agents[i] = AgentResult(report=rep, gamma=gamma, metrics=trial_metrics(gamma, rep.tau, self.exp.dt))
+        self._running = None
+        return TrialResult(iteration=start.iteration, samples=start.samples,
+                           trial_length=self._length, agents=agents)

@@ -1,0 +1,232 @@
+"""The control and learning law of one agent (ALGORITHM.md sections 4-6).
+
+An agent's controller sees only its own measurements (q, q', tau_e), its filter
+state tau_l, its neighbours' states (q_j, q_j', tau_l,j) with eps_ij, and, for a
+leader only, the reference q_0 with eps_i0. Profiles are learned per sample of
+the nominal trial and carried from iteration to iteration.
+
+Vectors are lists of floats (n joints, p regressor parameters); plain floats beat
+numpy for n = 2 (see ``benchmarks/step.py``). The Q-filter between trials uses
+scipy on whole profiles.
+"""
+
+from __future__ import annotations
+
+from array import array
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import signal as sps
+
+from .impedance import ImpedanceGains
+
+Vec = list[float]
+State = tuple[Vec, Vec, Vec]  # (q, q', tau_l) at one sample
+Regressor = Callable[[Vec, Vec], list[Vec]]  # Psi(q, q') (n, p)
+
+
+@dataclass(frozen=True)
+class LawParams:
+    """Gains, rates and bounds of the law (section 5)."""
+
+    P: tuple[float, ...]  # diagonal of P (n,)
+    eta_alpha: float = 0.1
+    eta_theta: float = 0.1
+    eta_sigma: float = 0.1
+    eta_r: float = 10.0
+    alpha_min: float = 0.1
+    alpha_max: float = 20.0
+    theta_bound: float = 20.0
+    sigma_bound: float = 20.0
+    r_bound: float = 50.0
+
+
+@dataclass(frozen=True)
+class Link:
+    """What agent i knows of one neighbour j."""
+
+    id: int  # j
+    weight: float  # a_ij > 0
+    eps: tuple[float, ...]  # eps_ij = eps_i0 - eps_j0 (n,) rad, constant
+
+
+@dataclass(frozen=True)
+class LeaderTerm:
+    """What a leader knows of the reference, per sample of the nominal trial."""
+
+    weight: float  # l_i
+    eps: tuple[float, ...]  # eps_i0 (n,) rad
+    q0: list[Vec]  # q_0(t_s) (S, n) rad
+    q0d: list[Vec]  # q_0'(t_s) (S, n) rad/s
+    q0dd: list[Vec]  # q_0''(t_s) (S, n) rad/s^2
+
+
+@dataclass
+class Profiles:
+    """Learned estimates per sample of the nominal trial (S samples), section 5."""
+
+    alpha: np.ndarray  # (S,) input-gain scale
+    theta: np.ndarray  # (S, p) dynamics parameters
+    sigma: np.ndarray  # (S, n) disturbance
+    r: np.ndarray  # (S, n) reference drive (followers only; stays 0 for a leader)
+
+    @classmethod
+    def initial(cls, samples: int, n: int, p: int) -> Profiles:
+        return cls(
+            alpha=np.ones(samples),
+            theta=np.zeros((samples, p)),
+            sigma=np.zeros((samples, n)),
+            r=np.zeros((samples, n)),
+        )
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"alpha": self.alpha, "theta": self.theta, "sigma": self.sigma, "r": self.r}
+
+    def copy(self) -> Profiles:
+        return Profiles(**{k: v.copy() for k, v in self.arrays().items()})
+
+
+def neighbourhood_error(
+    lam: Sequence[float], own: State, links: Sequence[Link], states: Sequence[State],
+    leader: LeaderTerm | None, s: int,
+) -> Vec:
+    """delta_i (2,), eq. 15, from own state, the neighbours' states (in the order of
+    ``links``) and, for a leader, the reference at sample s."""
+    (q1, q2), (v1, v2), (x1, x2) = own
+    l1, l2 = lam
+    d1 = d2 = 0.0
+    for link, ((p1, p2), (w1, w2), (y1, y2)) in zip(links, states):
+        a, (e1, e2) = link.weight, link.eps
+        d1 += a * ((x1 - y1) + (v1 - w1) + l1 * (q1 - p1 - e1))
+        d2 += a * ((x2 - y2) + (v2 - w2) + l2 * (q2 - p2 - e2))
+    if leader is not None:
+        a, (e1, e2) = leader.weight, leader.eps
+        (p1, p2), (w1, w2) = leader.q0[s], leader.q0d[s]
+        d1 += a * (x1 + (v1 - w1) + l1 * (q1 - p1 - e1))
+        d2 += a * (x2 + (v2 - w2) + l2 * (q2 - p2 - e2))
+    return [d1, d2]
+
+
+class TrialLearner:
+    """The controller and learner of one agent for one trial (section 6, steps 2-9).
+
+    Reads the previous iteration's profiles and writes this iteration's; samples
+    that the trial does not reach keep the previous values (section 7).
+    """
+
+    def __init__(
+        self, *, params: LawParams, gains: ImpedanceGains, P: Sequence[float],
+        prev: Profiles, regressor: Regressor, leader: LeaderTerm | None,
+    ) -> None:
+        self.params, self.gains, self.P = params, gains, tuple(P)
+        self.regressor, self.leader = regressor, leader
+        self._prev = prev
+        # Per-sample reads and writes go through flat array('d') buffers: indexing
+        # numpy element by element costs more than the arithmetic, and lists of
+        # lists would give the garbage collector thousands of objects to scan.
+        self._alpha = _flat(prev.alpha)
+        self._theta = _flat(prev.theta)
+        self._sigma = _flat(prev.sigma)
+        self._r = _flat(prev.r)
+        if leader is not None:
+            lam = gains.lam
+            # r_i = q_0'' + eps'' + Lambda (q_0' + eps') with eps constant, Lambda' = 0.
+            self._rho = [[a + lk * b for a, b, lk in zip(dd, d, lam)] for dd, d in zip(leader.q0dd, leader.q0d)]
+        self.executed = 0
+
+    def control(self, s: int, own: State, links: Sequence[Link], states: Sequence[State], tau_e: Vec) -> tuple[Vec, Vec]:
+        """Steps 2-9 at sample s: returns (tau, delta), both (2,), N m and rad/s.
+
+        ``tau_e`` is the measured interaction torque tau_e(t_s). Written out for
+        n = 2 joints and p = 3 parameters (the paper's arm): the general loops cost
+        three times as much in Python.
+        """
+        p = self.params
+        q, qd, tl = own
+        l1, l2 = self.gains.lam
+        d1, d2 = neighbourhood_error(self.gains.lam, own, links, states, self.leader, s)
+        (y11, y12, y13), (y21, y22, y23) = self.regressor(q, qd)
+        # 3. theta = sat(theta_prev - eta_theta Psi^T delta)
+        b, eta = p.theta_bound, p.eta_theta
+        th = self._theta
+        t1, t2, t3 = th[3 * s], th[3 * s + 1], th[3 * s + 2]
+        t1 = min(b, max(-b, t1 - eta * (y11 * d1 + y21 * d2)))
+        t2 = min(b, max(-b, t2 - eta * (y12 * d1 + y22 * d2)))
+        t3 = min(b, max(-b, t3 - eta * (y13 * d1 + y23 * d2)))
+        # 4. sigma = sat(sigma_prev - eta_sigma delta)
+        b, eta = p.sigma_bound, p.eta_sigma
+        sg = self._sigma
+        s1, s2 = sg[2 * s], sg[2 * s + 1]
+        s1 = min(b, max(-b, s1 - eta * d1))
+        s2 = min(b, max(-b, s2 - eta * d2))
+        # 5. rho = r_i(t) for a leader, else the learned r
+        if self.leader is not None:
+            r1, r2 = self._rho[s]
+        else:
+            b, eta, r = p.r_bound, p.eta_r, self._r
+            r1 = r[2 * s] = min(b, max(-b, r[2 * s] - eta * d1))
+            r2 = r[2 * s + 1] = min(b, max(-b, r[2 * s + 1] - eta * d2))
+        # 6. taubar = P delta + Lambda q' + tau_l' - Psi theta - sigma - rho,
+        #    with tau_l' = K_F tau_e - Gamma tau_l
+        (k1, k2), (g1, g2) = self.gains.kf, self.gains.gam
+        e1, e2 = tau_e
+        P1, P2 = self.P
+        b1 = P1 * d1 + l1 * qd[0] + (k1 * e1 - g1 * tl[0]) - (y11 * t1 + y12 * t2 + y13 * t3) - s1 - r1
+        b2 = P2 * d2 + l2 * qd[1] + (k2 * e2 - g2 * tl[1]) - (y21 * t1 + y22 * t2 + y23 * t3) - s2 - r2
+        # 7. alpha = clip(alpha_prev + eta_alpha delta^T taubar)
+        alpha = self._alpha[s] + p.eta_alpha * (d1 * b1 + d2 * b2)
+        alpha = min(p.alpha_max, max(p.alpha_min, alpha))
+        # 8. store this iteration's profiles at s
+        self._alpha[s] = alpha
+        th[3 * s], th[3 * s + 1], th[3 * s + 2] = t1, t2, t3
+        sg[2 * s], sg[2 * s + 1] = s1, s2
+        self.executed = s + 1
+        # 9. tau = tau_e - alpha taubar
+        return [e1 - alpha * b1, e2 - alpha * b2], [d1, d2]
+
+    def finish(self, *, q_filter_hz: float, dt: float) -> Profiles:
+        """This iteration's profiles: executed samples learned (and Q-filtered), the rest carried over."""
+        # Samples from S_k on were never written: they hold the previous values.
+        prev = self._prev
+        out = Profiles(
+            alpha=_unflat(self._alpha, prev.alpha.shape), theta=_unflat(self._theta, prev.theta.shape),
+            sigma=_unflat(self._sigma, prev.sigma.shape), r=_unflat(self._r, prev.r.shape),
+        )
+        q_filter(out, self.executed, q_filter_hz, dt)
+        return out
+
+
+def _flat(a: np.ndarray) -> array:
+    return array("d", np.ascontiguousarray(a, dtype=np.float64).tobytes())
+
+
+def _unflat(buf: array, shape: tuple[int, ...]) -> np.ndarray:
+    return np.frombuffer(buf, dtype=np.float64).reshape(shape).copy()
+
+
+def q_filter(profiles: Profiles, executed: int, f_q: float, dt: float) -> None:
+    """Zero-phase 2nd-order Butterworth low-pass of the executed part of each profile,
+    in place (section 5b). ``f_q = 0`` is the exact law (no filter)."""
+    if f_q <= 0 or executed <= 30:
+        return
+    b, a = sps.butter(2, 2.0 * f_q * dt)
+    for arr in profiles.arrays().values():
+        arr[:executed] = sps.filtfilt(b, a, arr[:executed], axis=0)
+
+
+def filter_step(tl: Vec, te0: Vec, teh: Vec, te1: Vec, gains: ImpedanceGains, dt: float) -> Vec:
+    """One RK4 step of tau_l' = K_F tau_e - Gamma tau_l (eq. 11), with tau_e at t, t + dt/2, t + dt.
+
+    Separate from the plant's step: the filter does not depend on q, so this is the
+    same arithmetic as a joint RK4 step of (q, q', tau_l).
+    """
+    out = []
+    h = 0.5 * dt
+    for x, a0, ah, a1, kf, gm in zip(tl, te0, teh, te1, gains.kf, gains.gam):
+        k1 = kf * a0 - gm * x
+        k2 = kf * ah - gm * (x + h * k1)
+        k3 = kf * ah - gm * (x + h * k2)
+        k4 = kf * a1 - gm * (x + dt * k3)
+        out.append(x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
+    return out

@@ -1,0 +1,55 @@
+"""Impedance error and per-trial metrics (ALGORITHM.md sections 4 and 8).
+
+gamma_i needs q_0 and eps_i0, which a follower never knows, so these run where
+the whole experiment is known: in the coordinator, or on a results folder.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .signals import Signal
+
+COLUMNS = (
+    "iteration", "agent", "samples", "trial_length",
+    "gamma_l2", "gamma_rms", "gamma_mean", "gamma_max", "tau_l2", "status",
+)
+
+
+def sample_times(samples: int, dt: float) -> np.ndarray:
+    """t_s = s dt for s = 0..samples-1 (a product, not an accumulated sum)."""
+    return np.arange(samples) * dt
+
+
+def reference_table(reference: Signal, samples: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """q_0(t_s) and q_0'(t_s), each (samples, n)."""
+    ts = [s * dt for s in range(samples)]
+    return np.array(reference.table(ts, 0)).reshape(samples, -1), np.array(reference.table(ts, 1)).reshape(samples, -1)
+
+
+def impedance_error(
+    q: np.ndarray, qd: np.ndarray, tau_l: np.ndarray, q0: np.ndarray, q0d: np.ndarray,
+    eps: Sequence[float], lam: Sequence[float],
+) -> np.ndarray:
+    """gamma = e' + Lambda e + tau_l with e = q - q_0 - eps_i0 (eq. 12); all (S_k, n)."""
+    S_k = len(q)
+    e = q - q0[:S_k] - np.asarray(eps)
+    return (qd - q0d[:S_k]) + np.asarray(lam) * e + tau_l
+
+
+def trial_metrics(gamma: np.ndarray, tau: np.ndarray, dt: float) -> dict[str, float]:
+    """Section 8 metrics of one agent's trial from gamma(t_s) and tau(t_s), both (S_k, n)."""
+    if len(gamma) == 0:
+        nan = float("nan")
+        return dict(gamma_l2=nan, gamma_rms=nan, gamma_mean=nan, gamma_max=nan, tau_l2=nan)
+    g2 = np.sum(gamma * gamma, axis=1)
+    gn = np.sqrt(g2)
+    return dict(
+        gamma_l2=float(np.sqrt(dt * g2.sum())),
+        gamma_rms=float(np.sqrt(g2.mean())),
+        gamma_mean=float(gn.mean()),
+        gamma_max=float(gn.max()),
+        tau_l2=float(np.sqrt(dt * np.sum(tau * tau))),
+    )

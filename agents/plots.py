@@ -1,0 +1,86 @@
+"""The paper's figures from a results folder, as PNG and PDF under ``plots/``.
+
+    error_per_iteration   mean |gamma_i| per iteration, every agent (paper fig. 3)
+    gamma_agent<I>        |gamma_i(t)| at iterations 1, 3, 5, 10 and the last (figs. 4-5)
+    torque_agent<I>       |tau_i(t)| at the last iteration (figs. 6-7)
+    trial_lengths         T_k per iteration (fig. 8)
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .results import Results  # noqa: E402
+from .storage import atomic_write_bytes  # noqa: E402
+
+SNAPSHOTS = (1, 3, 5, 10)
+
+
+def _save(fig: plt.Figure, out: Path, name: str) -> list[Path]:
+    paths = []
+    for ext in ("png", "pdf"):
+        buf = io.BytesIO()
+        # fixed metadata: the same run gives the same PDF bytes
+        meta = {"CreationDate": None} if ext == "pdf" else {"Software": None}
+        fig.savefig(buf, format=ext, dpi=120, metadata=meta)
+        path = out / f"{name}.{ext}"
+        atomic_write_bytes(path, buf.getvalue())
+        paths.append(path)
+    plt.close(fig)
+    return paths
+
+
+def render(results: Results) -> list[Path]:
+    """Draw every figure of a results folder; returns the files written."""
+    out = results.out / "plots"
+    out.mkdir(exist_ok=True)
+    written: list[Path] = []
+    its = results.iterations
+    if not its:
+        return written
+    last = its[-1]
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for i in results.agents:
+        k, v = results.series(i, "gamma_mean")
+        ax.semilogy(k, v, marker="o", ms=3, label=f"agent {i}")
+    ax.set(xlabel="iteration k", ylabel="mean |gamma_i| over the trial", title="Average impedance error")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    written += _save(fig, out, "error_per_iteration")
+
+    snapshots = [k for k in SNAPSHOTS if k in its and k != last] + [last]
+    trials = {k: results.trial(k) for k in snapshots}
+    for i in results.agents:
+        fig, ax = plt.subplots(figsize=(6.4, 4.0))
+        for k in snapshots:
+            g = trials[k][f"agent{i}/gamma"]
+            ax.plot(trials[k]["t"][: len(g)], np.linalg.norm(g, axis=1), lw=1, label=f"k = {k}")
+        ax.set(xlabel="t [s]", ylabel="|gamma_i(t)|", title=f"Impedance error of agent {i}")
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+        written += _save(fig, out, f"gamma_agent{i}")
+
+        fig, ax = plt.subplots(figsize=(6.4, 4.0))
+        tau = trials[last][f"agent{i}/tau"]
+        ax.plot(trials[last]["t"][: len(tau)], np.linalg.norm(tau, axis=1), lw=1, label=f"k = {last}")
+        ax.set(xlabel="t [s]", ylabel="|tau_i(t)| [N m]", title=f"Applied torque of agent {i}, last iteration")
+        ax.grid(True, alpha=0.3)
+        ax.legend()
+        written += _save(fig, out, f"torque_agent{i}")
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.2))
+    k, T_k = results.series(results.agents[0], "trial_length")
+    ax.bar(k, T_k, width=0.8)
+    ax.axhline(results.experiment.T, color="k", lw=0.8, ls="--", label="T")
+    ax.set(xlabel="iteration k", ylabel="T_k [s]", title="Trial lengths")
+    ax.legend()
+    written += _save(fig, out, "trial_lengths")
+    return written

@@ -1,0 +1,142 @@
+"""The results folder of a run, and reading it back.
+
+    config.toml          the resolved experiment (loads back to the same model)
+    metrics.csv          one row per iteration and agent (columns: metrics.COLUMNS)
+    trials/trial-KKKK.npz  per trial: t, and per agent q, qd, tau_l, gamma, delta,
+                         tau (executed samples) and the learned profiles after it
+    checkpoints/agent-I.npz  each agent's own learned profiles (written by the agent)
+    plots/               figures as PNG and PDF (dilic.agents.plots)
+
+Every file is written atomically (dilic.agents.storage).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .config import Experiment, parse
+from .coordinator import TrialResult
+from .metrics import COLUMNS, sample_times
+from .storage import atomic_write_text, save_npz
+
+
+def trial_file(out: Path, iteration: int) -> Path:
+    return out / "trials" / f"trial-{iteration:04d}.npz"
+
+
+def checkpoint_file(out: Path, agent: int) -> Path:
+    return out / "checkpoints" / f"agent-{agent}.npz"
+
+
+def _row_text(row: dict) -> list[str]:
+    # repr of a float is the shortest text that reads back to the same float
+    return [repr(row[c]) if isinstance(row[c], float) else str(row[c]) for c in COLUMNS]
+
+
+class ResultsWriter:
+    """Writes a results folder as the trials come in."""
+
+    def __init__(self, out: Path, experiment: Experiment) -> None:
+        self.out, self.exp = Path(out), experiment
+        self.rows: list[dict] = []
+        self.out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.out / "config.toml", experiment.to_toml())
+
+    def add(self, result: TrialResult) -> list[dict]:
+        """Record one trial; returns its metrics rows (one per agent)."""
+        dt = self.exp.dt
+        arrays: dict[str, np.ndarray] = {
+            "iteration": np.array(result.iteration),
+            "samples_drawn": np.array(result.samples),
+        }
+        longest = max(a.report.samples for a in result.agents.values())
+        arrays["t"] = sample_times(longest, dt)
+        for i, a in sorted(result.agents.items()):
+            rep = a.report
+            for name in ("q", "qd", "tau_l", "tau", "delta", "alpha", "theta", "sigma", "r"):
+                arrays[f"agent{i}/{name}"] = getattr(rep, name)
+            arrays[f"agent{i}/gamma"] = a.gamma
+        rows = result.rows(dt)
+        save_npz(trial_file(self.out, result.iteration), arrays)
+        self.rows.extend(rows)
+        atomic_write_text(self.out / "metrics.csv", metrics_csv(self.rows))
+        return rows
+
+
+def metrics_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(COLUMNS)
+    for row in rows:
+        w.writerow(_row_text(row))
+    return buf.getvalue()
+
+
+@dataclass
+class Results:
+    """A results folder read back."""
+
+    out: Path
+    experiment: Experiment
+    rows: list[dict]
+
+    @property
+    def agents(self) -> list[int]:
+        return sorted({r["agent"] for r in self.rows})
+
+    @property
+    def iterations(self) -> list[int]:
+        return sorted({r["iteration"] for r in self.rows})
+
+    def series(self, agent: int, column: str) -> tuple[np.ndarray, np.ndarray]:
+        """(iterations, values of ``column``) for one agent."""
+        rs = [r for r in self.rows if r["agent"] == agent]
+        return np.array([r["iteration"] for r in rs]), np.array([r[column] for r in rs])
+
+    def trial(self, iteration: int) -> dict[str, np.ndarray]:
+        with np.load(trial_file(self.out, iteration)) as z:
+            return {k: z[k] for k in z.files}
+
+
+def read(out: str | Path) -> Results:
+    """Read a results folder; raises FileNotFoundError naming what is missing."""
+    out = Path(out)
+    for name in ("config.toml", "metrics.csv"):
+        if not (out / name).exists():
+            raise FileNotFoundError(f"{out / name}: not found; is {out} a dilic results folder?")
+    exp = parse(tomllib.loads((out / "config.toml").read_text()))
+    rows = []
+    with open(out / "metrics.csv", newline="") as f:
+        for rec in csv.DictReader(f):
+            row: dict = {}
+            for c in COLUMNS:
+                v = rec[c]
+                row[c] = int(v) if c in ("iteration", "agent", "samples") else v if c == "status" else float(v)
+            rows.append(row)
+    return Results(out=out, experiment=exp, rows=rows)
+
+
+@dataclass
+class AgentSummary:
+    agent: int
+    first_rms: float
+    last_rms: float
+    ratio: float  # last / first
+    below_5pc: int | None  # first iteration with rms < 5 % of iteration 1's
+
+
+def summarise(rows: list[dict]) -> list[AgentSummary]:
+    out = []
+    for i in sorted({r["agent"] for r in rows}):
+        rs = sorted((r for r in rows if r["agent"] == i), key=lambda r: r["iteration"])
+        first, last = rs[0]["gamma_rms"], rs[-1]["gamma_rms"]
+        below = next((r["iteration"] for r in rs if r["gamma_rms"] < 0.05 * first), None)
+        out.append(AgentSummary(agent=i, first_rms=first, last_rms=last,
+                                ratio=last / first if first else float("nan"), below_5pc=below))
+    return out

@@ -1,0 +1,211 @@
+"""The agent service: one manipulator (plant, controller, learner) behind the bus.
+
+Event-driven: every message that arrives is handled at once, and handling a
+message may publish others. Per sample it publishes its state and steps as soon
+as it holds its neighbours' states of that same sample; no global barrier.
+"""
+
+from __future__ import annotations
+
+import logging
+from array import array
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dilic.protocol import keys
+from dilic.protocol.messages import AgentConfig, AgentReport, AgentState, Message, TrialStart, TrialStop
+
+from . import plant as plant_mod
+from .impedance import ImpedanceGains, split
+from .law import LawParams, LeaderTerm, Link, Profiles, TrialLearner, filter_step
+from .bus import Bus
+from .storage import load_checkpoint, save_checkpoint
+
+log = logging.getLogger(__name__)
+
+COMPLETE = "complete"
+TRAJECTORY = ("q", "qd", "tau_l", "tau", "delta")
+
+
+@dataclass
+class _Trial:
+    iteration: int
+    samples: int  # S_k requested
+    gains: ImpedanceGains
+    learner: TrialLearner
+    q: list[float]
+    qd: list[float]
+    tl: list[float]
+    s: int = 0  # the sample whose step comes next
+    # trajectory so far, flat float buffers (no per-sample objects for the GC to scan)
+    traj: dict[str, array] = field(default_factory=lambda: {k: array("d") for k in TRAJECTORY})
+
+
+class AgentService:
+    """Runs agent ``agent`` of ``experiment``; configured by the coordinator's slice.
+
+    ``checkpoint``: where the agent keeps its learned profiles after each trial
+    (and from where it resumes them when it starts again).
+    """
+
+    def __init__(self, *, agent: int, experiment: str, bus: Bus, checkpoint: Path | None = None) -> None:
+        self.id, self.experiment, self.bus = agent, experiment, bus
+        self.checkpoint = checkpoint
+        self.config: AgentConfig | None = None
+        self.profiles: Profiles | None = None
+        self.trial: _Trial | None = None
+        self.last_iteration = 0  # the last trial this agent finished
+        self.dropped: dict[str, int] = defaultdict(int)  # refused messages, by reason
+        # states of neighbours, by (iteration, sample), arriving before we need them
+        self._inbox: dict[tuple[int, int], dict[int, AgentState]] = defaultdict(dict)
+        self._state_key = keys.agent_state(experiment, agent)
+        bus.subscribe(keys.agent_config(experiment, agent), self._on_config)
+
+    # configuration
+
+    def _on_config(self, key: str, msg: Message) -> None:
+        if not isinstance(msg, AgentConfig) or msg.agent != self.id:
+            self._drop("config for another agent")
+            return
+        if self.config is not None:
+            if msg != self.config:
+                self._drop("a second, different configuration")
+            return
+        self.config = c = msg
+        S, dt = c.samples, c.dt
+        self.sim_arm = c.arm.plant()
+        # Known signals on the half-sample grid t_h = h dt / 2, h = 0..2S (RK4 stages).
+        times = [(h // 2) * dt + (0.5 * dt if h % 2 else 0.0) for h in range(2 * S + 1)]
+        self.tau_e = c.interaction_force.table(times)  # measured, the controller reads it
+        dist = c.disturbance.table(times)  # the plant's only
+        net = [(d[0] - te[0], d[1] - te[1]) for te, d in zip(self.tau_e, dist)]
+        self.sim = plant_mod.Simulator(self.sim_arm, dt, net)
+        g = c.arm.g
+        self.regressor = lambda q, qd: plant_mod.regressor(g, q, qd)
+        self.links = [Link(id=nb.id, weight=nb.weight, eps=tuple(nb.eps)) for nb in c.neighbours]
+        self.leader_data = None
+        if c.leader is not None:
+            ts = [s * dt for s in range(S)]
+            ref = c.leader.reference
+            self.leader_data = (c.leader.weight, tuple(c.leader.eps), ref.table(ts, 0), ref.table(ts, 1), ref.table(ts, 2))
+        n, p = plant_mod.N_JOINTS, plant_mod.N_PARAMS
+        self.profiles = Profiles.initial(S, n, p)
+        if self.checkpoint is not None:
+            saved = load_checkpoint(self.checkpoint)
+            if saved is not None and saved[1].alpha.shape == (S,):
+                self.last_iteration, self.profiles = saved
+        self.bus.subscribe(keys.trial_start(self.experiment), self._on_start)
+        self.bus.subscribe(keys.trial_stop(self.experiment), self._on_stop)
+        for link in self.links:
+            self.bus.subscribe(keys.agent_state(self.experiment, link.id), self._on_state)
+
+    # trials
+
+    def _on_start(self, key: str, msg: Message) -> None:
+        c = self.config
+        if not isinstance(msg, TrialStart) or c is None:
+            return
+        if self.trial is not None:
+            if msg.iteration == self.trial.iteration:
+                return  # a repeat of the running trial's start
+            self._finish(f"superseded by trial {msg.iteration}")
+        if msg.iteration <= self.last_iteration:
+            self._drop("start of a finished trial")
+            return
+        gains = split(msg.M_d, msg.C_d, msg.K_d)
+        params = LawParams(
+            P=tuple(msg.P), eta_alpha=c.eta_alpha, eta_theta=c.eta_theta, eta_sigma=c.eta_sigma,
+            eta_r=c.eta_r, alpha_min=c.bounds.alpha_min, alpha_max=c.bounds.alpha_max,
+            theta_bound=c.bounds.theta, sigma_bound=c.bounds.sigma, r_bound=c.bounds.r,
+        )
+        leader = None
+        if self.leader_data is not None:
+            w, eps, q0, q0d, q0dd = self.leader_data
+            leader = LeaderTerm(weight=w, eps=eps, q0=q0, q0d=q0d, q0dd=q0dd)
+        learner = TrialLearner(params=params, gains=gains, P=msg.P, prev=self.profiles,
+                               regressor=self.regressor, leader=leader)
+        # Every trial starts from the aligned initial state (A3), tau_l(0) = 0.
+        self.trial = _Trial(
+            iteration=msg.iteration, samples=min(msg.samples, c.samples), gains=gains, learner=learner,
+            q=list(c.initial_q), qd=list(c.initial_qd), tl=[0.0] * len(c.initial_q),
+        )
+        for stale in [k for k in self._inbox if k[0] < msg.iteration]:
+            del self._inbox[stale]
+        self._publish_state()
+        self._advance()
+
+    def _on_stop(self, key: str, msg: Message) -> None:
+        if isinstance(msg, TrialStop) and self.trial is not None and msg.iteration == self.trial.iteration:
+            self._finish(f"stopped: {msg.reason}")
+
+    def _on_state(self, key: str, msg: Message) -> None:
+        if not isinstance(msg, AgentState):
+            self._drop("not a state on a state key")
+            return
+        if msg.iteration <= self.last_iteration and (self.trial is None or msg.iteration < self.trial.iteration):
+            self._drop("state of a past trial")
+            return
+        self._inbox[(msg.iteration, msg.sample)][msg.agent] = msg
+        self._advance()
+
+    def _publish_state(self) -> None:
+        t = self.trial
+        self.bus.publish(self._state_key, AgentState(
+            experiment=self.experiment, iteration=t.iteration, sample=t.s, agent=self.id,
+            q=t.q, qd=t.qd, tau_l=t.tl
+        ))
+
+    def _advance(self) -> None:
+        """Step every sample whose neighbour states are all here."""
+        t = self.trial
+        if t is None:
+            return
+        links, inbox, dt, tau_e = self.links, self._inbox, self.sim.dt, self.tau_e
+        while t.s < t.samples:
+            got = inbox.get((t.iteration, t.s))
+            if len(links) and (got is None or len(got) < len(links)):
+                return
+            s = t.s
+            states = [(m.q, m.qd, m.tau_l) for m in (got[link.id] for link in links)] if links else []
+            own = (t.q, t.qd, t.tl)
+            tau, delta = t.learner.control(s, own, links, states, tau_e[2 * s])
+            tr = t.traj
+            tr["q"].extend(t.q)
+            tr["qd"].extend(t.qd)
+            tr["tau_l"].extend(t.tl)
+            tr["tau"].extend(tau)
+            tr["delta"].extend(delta)
+            t.q, t.qd = self.sim.step(s, t.q, t.qd, tau)
+            t.tl = filter_step(t.tl, tau_e[2 * s], tau_e[2 * s + 1], tau_e[2 * s + 2], t.gains, dt)
+            inbox.pop((t.iteration, s), None)
+            t.s = s + 1
+            if t.s < t.samples:
+                self._publish_state()
+        self._finish(COMPLETE)
+
+    def _finish(self, status: str) -> None:
+        t, c = self.trial, self.config
+        self.trial = None
+        self.profiles = t.learner.finish(q_filter_hz=c.q_filter.f_q, dt=c.dt)
+        self.last_iteration = t.iteration
+        if self.checkpoint is not None:
+            save_checkpoint(self.checkpoint, t.iteration, self.profiles)
+        n = len(c.initial_q)
+
+        def arr(name: str) -> np.ndarray:
+            return np.frombuffer(t.traj[name], dtype=np.float64).reshape(-1, n).copy()
+
+        self.bus.publish(keys.agent_report(self.experiment, self.id), AgentReport(
+            experiment=self.experiment, iteration=t.iteration, agent=self.id,
+            samples=t.learner.executed, status=status,
+            q=arr("q"), qd=arr("qd"), tau_l=arr("tau_l"), tau=arr("tau"), delta=arr("delta"),
+            **self.profiles.arrays(),
+        ))
+
+    def _drop(self, reason: str) -> None:
+        if not self.dropped[reason]:
+            log.warning("agent %d: refused a message (%s); counting further ones silently", self.id, reason)
+        self.dropped[reason] += 1

@@ -1,0 +1,177 @@
+"""Message schemas. Every message carries the protocol version ``v`` and its ``kind``.
+
+Messages are slotted dataclasses with pydantic schemas: a service builds its own
+messages directly (an :class:`AgentState` is made every sample, and a dataclass
+costs a tenth of a pydantic model to build), and everything that arrives from a
+wire is validated, strictly, by :func:`validate` (the codec calls it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BeforeValidator, ConfigDict, Field, TypeAdapter
+
+from dilic.agents.config import Arm, Bounds, QFilter
+from dilic.agents.signals import Signal
+
+PROTOCOL_VERSION = 1
+
+
+def _finite_floats(v: Any) -> list[float]:
+    if not isinstance(v, (list, tuple)):
+        raise ValueError(f"expected a list of numbers, got {type(v).__name__}")
+    out = []
+    for x in v:
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise ValueError(f"expected a number, got {type(x).__name__}")
+        if not math.isfinite(x):
+            raise ValueError(f"non-finite number {x}")
+        out.append(float(x))
+    return out
+
+
+def _array(v: Any) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64)
+    if not np.isfinite(a).all():
+        raise ValueError("array holds a non-finite number (NaN or inf)")
+    return a
+
+
+FloatVec = Annotated[list[float], BeforeValidator(_finite_floats)]
+Array = Annotated[np.ndarray, BeforeValidator(_array)]
+Id = Annotated[int, Field(ge=1)]
+Count = Annotated[int, Field(ge=0)]
+Positive = Annotated[float, Field(gt=0)]
+
+_CONFIG = ConfigDict(extra="forbid", arbitrary_types_allowed=True, strict=False)
+_message = dataclass(slots=True, kw_only=True)
+
+
+@_message
+class NeighbourSlice:
+    """What an agent knows of one neighbour."""
+
+    __pydantic_config__ = _CONFIG
+    id: Id  # neighbour j
+    weight: Positive  # a_ij
+    eps: FloatVec  # eps_ij = eps_i0 - eps_j0 (n,) [rad]
+
+
+@_message
+class LeaderSlice:
+    """What a leader, and only a leader, knows: the reference and its own offset."""
+
+    __pydantic_config__ = _CONFIG
+    weight: Positive  # l_i
+    eps: FloatVec  # eps_i0 (n,) [rad]
+    reference: Signal  # q_0(t) [rad]
+
+
+@_message
+class AgentConfig:
+    """One agent's slice of the experiment: its plant, its neighbours, its law."""
+
+    __pydantic_config__ = _CONFIG
+    v: int = PROTOCOL_VERSION
+    kind: Literal["agent_config"] = "agent_config"
+    experiment: str
+    agent: Id
+    dt: Positive  # sample time [s]
+    samples: Id  # S, samples of the nominal trial
+    arm: Arm  # plant parameters
+    initial_q: FloatVec  # the plant's start pose q_i(0) (n,) [rad] (assumption A3)
+    initial_qd: FloatVec  # the plant's start velocity (n,) [rad/s]
+    interaction_force: Signal  # tau_e,i(t) [N m], measured by the controller
+    disturbance: Signal  # d_i(t) [N m], the plant's only; the controller never reads it
+    neighbours: list[NeighbourSlice]
+    leader: LeaderSlice | None  # None for a follower
+    eta_alpha: float
+    eta_theta: float
+    eta_sigma: float
+    eta_r: float
+    bounds: Bounds
+    q_filter: QFilter
+
+
+@_message
+class TrialStart:
+    """Start trial ``iteration`` with this iteration's impedance and gain."""
+
+    __pydantic_config__ = _CONFIG
+    v: int = PROTOCOL_VERSION
+    kind: Literal["trial_start"] = "trial_start"
+    experiment: str
+    iteration: Id  # k, from 1
+    samples: Id  # S_k, samples to run
+    M_d: FloatVec  # (n,) diagonals of this iteration's impedance
+    C_d: FloatVec
+    K_d: FloatVec
+    P: FloatVec  # (n,) diagonal of this iteration's P
+
+
+@_message
+class TrialStop:
+    """End the running trial early."""
+
+    __pydantic_config__ = _CONFIG
+    v: int = PROTOCOL_VERSION
+    kind: Literal["trial_stop"] = "trial_stop"
+    experiment: str
+    iteration: Id
+    reason: str  # why, e.g. "stop requested"
+
+
+@_message
+class AgentState:
+    """An agent's state at one sample, before that sample's step."""
+
+    __pydantic_config__ = _CONFIG
+    v: int = PROTOCOL_VERSION
+    kind: Literal["state"] = "state"
+    experiment: str
+    iteration: Id
+    sample: Count
+    agent: Id
+    q: FloatVec  # (n,) [rad]
+    qd: FloatVec  # (n,) [rad/s]
+    tau_l: FloatVec  # (n,) filter state [N m]
+
+
+@_message
+class AgentReport:
+    """What an agent ran in one trial: its trajectory and its learned profiles."""
+
+    __pydantic_config__ = _CONFIG
+    v: int = PROTOCOL_VERSION
+    kind: Literal["report"] = "report"
+    experiment: str
+    iteration: Id
+    agent: Id
+    samples: Count  # S_k actually executed
+    status: str  # "complete", or why the trial ended early
+    q: Array  # (S_k, n) q(t_s) before each step [rad]
+    qd: Array  # (S_k, n) [rad/s]
+    tau_l: Array  # (S_k, n) filter state [N m]
+    tau: Array  # (S_k, n) applied torque [N m]
+    delta: Array  # (S_k, n) neighbourhood error [rad/s]
+    alpha: Array  # (S,) learned profiles after this iteration (filtered)
+    theta: Array  # (S, p)
+    sigma: Array  # (S, n)
+    r: Array  # (S, n)
+
+
+Message = AgentConfig | TrialStart | TrialStop | AgentState | AgentReport
+KINDS: dict[str, type] = {
+    cls.__dataclass_fields__["kind"].default: cls
+    for cls in (AgentConfig, TrialStart, TrialStop, AgentState, AgentReport)
+}
+_ADAPTERS = {kind: TypeAdapter(cls) for kind, cls in KINDS.items()}
+
+
+def validate(kind: str, data: dict[str, Any]) -> Message:
+    """A message of ``kind`` from decoded wire data; raises pydantic's ValidationError."""
+    return _ADAPTERS[kind].validate_python(data)
