@@ -14,6 +14,7 @@ from dilic.protocol.messages import (
 )
 
 from .bus import Bus
+from .service import COMPLETE
 from .config import Experiment
 from .metrics import impedance_error, reference_table, trial_metrics
 from .trial_length import draw_length, samples_of
@@ -117,6 +118,9 @@ class Coordinator:
         if (isinstance(msg, AgentReport) and self._running is not None
                 and msg.iteration == self._running.iteration and msg.agent in self.ids):
             self._reports[msg.agent] = msg
+            if msg.status != COMPLETE and self.missing():
+                # one agent could not go on: the trial ends early for the whole team
+                self.stop(f"agent {msg.agent} {msg.status}")
 
     def missing(self) -> list[int]:
         """Agents whose report of the running trial has not arrived."""

@@ -185,6 +185,15 @@ class TrialLearner:
         # 9. tau = tau_e - alpha taubar
         return [e1 - alpha * b1, e2 - alpha * b2], [d1, d2]
 
+    def discard(self, s: int) -> None:
+        """Forget sample s, the last one controlled: it counts as not executed."""
+        prev = self._prev
+        self._alpha[s] = prev.alpha[s]
+        self._theta[3 * s: 3 * s + 3] = array("d", prev.theta[s].tobytes())
+        self._sigma[2 * s: 2 * s + 2] = array("d", prev.sigma[s].tobytes())
+        self._r[2 * s: 2 * s + 2] = array("d", prev.r[s].tobytes())
+        self.executed = s
+
     def finish(self, *, q_filter_hz: float, dt: float) -> Profiles:
         """This iteration's profiles: executed samples learned (and Q-filtered), the rest carried over."""
         # Samples from S_k on were never written: they hold the previous values.

@@ -178,10 +178,20 @@ class AgentService:
             tr["tau_l"].extend(t.tl)
             tr["tau"].extend(tau)
             tr["delta"].extend(delta)
-            t.q, t.qd = self.sim.step(s, t.q, t.qd, tau)
+            q, qd = self.sim.step(s, t.q, t.qd, tau)
             t.tl = filter_step(t.tl, tau_e[2 * s], tau_e[2 * s + 1], tau_e[2 * s + 2], t.gains, dt)
             inbox.pop((t.iteration, s), None)
             t.s = s + 1
+            if not _finite(q, qd, tau):
+                # The plant has diverged: the trial ends before this sample, for
+                # everyone (the coordinator stops the others); learning takes it
+                # as a shorter T_k.
+                t.learner.discard(s)
+                for buf in tr.values():
+                    del buf[-len(q):]
+                self._finish(f"diverged at sample {s}")
+                return
+            t.q, t.qd = q, qd
             if t.s < t.samples:
                 self._publish_state()
         self._finish(COMPLETE)
@@ -209,3 +219,8 @@ class AgentService:
         if not self.dropped[reason]:
             log.warning("agent %d: refused a message (%s); counting further ones silently", self.id, reason)
         self.dropped[reason] += 1
+
+
+def _finite(*vectors: list[float]) -> bool:
+    # inf - inf is nan, and nan != nan: one comparison per vector finds both
+    return all((x := v[0] - v[0] + v[1] - v[1]) == x for v in vectors)

@@ -1,0 +1,139 @@
+"""An independent implementation of ALGORITHM.md, for checking the real one.
+
+Written from the page alone, in a different style on purpose: one centralised
+loop over the whole team with numpy arrays, np.linalg.solve for the dynamics, one
+joint RK4 over (q, q', tau_l) for every agent, the paper's signals written as
+formulas. It shares no code with dilic except the configuration it is given.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import butter, filtfilt
+
+PI = np.pi
+
+
+def q0_fn(t):
+    return np.array([0.27 + 0.27 * np.sin(0.5 * PI * t), 0.27 + 0.27 * np.cos(0.5 * PI * t)])
+
+
+def q0d_fn(t):
+    return np.array([0.27 * 0.5 * PI * np.cos(0.5 * PI * t), -0.27 * 0.5 * PI * np.sin(0.5 * PI * t)])
+
+
+def q0dd_fn(t):
+    w2 = (0.5 * PI) ** 2
+    return np.array([-0.27 * w2 * np.sin(0.5 * PI * t), -0.27 * w2 * np.cos(0.5 * PI * t)])
+
+
+def tau_e_fn(t):
+    return np.array([2.5 * np.sin(0.5 * PI * t), 2.5 * np.sin(0.5 * PI * t)])
+
+
+def d_fn(t):
+    return np.array([0.1 * np.sin(4 * PI * t), 0.2 * np.cos(5 * PI * t)])
+
+
+def dynamics_terms(p, q, qd):
+    m, l, lc, I, g = p
+    a, b = m * lc**2 + I, m * l * lc
+    M = np.array([[a + m * l**2 + 2 * b * np.cos(q[1]), a + b * np.cos(q[1])], [a + b * np.cos(q[1]), a]])
+    C = b * np.sin(q[1]) * np.array([[-qd[1], -(qd[0] + qd[1])], [qd[0], 0.0]])
+    G = np.array([(m * lc + m * l) * g * np.cos(q[0]) + m * lc * g * np.cos(q[0] + q[1]),
+                  m * lc * g * np.cos(q[0] + q[1])])
+    return M, C, G
+
+
+def Psi(q, qd, g=9.81):
+    return np.array([
+        [-np.sin(q[1]) * (2 * qd[0] * qd[1] + qd[1] ** 2), g * np.cos(q[0]), g * np.cos(q[0] + q[1])],
+        [np.sin(q[1]) * qd[0] ** 2, 0.0, g * np.cos(q[0] + q[1])],
+    ])
+
+
+def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=10.0, f_q=10.0,
+        eta_a=0.1, eta_th=0.1, eta_s=0.1, eta_r=10.0):
+    """Metrics per iteration (a list of per-agent dicts) for the given S_k list."""
+    S = round(T / dt)
+    A = np.zeros((N, N))
+    for i, j in edges:
+        A[i - 1, j - 1] = A[j - 1, i - 1] = 1.0
+    ldiag = np.array([1.0 if i + 1 in leaders else 0.0 for i in range(N)])
+    eps = np.asarray(eps, dtype=float)
+    alpha = np.ones((N, S))
+    theta = np.zeros((N, S, 3))
+    sigma = np.zeros((N, S, 2))
+    rr = np.zeros((N, S, 2))
+    out = []
+    for k, S_k in enumerate(lengths, start=1):
+        KD, KP = 15.4 + 0.1 / k, 6.0 + 1.5 / k
+        lam = (KD + np.sqrt(KD**2 - 4 * KP)) / 2
+        gam = (KD - np.sqrt(KD**2 - 4 * KP)) / 2
+        kf = 1.0
+        q = np.array([q0_fn(0.0) + eps[i] for i in range(N)])
+        qd = np.array([q0d_fn(0.0) for _ in range(N)])
+        tl = np.zeros((N, 2))
+        new = [alpha.copy(), theta.copy(), sigma.copy(), rr.copy()]
+        gam_hist = [[] for _ in range(N)]
+        tau_hist = [[] for _ in range(N)]
+        for s in range(S_k):
+            t = s * dt
+            taus = np.zeros((N, 2))
+            for i in range(N):
+                delta = np.zeros(2)
+                for j in range(N):
+                    if A[i, j]:
+                        eij = eps[i] - eps[j]
+                        delta += A[i, j] * ((tl[i] - tl[j]) + (qd[i] - qd[j]) + lam * (q[i] - q[j] - eij))
+                if ldiag[i]:
+                    delta += tl[i] + (qd[i] - q0d_fn(t)) + lam * (q[i] - q0_fn(t) - eps[i])
+                e = q[i] - q0_fn(t) - eps[i]
+                gam_hist[i].append((qd[i] - q0d_fn(t)) + lam * e + tl[i])
+                Y = Psi(q[i], qd[i], arms[i][4])
+                th = np.clip(theta[i, s] - eta_th * Y.T @ delta, -20, 20)
+                sg = np.clip(sigma[i, s] - eta_s * delta, -20, 20)
+                if ldiag[i]:
+                    rho = q0dd_fn(t) + lam * q0d_fn(t)
+                    r_new = rr[i, s]
+                else:
+                    r_new = np.clip(rr[i, s] - eta_r * delta, -50, 50)
+                    rho = r_new
+                te = tau_e_fn(t)
+                tl_dot = kf * te - gam * tl[i]
+                taubar = P * delta + lam * qd[i] + tl_dot - Y @ th - sg - rho
+                al = np.clip(alpha[i, s] + eta_a * delta @ taubar, 0.1, 20)
+                new[0][i, s], new[1][i, s], new[2][i, s], new[3][i, s] = al, th, sg, r_new
+                taus[i] = te - al * taubar
+                tau_hist[i].append(taus[i])
+            for i in range(N):
+                def f(tt, x):
+                    qq, vv, ll = x[:2], x[2:4], x[4:]
+                    M, C, G = dynamics_terms(arms[i], qq, vv)
+                    acc = np.linalg.solve(M, taus[i] - tau_e_fn(tt) + d_fn(tt) - C @ vv - G)
+                    return np.concatenate([vv, acc, kf * tau_e_fn(tt) - gam * ll])
+                x = np.concatenate([q[i], qd[i], tl[i]])
+                k1 = f(t, x)
+                k2 = f(t + dt / 2, x + dt / 2 * k1)
+                k3 = f(t + dt / 2, x + dt / 2 * k2)
+                k4 = f(t + dt, x + dt * k3)
+                x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                q[i], qd[i], tl[i] = x[:2], x[2:4], x[4:]
+        if f_q > 0 and S_k > 30:
+            b, a = butter(2, 2 * f_q * dt)
+            for arr in new:
+                for i in range(N):
+                    arr[i, :S_k] = filtfilt(b, a, arr[i, :S_k], axis=0)
+        alpha, theta, sigma, rr = new
+        rows = []
+        for i in range(N):
+            g = np.array(gam_hist[i])
+            tau = np.array(tau_hist[i])
+            gn = np.linalg.norm(g, axis=1)
+            rows.append(dict(
+                gamma_l2=np.sqrt(dt * np.sum(gn**2)), gamma_rms=np.sqrt(np.mean(gn**2)),
+                gamma_mean=gn.mean(), gamma_max=gn.max(),
+                tau_l2=np.sqrt(dt * np.sum(np.linalg.norm(tau, axis=1) ** 2)),
+            ))
+        out.append(rows)
+    return out

@@ -1,0 +1,96 @@
+"""Configuration: the paper's default, TOML round trip, overrides and refusals."""
+
+import tomllib
+
+import pytest
+
+from dilic.agents import config
+from dilic.agents.errors import ConfigError, GraphError
+from dilic.agents.graph import make_graph
+
+
+def test_default_is_the_paper():
+    e = config.Experiment()
+    assert e.name == "paper" and e.samples == 12000 and e.dt == 0.001 and e.iterations == 50
+    assert [a.offset for a in e.agents] == [[0.1, 0.1], [0.2, 0.2]]
+    assert e.leaders == [1] and e.edges == [(1, 2, 1.0)]
+    g = e.gains_at(1)
+    assert g.lam == pytest.approx((15.0, 15.0)) and g.gam == pytest.approx((0.5, 0.5))
+    assert e.reference.value(0.0) == pytest.approx([0.27, 0.54])
+
+
+def test_toml_round_trip():
+    e = config.load(None, ["gains.P=[12.0, 14.0]", "agents.1.arm.m=1.7", 'trial_length={kind="uniform", low=3.0, high=9.0}'])
+    again = config.parse(tomllib.loads(e.to_toml()))
+    assert again == e
+    assert again.to_toml() == e.to_toml()
+
+
+def test_overrides_of_any_field():
+    e = config.load(None, ["gains.P=20", "iterations=7", "agents.0.offset=[0.3, 0.4]", "name=mine"])
+    assert e.gains.P == 20 and e.iterations == 7 and e.agents[0].offset == [0.3, 0.4] and e.name == "mine"
+
+
+def test_edges_without_weights_get_weight_one():
+    e = config.load(None, ["agents=[{id=1, offset=[0,0]}, {id=2, offset=[0,0]}, {id=3, offset=[0,0]}]",
+                           "edges=[[1, 2], [2, 3, 0.5]]"])
+    assert e.edges == [(1, 2, 1.0), (2, 3, 0.5)]
+
+
+def test_file_loading(tmp_path):
+    p = tmp_path / "exp.toml"
+    p.write_text(config.Experiment(name="from-file", iterations=3).to_toml())
+    assert config.load(p).name == "from-file"
+    with pytest.raises(ConfigError, match="no such configuration file"):
+        config.load(tmp_path / "missing.toml")
+    (tmp_path / "bad.toml").write_text("name = ")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        config.load(tmp_path / "bad.toml")
+
+
+@pytest.mark.parametrize("override, field, fix", [
+    ("leaders=[]", "leaders", "has no leader"),
+    ("impedance.C_d.value=[1.0, 15.4]", "impedance", "C_d is too small for K_d"),
+    ("dt=0", "dt", "must be > 0"),
+    ("dt=-0.001", "dt", "must be > 0"),
+    ("T=12.0005", "T = 12.0005", "choose T as a multiple of dt"),
+    ("agents.0.offset=[0.1]", "agents[0].offset", "give 2"),
+    ("gains.P=[1.0, 2.0, 3.0]", "gains.P", "give 2"),
+    ("impedance.K_d.per_k=[1.5]", "impedance.K_d.per_k", "give 2"),
+    ("colour=3", "colour", "unknown field"),
+    ("gains.P_gain=3", "gains.P_gain", "unknown field"),
+    ("q_filter.f_q=600", "q_filter.f_q", "Nyquist"),
+    ("edges=[[1, 3]]", "edges", "not in agents"),
+    ("edges=[[1, 1]]", "edges", "self-loop"),
+    ("iterations=0", "iterations", "greater than or equal to 1"),
+    ('trial_length={kind="uniform", low=3.0, high=13.0}', "trial_length", "give high <= T"),
+    ('trial_length={kind="poisson"}', "trial_length", "give kind ="),
+    ("name=a/b", "name", "should match pattern"),
+])
+def test_bad_config_is_refused_naming_field_and_fix(override, field, fix):
+    with pytest.raises(ConfigError) as info:
+        config.load(None, [override])
+    assert field in str(info.value) and fix in str(info.value)
+
+
+def test_graph_error_names_the_component_without_leader():
+    with pytest.raises(GraphError, match=r"component \[3, 4\] has no leader"):
+        make_graph([1, 2, 3, 4], [(1, 2, 1.0), (3, 4, 1.0)], [1])
+    g = make_graph([1, 2, 3, 4], [(1, 2, 1.0), (3, 4, 1.0)], [1, 4])
+    assert g.components() == [[1, 2], [3, 4]]
+
+
+def test_graph_refusals():
+    with pytest.raises(GraphError, match="given twice"):
+        make_graph([1, 2], [(1, 2, 1.0), (2, 1, 1.0)], [1])
+    with pytest.raises(GraphError, match="weights must be > 0"):
+        make_graph([1, 2], [(1, 2, 0.0)], [1])
+    with pytest.raises(GraphError, match="leaders: agent 5"):
+        make_graph([1, 2], [(1, 2, 1.0)], [5])
+
+
+def test_bad_override_syntax():
+    with pytest.raises(ConfigError, match="expected FIELD=VALUE"):
+        config.load(None, ["gains.P"])
+    with pytest.raises(ConfigError, match="not an entry of a list of 2"):
+        config.load(None, ["agents.5.offset=[0, 0]"])

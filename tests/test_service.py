@@ -1,0 +1,137 @@
+"""Agents and coordinator over the in-memory bus."""
+
+import dataclasses
+import numpy as np
+import pytest
+
+from dilic.agents.bus import InMemoryBus
+from dilic.agents.coordinator import agent_slice
+from dilic.agents.results import read
+from dilic.agents.simulate import simulate
+from dilic.protocol.messages import AgentConfig, AgentState, LeaderSlice
+
+from .conftest import experiment
+
+
+def _numbers(obj):
+    """Every number and field name reachable from a message."""
+    if dataclasses.is_dataclass(obj):
+        for k in obj.__dataclass_fields__:
+            yield k
+            yield from _numbers(getattr(obj, k))
+    elif hasattr(obj, "model_dump"):
+        yield from _numbers(obj.model_dump())
+    elif isinstance(obj, dict):
+        for k, v in obj.items():
+            yield k
+            yield from _numbers(v)
+    elif isinstance(obj, (list, tuple, np.ndarray)):
+        for v in obj:
+            yield from _numbers(v)
+    else:
+        yield obj
+
+
+def test_a_follower_never_receives_the_reference_or_its_offset():
+    exp = experiment("iterations=2", "dt=0.002", "agents.1.offset=[0.237, 0.419]")
+    log = []
+    simulate(experiment=exp, bus=InMemoryBus(log=log))
+    delivered_to_2 = [m for key, m in log
+                      if key.startswith("dilic/paper/agent/2/config") or key.startswith("dilic/paper/trial")
+                      or key == "dilic/paper/agent/1/state"]
+    assert any(isinstance(m, AgentConfig) for m in delivered_to_2)
+    for m in delivered_to_2:
+        if isinstance(m, AgentConfig):
+            assert m.leader is None
+        seen = set(_numbers(m))
+        assert "reference" not in seen
+        assert 0.237 not in seen and 0.419 not in seen  # eps_20 (eps_21 = eps_20 - eps_10 is allowed)
+    # and the leader does get what it needs
+    lead = agent_slice(exp, 1)
+    assert isinstance(lead.leader, LeaderSlice) and lead.leader.eps == [0.1, 0.1]
+
+
+def test_neighbours_exchange_states_of_every_sample_only_through_the_bus():
+    exp = experiment("iterations=1", "dt=0.002", 'trial_length={kind="fixed", length=0.4}')
+    log = []
+    simulate(experiment=exp, bus=InMemoryBus(log=log))
+    for i in (1, 2):
+        states = [m for k, m in log if k == f"dilic/paper/agent/{i}/state"]
+        assert [m.sample for m in states] == list(range(200))
+        assert all(isinstance(m, AgentState) and m.agent == i for m in states)
+
+
+def test_a_short_run_reduces_the_error():
+    rows = simulate(experiment=experiment("iterations=6", "dt=0.002"))
+    for i in (1, 2):
+        rms = [r["gamma_rms"] for r in rows if r["agent"] == i]
+        assert rms[-1] < 0.25 * rms[0]
+        assert all(r["status"] == "complete" for r in rows)
+
+
+def test_four_agent_ring_with_different_arms_learns():
+    exp = experiment(
+        "agents=[{id=1, offset=[0.1, 0.1]}, {id=2, offset=[0.2, 0.2], arm={m=1.3, I=0.4}},"
+        " {id=3, offset=[0.0, 0.3]}, {id=4, offset=[0.3, 0.0], arm={l=0.8, lc=0.4}}]",
+        "edges=[[1, 2], [2, 3], [3, 4], [4, 1]]", "iterations=5", "T=4.0",
+        'trial_length={kind="uniform", low=2.0, high=4.0}',
+    )
+    rows = simulate(experiment=exp)
+    for i in (1, 2, 3, 4):
+        rms = [r["gamma_rms"] for r in rows if r["agent"] == i]
+        assert rms[-1] < 0.5 * rms[0], i
+
+
+def test_same_seed_same_bytes(tmp_path):
+    exp = experiment("iterations=3", "dt=0.002", "T=4.0", 'trial_length={kind="uniform", low=1.0, high=4.0}')
+    simulate(experiment=exp, out=tmp_path / "a")
+    simulate(experiment=exp, out=tmp_path / "b")
+    files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
+    assert {"metrics.csv", "config.toml", "trials/trial-0003.npz", "checkpoints/agent-2.npz"} <= {str(f) for f in files}
+    for f in files:
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+    other = exp.model_copy(update={"seed": 1})
+    simulate(experiment=other, out=tmp_path / "c")
+    assert (tmp_path / "c" / "metrics.csv").read_bytes() != (tmp_path / "a" / "metrics.csv").read_bytes()
+
+
+def test_results_folder_contents(tmp_path):
+    exp = experiment("iterations=2", "dt=0.002", "T=4.0", 'trial_length={kind="uniform", low=1.0, high=4.0}')
+    rows = simulate(experiment=exp, out=tmp_path)
+    header = (tmp_path / "metrics.csv").read_text().splitlines()[0]
+    assert header.startswith("iteration,agent,samples,trial_length,gamma_l2,gamma_rms,gamma_mean,gamma_max,tau_l2,status")
+    res = read(tmp_path)
+    assert res.experiment == exp
+    assert res.rows == rows  # repr-written floats read back exactly
+    trial = res.trial(2)
+    S_k = rows[-1]["samples"]
+    for name in ("q", "qd", "gamma", "delta", "tau", "tau_l"):
+        assert trial[f"agent2/{name}"].shape == (S_k, 2)
+    assert trial["agent2/theta"].shape == (exp.samples, 3)
+    np.testing.assert_array_equal(trial["t"], np.arange(S_k) * exp.dt)
+    with np.load(tmp_path / "checkpoints" / "agent-1.npz") as z:
+        assert int(z["iteration"]) == 2
+        np.testing.assert_array_equal(z["alpha"], trial["agent1/alpha"])
+
+
+def test_a_restarted_agent_resumes_its_profiles_from_its_checkpoint(tmp_path):
+    exp = experiment("iterations=2", "dt=0.002", "T=2.0", 'trial_length={kind="fixed"}')
+    simulate(experiment=exp, out=tmp_path)
+    from dilic.agents.service import AgentService
+    bus = InMemoryBus()
+    a = AgentService(agent=2, experiment="paper", bus=bus, checkpoint=tmp_path / "checkpoints" / "agent-2.npz")
+    a._on_config("", agent_slice(exp, 2))
+    assert a.last_iteration == 2
+    np.testing.assert_array_equal(a.profiles.alpha, read(tmp_path).trial(2)["agent2/alpha"])
+
+
+def test_a_diverging_plant_ends_the_trial_for_everyone_and_learning_goes_on():
+    # dt = 10 ms is too coarse for the paper's gains: the plant diverges within samples
+    rows = simulate(experiment=experiment("iterations=2", "dt=0.01"))
+    assert len(rows) == 4
+    for k in (1, 2):
+        st = {r["agent"]: r["status"] for r in rows if r["iteration"] == k}
+        assert any(s.startswith("diverged at sample") for s in st.values()), st
+        assert all(s.startswith(("diverged", "stopped: agent")) for s in st.values()), st
+    for r in rows:
+        assert r["samples"] < 20 and np.isfinite(r["gamma_rms"]) and np.isfinite(r["tau_l2"])
