@@ -80,15 +80,26 @@ class Impedance(Strict):
 class Gains(Strict):
     """Feedback gain and learning rates (ALGORITHM.md sections 5-6)."""
 
-    P: float | list[float] = 10.0  # diagonal of P: one value for every joint, or (n,)
+    P: float | list[float] = 10.0  # diagonal of P at k = 1: one value for every joint, or (n,)
+    P_final: float | list[float] | None = None  # P after the ramp; omitted = P throughout
+    P_ramp: int = Field(default=0, ge=0)  # iterations over which P moves linearly to P_final
     eta_alpha: float = Field(default=0.1, ge=0)  # rate of alpha_hat
     eta_theta: float = Field(default=0.1, ge=0)  # rate of theta_hat
     eta_sigma: float = Field(default=0.1, ge=0)  # rate of sigma_hat
     eta_r: float = Field(default=10.0, ge=0)  # rate of r_hat (followers)
 
     def P_at(self, k: int, n: int) -> list[float]:
-        """Diagonal of P at iteration k."""
-        return [float(self.P)] * n if isinstance(self.P, (int, float)) else list(self.P)
+        """Diagonal of P at iteration k: P, moving linearly to P_final by k = 1 + P_ramp."""
+        p0 = _diag(self.P, n)
+        if self.P_final is None:
+            return p0
+        p1 = _diag(self.P_final, n)
+        w = 1.0 if self.P_ramp == 0 else min(1.0, (k - 1) / self.P_ramp)
+        return [a + w * (b - a) for a, b in zip(p0, p1)]
+
+
+def _diag(v: float | list[float], n: int) -> list[float]:
+    return [float(v)] * n if isinstance(v, (int, float)) else [float(x) for x in v]
 
 
 class Bounds(Strict):
@@ -205,8 +216,12 @@ def _check_experiment(e: Experiment) -> None:
         term = getattr(e.impedance, fld)
         length(f"impedance.{fld}.value", term.value)
         length(f"impedance.{fld}.per_k", term.per_k)
-    if isinstance(e.gains.P, list):
-        length("gains.P", e.gains.P)
+    for fld in ("P", "P_final"):
+        v = getattr(e.gains, fld)
+        if isinstance(v, list):
+            length(f"gains.{fld}", v)
+        if v is not None and not all(x > 0 for x in _diag(v, n)):
+            raise ValueError(f"gains.{fld} = {v}: P must be positive definite, give values > 0")
     e.graph  # raises GraphError naming the component without a leader
     for k in range(1, e.iterations + 1):
         try:

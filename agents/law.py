@@ -134,53 +134,60 @@ class TrialLearner:
             # r_i = q_0'' + eps'' + Lambda (q_0' + eps') with eps constant, Lambda' = 0.
             self._rho = [[a + lk * b for a, b, lk in zip(dd, d, lam)] for dd, d in zip(leader.q0dd, leader.q0d)]
         self.executed = 0
+        self._consts = (gains.lam, self.P, gains.kf, gains.gam, leader)
+        self._rates = (params.eta_alpha, params.eta_theta, params.eta_sigma, params.eta_r,
+                       params.alpha_min, params.alpha_max, params.theta_bound, params.sigma_bound, params.r_bound)
 
     def control(self, s: int, own: State, links: Sequence[Link], states: Sequence[State], tau_e: Vec) -> tuple[Vec, Vec]:
         """Steps 2-9 at sample s: returns (tau, delta), both (2,), N m and rad/s.
 
         ``tau_e`` is the measured interaction torque tau_e(t_s). Written out for
         n = 2 joints and p = 3 parameters (the paper's arm): the general loops cost
-        three times as much in Python.
+        three times as much in Python, and so do min/max calls for clipping
+        (``x if -b <= x <= b else ...`` gives the same values, NaN included).
         """
-        p = self.params
-        q, qd, tl = own
-        l1, l2 = self.gains.lam
-        d1, d2 = neighbourhood_error(self.gains.lam, own, links, states, self.leader, s)
-        (y11, y12, y13), (y21, y22, y23) = self.regressor(q, qd)
+        lam, P, kf, gm, leader = self._consts
+        (v1, v2), (x1, x2) = own[1], own[2]
+        l1, l2 = lam
+        d1, d2 = neighbourhood_error(lam, own, links, states, leader, s)
+        (y11, y12, y13), (y21, y22, y23) = self.regressor(own[0], own[1])
+        e_a, e_th, e_sg, e_r, a_lo, a_hi, b_th, b_sg, b_r = self._rates
         # 3. theta = sat(theta_prev - eta_theta Psi^T delta)
-        b, eta = p.theta_bound, p.eta_theta
-        th = self._theta
-        t1, t2, t3 = th[3 * s], th[3 * s + 1], th[3 * s + 2]
-        t1 = min(b, max(-b, t1 - eta * (y11 * d1 + y21 * d2)))
-        t2 = min(b, max(-b, t2 - eta * (y12 * d1 + y22 * d2)))
-        t3 = min(b, max(-b, t3 - eta * (y13 * d1 + y23 * d2)))
+        th, i = self._theta, 3 * s
+        t1 = th[i] - e_th * (y11 * d1 + y21 * d2)
+        t2 = th[i + 1] - e_th * (y12 * d1 + y22 * d2)
+        t3 = th[i + 2] - e_th * (y13 * d1 + y23 * d2)
+        t1 = t1 if -b_th <= t1 <= b_th else (b_th if t1 > b_th else -b_th)
+        t2 = t2 if -b_th <= t2 <= b_th else (b_th if t2 > b_th else -b_th)
+        t3 = t3 if -b_th <= t3 <= b_th else (b_th if t3 > b_th else -b_th)
+        th[i], th[i + 1], th[i + 2] = t1, t2, t3
         # 4. sigma = sat(sigma_prev - eta_sigma delta)
-        b, eta = p.sigma_bound, p.eta_sigma
-        sg = self._sigma
-        s1, s2 = sg[2 * s], sg[2 * s + 1]
-        s1 = min(b, max(-b, s1 - eta * d1))
-        s2 = min(b, max(-b, s2 - eta * d2))
+        sg, i = self._sigma, 2 * s
+        s1 = sg[i] - e_sg * d1
+        s2 = sg[i + 1] - e_sg * d2
+        s1 = s1 if -b_sg <= s1 <= b_sg else (b_sg if s1 > b_sg else -b_sg)
+        s2 = s2 if -b_sg <= s2 <= b_sg else (b_sg if s2 > b_sg else -b_sg)
+        sg[i], sg[i + 1] = s1, s2
         # 5. rho = r_i(t) for a leader, else the learned r
-        if self.leader is not None:
+        if leader is not None:
             r1, r2 = self._rho[s]
         else:
-            b, eta, r = p.r_bound, p.eta_r, self._r
-            r1 = r[2 * s] = min(b, max(-b, r[2 * s] - eta * d1))
-            r2 = r[2 * s + 1] = min(b, max(-b, r[2 * s + 1] - eta * d2))
+            r = self._r
+            r1 = r[i] - e_r * d1
+            r2 = r[i + 1] - e_r * d2
+            r1 = r1 if -b_r <= r1 <= b_r else (b_r if r1 > b_r else -b_r)
+            r2 = r2 if -b_r <= r2 <= b_r else (b_r if r2 > b_r else -b_r)
+            r[i], r[i + 1] = r1, r2
         # 6. taubar = P delta + Lambda q' + tau_l' - Psi theta - sigma - rho,
         #    with tau_l' = K_F tau_e - Gamma tau_l
-        (k1, k2), (g1, g2) = self.gains.kf, self.gains.gam
         e1, e2 = tau_e
-        P1, P2 = self.P
-        b1 = P1 * d1 + l1 * qd[0] + (k1 * e1 - g1 * tl[0]) - (y11 * t1 + y12 * t2 + y13 * t3) - s1 - r1
-        b2 = P2 * d2 + l2 * qd[1] + (k2 * e2 - g2 * tl[1]) - (y21 * t1 + y22 * t2 + y23 * t3) - s2 - r2
+        b1 = P[0] * d1 + l1 * v1 + (kf[0] * e1 - gm[0] * x1) - (y11 * t1 + y12 * t2 + y13 * t3) - s1 - r1
+        b2 = P[1] * d2 + l2 * v2 + (kf[1] * e2 - gm[1] * x2) - (y21 * t1 + y22 * t2 + y23 * t3) - s2 - r2
         # 7. alpha = clip(alpha_prev + eta_alpha delta^T taubar)
-        alpha = self._alpha[s] + p.eta_alpha * (d1 * b1 + d2 * b2)
-        alpha = min(p.alpha_max, max(p.alpha_min, alpha))
-        # 8. store this iteration's profiles at s
+        alpha = self._alpha[s] + e_a * (d1 * b1 + d2 * b2)
+        alpha = alpha if a_lo <= alpha <= a_hi else (a_hi if alpha > a_hi else a_lo)
+        # 8. store this iteration's profiles at s (theta, sigma, r above)
         self._alpha[s] = alpha
-        th[3 * s], th[3 * s + 1], th[3 * s + 2] = t1, t2, t3
-        sg[2 * s], sg[2 * s + 1] = s1, s2
         self.executed = s + 1
         # 9. tau = tau_e - alpha taubar
         return [e1 - alpha * b1, e2 - alpha * b2], [d1, d2]

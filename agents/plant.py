@@ -10,6 +10,7 @@ tuples of floats, joint angles in rad, torques in N m.
 from __future__ import annotations
 
 import math
+from math import cos, sin
 from dataclasses import dataclass
 
 N_JOINTS = 2  # n
@@ -90,12 +91,12 @@ class Simulator:
     def accel(self, q1: float, q2: float, v1: float, v2: float, u1: float, u2: float) -> tuple[float, float]:
         """q'' = M^-1 (u - C q' - G) for net torque u (rad/s^2), the 2x2 solve written out."""
         a, b = self._a, self._b
-        c2 = math.cos(q2)
-        h = b * math.sin(q2)
-        gc12 = self._g2 * math.cos(q1 + q2)
+        c2 = cos(q2)
+        h = b * sin(q2)
+        gc12 = self._g2 * cos(q1 + q2)
         m11 = a + self._ml2 + 2.0 * b * c2
         m12 = a + b * c2
-        r1 = u1 - (-h * v2 * v1 - h * (v1 + v2) * v2 + self._g1 * math.cos(q1) + gc12)
+        r1 = u1 - (-h * v2 * v1 - h * (v1 + v2) * v2 + self._g1 * cos(q1) + gc12)
         r2 = u2 - (h * v1 * v1 + gc12)
         det = m11 * a - m12 * m12
         return (a * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det

@@ -7,6 +7,7 @@ as it holds its neighbours' states of that same sample; no global barrier.
 
 from __future__ import annotations
 
+import functools
 import logging
 from array import array
 from collections import defaultdict
@@ -83,8 +84,7 @@ class AgentService:
         dist = c.disturbance.table(times)  # the plant's only
         net = [(d[0] - te[0], d[1] - te[1]) for te, d in zip(self.tau_e, dist)]
         self.sim = plant_mod.Simulator(self.sim_arm, dt, net)
-        g = c.arm.g
-        self.regressor = lambda q, qd: plant_mod.regressor(g, q, qd)
+        self.regressor = functools.partial(plant_mod.regressor, c.arm.g)
         self.links = [Link(id=nb.id, weight=nb.weight, eps=tuple(nb.eps)) for nb in c.neighbours]
         self.leader_data = None
         if c.leader is not None:
