@@ -13,9 +13,9 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-import tomli_w
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from . import tomlout
 from . import trial_length as tl
 from .errors import ConfigError
 from .graph import Graph, make_graph
@@ -186,7 +186,7 @@ class Experiment(Strict):
         return split(*self.impedance.at(k))
 
     def to_toml(self) -> str:
-        return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True))
+        return tomlout.dumps(self.model_dump(mode="json", exclude_none=True))
 
 
 def _check_experiment(e: Experiment) -> None:

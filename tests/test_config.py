@@ -94,3 +94,13 @@ def test_bad_override_syntax():
         config.load(None, ["gains.P"])
     with pytest.raises(ConfigError, match="not an entry of a list of 2"):
         config.load(None, ["agents.5.offset=[0, 0]"])
+
+
+def test_toml_writer_round_trips_awkward_values():
+    import math
+
+    from dilic.agents import tomlout
+    data = {"s": 'a "quoted"\\ line\nnext \u00e9', "weird key": 1, "f": [0.1, 1e-300, -2.5e17, 3.0],
+            "b": True, "t": {"x": {"y": [1, 2]}}, "arr": [{"a": 1}, {"a": 2, "b": "x" * 120}],
+            "inf": math.inf}
+    assert tomllib.loads(tomlout.dumps(data)) == data
