@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 from array import array
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -146,7 +147,8 @@ class AgentService:
             self._drop("not a state on a state key")
             return
         if msg.iteration <= self.last_iteration and (self.trial is None or msg.iteration < self.trial.iteration):
-            self._drop("state of a past trial")
+            # a neighbour's last states of a trial that ended early here: expected, not an error
+            self._drop("state of a finished trial", quiet=msg.iteration == self.last_iteration)
             return
         self._inbox[(msg.iteration, msg.sample)][msg.agent] = msg
         self._advance()
@@ -178,7 +180,10 @@ class AgentService:
             tr["tau_l"].extend(t.tl)
             tr["tau"].extend(tau)
             tr["delta"].extend(delta)
-            q, qd = self.sim.step(s, t.q, t.qd, tau)
+            try:
+                q, qd = self.sim.step(s, t.q, t.qd, tau)
+            except (ValueError, OverflowError, ZeroDivisionError):  # an RK4 stage left the reals
+                q = qd = [math.nan, math.nan]
             t.tl = filter_step(t.tl, tau_e[2 * s], tau_e[2 * s + 1], tau_e[2 * s + 2], t.gains, dt)
             inbox.pop((t.iteration, s), None)
             t.s = s + 1
@@ -215,8 +220,8 @@ class AgentService:
             **self.profiles.arrays(),
         ))
 
-    def _drop(self, reason: str) -> None:
-        if not self.dropped[reason]:
+    def _drop(self, reason: str, quiet: bool = False) -> None:
+        if not quiet and not self.dropped[reason]:
             log.warning("agent %d: refused a message (%s); counting further ones silently", self.id, reason)
         self.dropped[reason] += 1
 

@@ -135,3 +135,29 @@ def test_a_diverging_plant_ends_the_trial_for_everyone_and_learning_goes_on():
         assert all(s.startswith(("diverged", "stopped: agent")) for s in st.values()), st
     for r in rows:
         assert r["samples"] < 20 and np.isfinite(r["gamma_rms"]) and np.isfinite(r["tau_l2"])
+
+
+def test_a_plant_step_that_leaves_the_reals_counts_as_divergence():
+    from dilic.agents import plant
+    from dilic.agents.coordinator import Coordinator
+    from dilic.agents.service import AgentService
+
+    # a state this large overflows inside an RK4 stage: math.cos(inf) raises ValueError
+    sim = plant.Simulator(plant.TwoLink(), 0.001, [(0.0, 0.0)] * 3)
+    with pytest.raises((ValueError, OverflowError)):
+        sim.step(0, [0.1, 0.2], [1e200, 1e200], [0.0, 0.0])
+
+    exp = experiment("iterations=1", "dt=0.002", "T=2.0", 'trial_length={kind="fixed"}')
+    bus = InMemoryBus()
+    co = Coordinator(experiment=exp, bus=bus)
+    agents = {i: AgentService(agent=i, experiment="paper", bus=bus) for i in (1, 2)}
+    co.serve()
+    bus.poll()
+    real = agents[2].sim.step
+    agents[2].sim.step = lambda s, q, qd, tau: real(s, q, [1e200, 1e200] if s == 50 else qd, tau)
+    co.start(1)
+    bus.poll()
+    assert co.complete()
+    rows = co.result().rows(exp.dt)
+    assert rows[1]["status"] == "diverged at sample 50" and rows[1]["samples"] == 50
+    assert rows[0]["status"] == "stopped: agent 2 diverged at sample 50" and rows[0]["samples"] in (50, 51)
