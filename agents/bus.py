@@ -37,6 +37,23 @@ class Bus(ABC):
     def poll(self, timeout: float) -> bool:
         """Deliver pending messages, waiting up to ``timeout`` s for the first; True if any."""
 
+    @abstractmethod
+    def serve(self, pattern: str, respond: Callable[[str], Message | None]) -> None:
+        """Answer requests on keys matching ``pattern`` with ``respond(key)`` (None: no answer)."""
+
+    @abstractmethod
+    def request(self, key: str, timeout: float) -> Message | None:
+        """The answer to a request on ``key``, or None if none came within ``timeout`` s."""
+
+    @abstractmethod
+    def declare_token(self, key: str) -> None:
+        """Announce this process's presence on ``key`` until the bus closes."""
+
+    @abstractmethod
+    def watch_tokens(self, pattern: str, on_change: Callable[[str, bool], None]) -> None:
+        """Call ``on_change(key, alive)`` from :meth:`poll` for every token matching
+        ``pattern`` that is present now or appears or disappears later."""
+
     def run_until(self, done: Callable[[], bool], timeout: float) -> bool:
         """Poll until ``done()`` or ``timeout`` s pass; returns ``done()``."""
         deadline = time.monotonic() + timeout
@@ -67,7 +84,10 @@ class InMemoryBus(Bus):
     def __init__(self, log: list[tuple[str, Message]] | None = None) -> None:
         self._subs: list[tuple[str, Handler]] = []
         self._routes: dict[str, list[Handler]] = {}  # key -> handlers, filled on first use
-        self._queue: deque[tuple[Handler, str, Message]] = deque()
+        self._queue: deque[tuple[Callable, str, object]] = deque()
+        self._responders: list[tuple[str, Callable[[str], Message | None]]] = []
+        self._tokens: set[str] = set()
+        self._watchers: list[tuple[str, Callable[[str, bool], None]]] = []
         self.log = log
 
     def publish(self, key: str, message: Message) -> None:
@@ -91,3 +111,28 @@ class InMemoryBus(Bus):
             h, key, msg = q.popleft()
             h(key, msg)
         return delivered
+
+    def serve(self, pattern: str, respond: Callable[[str], Message | None]) -> None:
+        self._responders.append((pattern, respond))
+
+    def request(self, key: str, timeout: float = 0.0) -> Message | None:
+        for pattern, respond in self._responders:
+            if key_matches(pattern, key):
+                msg = respond(key)
+                if msg is not None:
+                    if self.log is not None:
+                        self.log.append((key, msg))
+                    return msg
+        return None
+
+    def declare_token(self, key: str) -> None:
+        self._tokens.add(key)
+        for pattern, fn in self._watchers:
+            if key_matches(pattern, key):
+                self._queue.append((fn, key, True))
+
+    def watch_tokens(self, pattern: str, on_change: Callable[[str, bool], None]) -> None:
+        self._watchers.append((pattern, on_change))
+        for key in sorted(self._tokens):
+            if key_matches(pattern, key):
+                self._queue.append((on_change, key, True))

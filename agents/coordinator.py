@@ -87,9 +87,9 @@ class Coordinator:
         bus.subscribe(keys.agent_reports(experiment.name), self._on_report)
 
     def serve(self) -> None:
-        """Publish every agent its configuration slice."""
-        for i in self.ids:
-            self.bus.publish(keys.agent_config(self.exp.name, i), agent_slice(self.exp, i))
+        """Answer every agent's request for its configuration slice."""
+        slices = {i: agent_slice(self.exp, i) for i in self.ids}
+        self.bus.serve(keys.agent_config(self.exp.name, "*"), lambda key: slices.get(keys.agent_id(key)))
 
     def draw(self, k: int) -> tuple[float, int]:
         """(T_k, S_k) of iteration k."""

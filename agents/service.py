@@ -24,6 +24,7 @@ from . import plant as plant_mod
 from .impedance import ImpedanceGains, split
 from .law import LawParams, LeaderTerm, Link, Profiles, TrialLearner, filter_step
 from .bus import Bus
+from .errors import DilicError
 from .storage import load_checkpoint, save_checkpoint
 
 log = logging.getLogger(__name__)
@@ -64,17 +65,24 @@ class AgentService:
         # states of neighbours, by (iteration, sample), arriving before we need them
         self._inbox: dict[tuple[int, int], dict[int, AgentState]] = defaultdict(dict)
         self._state_key = keys.agent_state(experiment, agent)
-        bus.subscribe(keys.agent_config(experiment, agent), self._on_config)
 
     # configuration
 
-    def _on_config(self, key: str, msg: Message) -> None:
-        if not isinstance(msg, AgentConfig) or msg.agent != self.id:
-            self._drop("config for another agent")
-            return
+    def fetch_config(self, timeout: float) -> bool:
+        """Ask the coordinator for this agent's slice; True once configured."""
+        msg = self.bus.request(keys.agent_config(self.experiment, self.id), timeout)
+        if msg is None:
+            return False
+        self.configure(msg)
+        return True
+
+    def configure(self, msg: Message) -> None:
+        """Take this agent's configuration slice (the same one again is a no-op)."""
+        if not isinstance(msg, AgentConfig) or msg.agent != self.id or msg.experiment != self.experiment:
+            raise DilicError(f"agent {self.id}: the coordinator sent a configuration for another agent")
         if self.config is not None:
             if msg != self.config:
-                self._drop("a second, different configuration")
+                raise DilicError(f"agent {self.id}: a second, different configuration; restart the agent")
             return
         self.config = c = msg
         S, dt = c.samples, c.dt

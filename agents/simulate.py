@@ -28,11 +28,11 @@ def simulate(
     bus = bus if bus is not None else InMemoryBus()
     writer = ResultsWriter(out, experiment) if out is not None else None
     coordinator = Coordinator(experiment=experiment, bus=bus)
-    for a in experiment.agents:
-        AgentService(agent=a.id, experiment=experiment.name, bus=bus,
-                     checkpoint=checkpoint_file(out, a.id) if out is not None else None)
     coordinator.serve()
-    bus.poll()
+    for a in experiment.agents:
+        agent = AgentService(agent=a.id, experiment=experiment.name, bus=bus,
+                             checkpoint=checkpoint_file(out, a.id) if out is not None else None)
+        agent.fetch_config(timeout=0.0)
     # The tables built at configuration live for the whole run: keep them out of
     # the garbage collector's scans.
     gc.collect()

@@ -27,3 +27,41 @@ def trial_start(experiment: str) -> str:
 
 def trial_stop(experiment: str) -> str:
     return f"dilic/{experiment}/trial/stop"
+
+
+def agent_hello(experiment: str, agent: int) -> str:
+    return f"dilic/{experiment}/agent/{agent}/hello"
+
+
+def agent_status(experiment: str, agent: int) -> str:
+    return f"dilic/{experiment}/agent/{agent}/status"
+
+
+def agent_alive(experiment: str, agent: int) -> str:
+    """Liveliness token of an agent process, declared once it is configured and ready."""
+    return f"dilic/{experiment}/alive/agent/{agent}"
+
+
+def alive(experiment: str) -> str:
+    return f"dilic/{experiment}/alive/**"
+
+
+def coordinator_alive(experiment: str) -> str:
+    return f"dilic/{experiment}/alive/coordinator"
+
+
+def stop_request(experiment: str) -> str:
+    return f"dilic/{experiment}/control/stop"
+
+
+def end(experiment: str) -> str:
+    return f"dilic/{experiment}/control/end"
+
+
+def agent_id(key: str) -> int | None:
+    """The agent id in ``dilic/<experiment>/.../agent/<id>[/...]``, or None."""
+    parts = key.split("/")
+    for i, p in enumerate(parts[:-1]):
+        if p == "agent" and parts[i + 1].isdigit():
+            return int(parts[i + 1])
+    return None

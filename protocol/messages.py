@@ -164,10 +164,60 @@ class AgentReport:
     r: Array  # (S, n)
 
 
-Message = AgentConfig | TrialStart | TrialStop | AgentState | AgentReport
+@_message
+class Hello:
+    """Sent by an agent before the first trial, until it has heard every neighbour
+    and every neighbour has heard it (so no state is put before its subscriber is known)."""
+
+    __pydantic_config__ = _CONFIG
+    v: int = PROTOCOL_VERSION
+    kind: Literal["hello"] = "hello"
+    experiment: str
+    agent: Id
+    heard: list[int]  # neighbours heard so far
+
+
+@_message
+class StopRequest:
+    """Asks the coordinator to end the running trial early (``dilic stop``)."""
+
+    __pydantic_config__ = _CONFIG
+    v: int = PROTOCOL_VERSION
+    kind: Literal["stop_request"] = "stop_request"
+    experiment: str
+    reason: str
+
+
+@_message
+class End:
+    """The experiment is over: agents may exit."""
+
+    __pydantic_config__ = _CONFIG
+    v: int = PROTOCOL_VERSION
+    kind: Literal["end"] = "end"
+    experiment: str
+    reason: str
+
+
+@_message
+class Status:
+    """An agent's answer to ``dilic status``."""
+
+    __pydantic_config__ = _CONFIG
+    v: int = PROTOCOL_VERSION
+    kind: Literal["status"] = "status"
+    experiment: str
+    agent: Id
+    iteration: Count  # the running (or last finished) trial, 0 before the first
+    sample: Count  # the next sample to step in the running trial
+    running: bool
+    refused: Count  # messages refused so far
+
+
+Message = AgentConfig | TrialStart | TrialStop | AgentState | AgentReport | Hello | StopRequest | End | Status
 KINDS: dict[str, type] = {
     cls.__dataclass_fields__["kind"].default: cls
-    for cls in (AgentConfig, TrialStart, TrialStop, AgentState, AgentReport)
+    for cls in (AgentConfig, TrialStart, TrialStop, AgentState, AgentReport, Hello, StopRequest, End, Status)
 }
 _ADAPTERS = {kind: TypeAdapter(cls) for kind, cls in KINDS.items()}
 

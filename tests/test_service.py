@@ -120,7 +120,7 @@ def test_a_restarted_agent_resumes_its_profiles_from_its_checkpoint(tmp_path):
     from dilic.agents.service import AgentService
     bus = InMemoryBus()
     a = AgentService(agent=2, experiment="paper", bus=bus, checkpoint=tmp_path / "checkpoints" / "agent-2.npz")
-    a._on_config("", agent_slice(exp, 2))
+    a.configure(agent_slice(exp, 2))
     assert a.last_iteration == 2
     np.testing.assert_array_equal(a.profiles.alpha, read(tmp_path).trial(2)["agent2/alpha"])
 
@@ -150,9 +150,10 @@ def test_a_plant_step_that_leaves_the_reals_counts_as_divergence():
     exp = experiment("iterations=1", "dt=0.002", "T=2.0", 'trial_length={kind="fixed"}')
     bus = InMemoryBus()
     co = Coordinator(experiment=exp, bus=bus)
-    agents = {i: AgentService(agent=i, experiment="paper", bus=bus) for i in (1, 2)}
     co.serve()
-    bus.poll()
+    agents = {i: AgentService(agent=i, experiment="paper", bus=bus) for i in (1, 2)}
+    for a in agents.values():
+        assert a.fetch_config(timeout=0.0)
     real = agents[2].sim.step
     agents[2].sim.step = lambda s, q, qd, tau: real(s, q, [1e200, 1e200] if s == 50 else qd, tau)
     co.start(1)

@@ -1,0 +1,96 @@
+"""msgpack encoding of the messages, with strict decoding.
+
+A message is a msgpack map of its fields; a numpy array travels as
+``[shape, little-endian float64 bytes]``. :func:`decode` refuses, with a
+:class:`ProtocolError` saying why: bytes that are not msgpack, a payload that is
+not a map, a wrong protocol version, an unknown kind, a missing or unknown
+field, a vector or array of the wrong shape, or a non-finite number.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import msgpack
+import numpy as np
+from pydantic import ValidationError
+
+from dilic.agents.errors import ProtocolError
+
+from .messages import KINDS, PROTOCOL_VERSION, AgentReport, AgentState, Message, validate
+
+_FIELDS = {cls: tuple(cls.__dataclass_fields__) for cls in KINDS.values()}
+_ARRAYS = ("q", "qd", "tau_l", "tau", "delta", "alpha", "theta", "sigma", "r")
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return [list(v.shape), np.ascontiguousarray(v, dtype="<f8").tobytes()]
+    if hasattr(v, "model_dump"):
+        return v.model_dump(mode="json")
+    if hasattr(v, "__dataclass_fields__"):
+        return {f: _plain(getattr(v, f)) for f in v.__dataclass_fields__}
+    if isinstance(v, list):
+        return [_plain(x) for x in v]
+    return v
+
+
+def encode(message: Message) -> bytes:
+    if type(message) is AgentState:  # the hot path: every agent, every sample
+        m = message
+        return msgpack.packb({"v": m.v, "kind": m.kind, "experiment": m.experiment, "iteration": m.iteration,
+                              "sample": m.sample, "agent": m.agent, "q": m.q, "qd": m.qd, "tau_l": m.tau_l})
+    return msgpack.packb({f: _plain(getattr(message, f)) for f in _FIELDS[type(message)]})
+
+
+def _array(name: str, v: Any) -> np.ndarray:
+    if not (isinstance(v, list) and len(v) == 2 and isinstance(v[0], list) and isinstance(v[1], bytes)):
+        raise ProtocolError(f"field {name}: expected [shape, bytes] of a float64 array")
+    shape, raw = v
+    if not all(isinstance(d, int) and d >= 0 for d in shape) or len(raw) != 8 * int(np.prod(shape)):
+        raise ProtocolError(f"field {name}: {len(raw)} bytes do not fill shape {shape}")
+    return np.frombuffer(raw, dtype="<f8").reshape(shape).astype(np.float64)
+
+
+def decode(payload: bytes) -> Message:
+    """A validated message from bytes; raises :class:`ProtocolError` saying what is wrong."""
+    if not payload:
+        raise ProtocolError("empty payload")
+    try:
+        data = msgpack.unpackb(payload, strict_map_key=True)
+    except Exception as err:  # msgpack raises several types for garbage
+        raise ProtocolError(f"not msgpack ({type(err).__name__})") from None
+    if not isinstance(data, dict):
+        raise ProtocolError(f"payload is a {type(data).__name__}, expected a map")
+    v = data.get("v")
+    if v != PROTOCOL_VERSION:
+        raise ProtocolError(f"protocol version {v!r}, expected {PROTOCOL_VERSION}")
+    kind = data.get("kind")
+    if kind not in KINDS:
+        raise ProtocolError(f"unknown kind {kind!r}; known: {', '.join(sorted(KINDS))}")
+    if kind == "report":
+        for name in _ARRAYS:
+            if name in data:
+                data[name] = _array(name, data[name])
+    try:
+        msg = validate(kind, data)
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or kind
+        raise ProtocolError(f"{kind}: {where}: {first['msg'].removeprefix('Value error, ')}") from None
+    _check_shapes(msg)
+    return msg
+
+
+def _check_shapes(msg: Message) -> None:
+    if isinstance(msg, AgentState):
+        if not len(msg.q) == len(msg.qd) == len(msg.tau_l) >= 1:
+            raise ProtocolError(f"state: q, qd, tau_l have lengths {len(msg.q)}, {len(msg.qd)}, {len(msg.tau_l)}")
+    elif isinstance(msg, AgentReport):
+        S_k, n = msg.samples, msg.q.shape[-1] if msg.q.ndim == 2 else -1
+        for name in ("q", "qd", "tau_l", "tau", "delta"):
+            if getattr(msg, name).shape != (S_k, n):
+                raise ProtocolError(f"report: {name} has shape {getattr(msg, name).shape}, expected ({S_k}, n)")
+        S = len(msg.alpha)
+        if msg.alpha.ndim != 1 or msg.sigma.shape != (S, n) or msg.r.shape != (S, n) or msg.theta.shape[0] != S:
+            raise ProtocolError("report: profiles have inconsistent shapes")
