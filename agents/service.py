@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import time
 from array import array
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from dilic.protocol import keys
-from dilic.protocol.messages import AgentConfig, AgentReport, AgentState, Message, TrialStart, TrialStop
+from dilic.protocol.messages import AgentConfig, AgentReport, AgentState, Message, Status, TrialStart, TrialStop
 
 from . import plant as plant_mod
 from .impedance import ImpedanceGains, split
@@ -61,6 +62,8 @@ class AgentService:
         self.profiles: Profiles | None = None
         self.trial: _Trial | None = None
         self.last_iteration = 0  # the last trial this agent finished
+        self.ended = False  # the coordinator declared the experiment over
+        self._progress = 0.0  # monotonic time of the last trial start or step (watchdog)
         self.dropped: dict[str, int] = defaultdict(int)  # refused messages, by reason
         # states of neighbours, by (iteration, sample), arriving before we need them
         self._inbox: dict[tuple[int, int], dict[int, AgentState]] = defaultdict(dict)
@@ -106,10 +109,14 @@ class AgentService:
             saved = load_checkpoint(self.checkpoint)
             if saved is not None and saved[1].alpha.shape == (S,):
                 self.last_iteration, self.profiles = saved
+        self._n = len(c.initial_q)
+        self._neighbour_ids = {link.id for link in self.links}
+        self._state_keys = {keys.agent_state(self.experiment, link.id): link.id for link in self.links}
+        for key in self._state_keys:
+            self.bus.subscribe(key, self._on_state)
         self.bus.subscribe(keys.trial_start(self.experiment), self._on_start)
         self.bus.subscribe(keys.trial_stop(self.experiment), self._on_stop)
-        for link in self.links:
-            self.bus.subscribe(keys.agent_state(self.experiment, link.id), self._on_state)
+        self.bus.subscribe(keys.end(self.experiment), self._on_end)
 
     # trials
 
@@ -143,6 +150,7 @@ class AgentService:
         )
         for stale in [k for k in self._inbox if k[0] < msg.iteration]:
             del self._inbox[stale]
+        self._progress = time.monotonic()
         self._publish_state()
         self._advance()
 
@@ -154,12 +162,49 @@ class AgentService:
         if not isinstance(msg, AgentState):
             self._drop("not a state on a state key")
             return
-        if msg.iteration <= self.last_iteration and (self.trial is None or msg.iteration < self.trial.iteration):
+        if msg.agent != self._state_keys.get(key) or msg.experiment != self.experiment:
+            self._drop("state whose agent or experiment does not match its key")
+            return
+        if len(msg.q) != self._n or len(msg.qd) != self._n or len(msg.tau_l) != self._n:
+            self._drop(f"state with vectors of the wrong length (the arms have {self._n} joints)")
+            return
+        running = self.trial.iteration if self.trial is not None else self.last_iteration + 1
+        if msg.iteration < running:
             # a neighbour's last states of a trial that ended early here: expected, not an error
             self._drop("state of a finished trial", quiet=msg.iteration == self.last_iteration)
             return
+        if msg.iteration > running + 1 or msg.sample >= self.config.samples:
+            self._drop("state of a trial too far ahead, or beyond the nominal trial")
+            return
         self._inbox[(msg.iteration, msg.sample)][msg.agent] = msg
         self._advance()
+
+    def _on_end(self, key: str, msg: Message) -> None:
+        if self.trial is not None:
+            self._finish("stopped: experiment ended")
+        self.ended = True
+
+    # supervision, called by a networked agent's loop (never in the in-process simulation)
+
+    def check_watchdog(self, now: float, timeout: float) -> None:
+        """End the running trial if no sample could be stepped for ``timeout`` s."""
+        t = self.trial
+        if t is not None and now - self._progress > timeout:
+            got = self._inbox.get((t.iteration, t.s), {})
+            missing = [link.id for link in self.links if link.id not in got]
+            self._finish(f"timeout: no state from agent {', '.join(map(str, missing))} for {timeout:g} s")
+
+    def peer_lost(self, agent: int) -> None:
+        """A neighbour's process is gone: the running trial ends here."""
+        if self.trial is not None and agent in self._neighbour_ids:
+            self._finish(f"peer lost: agent {agent}")
+
+    def status(self) -> Status:
+        t = self.trial
+        return Status(experiment=self.experiment, agent=self.id,
+                      iteration=t.iteration if t is not None else self.last_iteration,
+                      sample=t.s if t is not None else 0, running=t is not None,
+                      refused=sum(self.dropped.values()))
 
     def _publish_state(self) -> None:
         t = self.trial
@@ -174,6 +219,7 @@ class AgentService:
         if t is None:
             return
         links, inbox, dt, tau_e = self.links, self._inbox, self.sim.dt, self.tau_e
+        monotonic = time.monotonic
         while t.s < t.samples:
             got = inbox.get((t.iteration, t.s))
             if len(links) and (got is None or len(got) < len(links)):
@@ -195,6 +241,7 @@ class AgentService:
             t.tl = filter_step(t.tl, tau_e[2 * s], tau_e[2 * s + 1], tau_e[2 * s + 2], t.gains, dt)
             inbox.pop((t.iteration, s), None)
             t.s = s + 1
+            self._progress = monotonic()
             if not _finite(q, qd, tau):
                 # The plant has diverged: the trial ends before this sample, for
                 # everyone (the coordinator stops the others); learning takes it

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import typer
 
-from . import config, simulate
+from . import config, network, simulate
 
 app = typer.Typer(
     help="Distributed iterative learning impedance control for a team of robot manipulators.",
     no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
 )
 app.add_typer(config.app, name="config")
-app.registered_commands += simulate.app.registered_commands
+app.registered_commands += simulate.app.registered_commands + network.app.registered_commands
 
 
 if __name__ == "__main__":

@@ -1,0 +1,183 @@
+"""Agent and coordinator as long-running processes over a networked bus.
+
+The services are the same as in the in-process simulation; this module adds
+what a network needs: fetching the configuration slice from the coordinator,
+a hello handshake so that no state is put before the neighbour's subscriber is
+known, presence tokens, a watchdog on the per-sample wait, ``dilic stop`` and
+``dilic status``. Nothing here imports a transport: the caller passes the bus.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from dilic.protocol import keys
+from dilic.protocol.messages import End, Hello, Message, StopRequest
+
+from .bus import Bus
+from .config import Experiment
+from .coordinator import Coordinator, TrialResult
+from .errors import DilicError
+from .results import ResultsWriter
+from .service import AgentService
+
+log = logging.getLogger(__name__)
+
+HELLO_PERIOD = 0.05  # s between hellos while the handshake runs
+DEFAULT_WATCHDOG = 1.0  # s without a steppable sample before a trial is ended
+
+
+class Handshake:
+    """Hellos with the neighbours: complete when every neighbour has been heard
+    and has said it heard this agent."""
+
+    def __init__(self, svc: AgentService, bus: Bus) -> None:
+        self.svc, self.bus = svc, bus
+        self.heard: set[int] = set()  # neighbours heard
+        self.heard_me: set[int] = set()  # neighbours that said they heard this agent
+        self._key = keys.agent_hello(svc.experiment, svc.id)
+        self._next = 0.0
+        for link in svc.links:
+            bus.subscribe(keys.agent_hello(svc.experiment, link.id), self._on_hello)
+
+    @property
+    def complete(self) -> bool:
+        ids = self.svc._neighbour_ids
+        return self.heard >= ids and self.heard_me >= ids
+
+    def say(self) -> None:
+        self.bus.publish(self._key, Hello(experiment=self.svc.experiment, agent=self.svc.id, heard=sorted(self.heard)))
+
+    def tick(self, now: float) -> None:
+        """Say hello every HELLO_PERIOD until the first trial starts."""
+        if self.svc.last_iteration == 0 and self.svc.trial is None and now >= self._next:
+            self._next = now + HELLO_PERIOD
+            self.say()
+
+    def _on_hello(self, key: str, msg: Message) -> None:
+        j = keys.agent_id(key)
+        if not isinstance(msg, Hello) or msg.agent != j or j not in self.svc._neighbour_ids:
+            return
+        new = j not in self.heard
+        self.heard.add(j)
+        if self.svc.id in msg.heard:
+            self.heard_me.add(j)
+        elif not new or self.svc.last_iteration or self.svc.trial:
+            # a neighbour (perhaps restarted) has not heard us yet: answer at once
+            self.say()
+
+
+def run_agent(
+    *, agent: int, experiment: str, bus: Bus, checkpoint: Path | None = None,
+    stop: threading.Event | None = None, join_timeout: float = 60.0, watchdog: float = DEFAULT_WATCHDOG,
+) -> AgentService:
+    """Serve as agent ``agent`` until the coordinator ends the experiment or ``stop`` is set."""
+    stop = stop or threading.Event()
+    svc = AgentService(agent=agent, experiment=experiment, bus=bus, checkpoint=checkpoint)
+    deadline = time.monotonic() + join_timeout
+    while not svc.fetch_config(timeout=1.0):
+        if stop.is_set():
+            return svc
+        if time.monotonic() > deadline:
+            raise DilicError(
+                f"agent {agent}: no coordinator of experiment '{experiment}' answered within {join_timeout:g} s; "
+                "start `dilic coordinator` and check the endpoints (--connect/--listen) and the experiment name"
+            )
+    log.info("agent %d: configured (%d neighbours%s)", agent, len(svc.links), ", leader" if svc.leader_data else "")
+    shake = Handshake(svc, bus)
+    bus.serve(keys.agent_status(experiment, agent), lambda key: svc.status())
+    for link in svc.links:
+        bus.watch_tokens(keys.agent_alive(experiment, link.id),
+                         lambda key, alive: None if alive else svc.peer_lost(keys.agent_id(key)))
+    while not stop.is_set() and not shake.complete:
+        if time.monotonic() > deadline:
+            missing = sorted(svc._neighbour_ids - (shake.heard & shake.heard_me))
+            raise DilicError(f"agent {agent}: neighbours {missing} did not answer within {join_timeout:g} s")
+        shake.tick(time.monotonic())
+        bus.poll(HELLO_PERIOD / 2)
+    bus.declare_token(keys.agent_alive(experiment, agent))
+    log.info("agent %d: ready", agent)
+    while not stop.is_set() and not svc.ended:
+        now = time.monotonic()
+        shake.tick(now)
+        svc.check_watchdog(now, watchdog)
+        bus.poll(0.05)
+    return svc
+
+
+class CoordinatorNode:
+    """The coordinator's process loop; :meth:`run` drives every trial."""
+
+    def __init__(self, *, experiment: Experiment, bus: Bus, out: Path | None) -> None:
+        self.exp, self.bus = experiment, bus
+        self.co = Coordinator(experiment=experiment, bus=bus)
+        self.writer = ResultsWriter(out, experiment) if out is not None else None
+        self.alive: set[int] = set()
+        self.lost: list[int] = []  # agents whose token went away during a trial
+        self._stops: queue.SimpleQueue[str] = queue.SimpleQueue()
+        name = experiment.name
+        self.co.serve()
+        bus.serve(keys.stop_request(name), self._on_stop_request)
+        bus.watch_tokens(keys.agent_alive(name, "*"), self._on_token)
+        bus.declare_token(keys.coordinator_alive(name))
+
+    def _on_stop_request(self, key: str) -> Message:
+        # runs on a transport thread: hand over to the main loop
+        self._stops.put("stop requested")
+        return StopRequest(experiment=self.exp.name, reason="accepted")
+
+    def _on_token(self, key: str, alive: bool) -> None:
+        i = keys.agent_id(key)
+        if i is None:
+            return
+        if alive:
+            self.alive.add(i)
+        else:
+            self.alive.discard(i)
+            self.lost.append(i)
+
+    def wait_for_agents(self, timeout: float) -> None:
+        ids = set(self.co.ids)
+        if not self.bus.run_until(lambda: ids <= self.alive, timeout):
+            missing = sorted(ids - self.alive)
+            raise DilicError(
+                f"agents {missing} did not join within {timeout:g} s; start each with "
+                f"`dilic agent --id I --experiment {self.exp.name} --connect <this coordinator's endpoint>`"
+            )
+
+    def run(self, *, join_timeout: float = 60.0,
+            on_trial: Callable[[TrialResult, list[dict]], None] | None = None) -> list[dict]:
+        self.wait_for_agents(join_timeout)
+        rows: list[dict] = []
+        try:
+            for k in range(1, self.exp.iterations + 1):
+                self.co.start(k)
+                stopped = False
+                while not self.co.complete():
+                    self.bus.poll(0.05)
+                    while not self._stops.empty():
+                        reason = self._stops.get()
+                        if not stopped:
+                            self.co.stop(reason)
+                            stopped = True
+                    if self.lost and not stopped:
+                        self.co.stop(f"agent {self.lost[-1]} lost")
+                        stopped = True
+                    if self.lost and not set(self.co.missing()) <= self.alive:
+                        raise DilicError(f"agent {self.lost[-1]} was lost during trial {k}; "
+                                         "restart it and run the coordinator again")
+                result = self.co.result()
+                trial_rows = self.writer.add(result) if self.writer is not None else result.rows(self.exp.dt)
+                rows.extend(trial_rows)
+                if on_trial is not None:
+                    on_trial(result, trial_rows)
+        finally:
+            self.bus.publish(keys.end(self.exp.name), End(experiment=self.exp.name, reason="experiment over"))
+            # agents leave when they hear it; their tokens going away confirms that
+            self.bus.run_until(lambda: not self.alive, 3.0)
+        return rows

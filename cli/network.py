@@ -1,0 +1,257 @@
+"""`dilic coordinator`, `dilic agent`, `dilic run`, `dilic stop`, `dilic status`, `dilic router`."""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from dilic.agents import results as results_mod
+from dilic.agents.errors import DilicError
+from dilic.protocol import keys
+
+from .common import (
+    ConfigArg, DtOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, default_out, fail, load_experiment,
+)
+from .simulate import show_summary
+
+app = typer.Typer()
+
+ListenOpt = Annotated[Optional[list[str]], typer.Option("--listen", "-l", help="Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).")]
+ConnectOpt = Annotated[Optional[list[str]], typer.Option("--connect", "-e", help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.1:7447 (repeatable).")]
+ZenohConfigOpt = Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh session config (JSON5); default: $ZENOH_CONFIG, else zenoh's defaults.")]
+ExperimentOpt = Annotated[str, typer.Option("--experiment", "-x", help="Experiment name (the key prefix dilic/<name>/).")]
+ModeOpt = Annotated[Optional[str], typer.Option("--mode", help="Zenoh mode: peer or client (default: the config's, else peer).")]
+JoinOpt = Annotated[float, typer.Option("--join-timeout", help="Seconds to wait for the team (or the coordinator) to appear.")]
+
+
+def _logging(verbose: bool) -> None:
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
+@contextmanager
+def _bus(zenoh_config: Path | None, listen: list[str] | None, connect: list[str] | None, mode: str | None = None):
+    from dilic.agents.zenoh_bus import ZenohBus, session_config  # zenoh only where a command needs it
+
+    try:
+        conf = session_config(zenoh_config=zenoh_config, listen=listen or (), connect=connect or (), mode=mode)
+        bus = ZenohBus(conf)
+    except DilicError as err:
+        fail(str(err))
+    try:
+        yield bus
+    finally:
+        bus.close()
+
+
+@contextmanager
+def _graceful():
+    """First SIGINT/SIGTERM sets the event (clean shutdown); a second one exits at once."""
+    stop = threading.Event()
+
+    def handler(signum, frame):
+        if stop.is_set():
+            os._exit(130)
+        stop.set()
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _progress():
+    return Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("{task.fields[error]}"), TimeElapsedColumn(), console=console)
+
+
+def _run_coordinator(exp, out: Path, bus, join_timeout: float) -> None:
+    from dilic.agents.node import CoordinatorNode
+    from dilic.agents.plots import render
+
+    node = CoordinatorNode(experiment=exp, bus=bus, out=out)
+    with _progress() as progress:
+        task = progress.add_task("iterations", total=exp.iterations, error="waiting for agents")
+
+        def on_trial(result, rows) -> None:
+            err = "  ".join(f"{r['agent']}: {r['gamma_rms']:.3g}" for r in rows)
+            progress.update(task, advance=1, error=f"rms gamma {err}")
+
+        node.run(join_timeout=join_timeout, on_trial=on_trial)
+    res = results_mod.read(out)
+    render(res)
+    show_summary(res)
+    console.print(f"results in {out}")
+
+
+@app.command()
+def coordinator(
+    config: ConfigArg = None, iterations: IterationsOpt = None, dt: DtOpt = None, seed: SeedOpt = None,
+    out: OutOpt = None, set_: SetOpt = None, listen: ListenOpt = None, connect: ConnectOpt = None,
+    zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None, join_timeout: JoinOpt = 120.0,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Serve the agents their configuration, run the trials, write the results folder."""
+    _logging(verbose)
+    exp = load_experiment(config, set_, iterations, dt, seed)
+    out = out or default_out(exp.name)
+    console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
+    with _bus(zenoh_config, listen, connect, mode) as bus:
+        try:
+            _run_coordinator(exp, out, bus, join_timeout)
+        except DilicError as err:
+            fail(str(err), code=1)
+
+
+@app.command()
+def agent(
+    id: Annotated[int, typer.Option("--id", "-i", help="This agent's id.")],
+    experiment: ExperimentOpt = "paper", listen: ListenOpt = None, connect: ConnectOpt = None,
+    zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None, join_timeout: JoinOpt = 120.0,
+    checkpoint: Annotated[Optional[Path], typer.Option(help="File for this agent's learned profiles (resumed from when present).")] = None,
+    watchdog: Annotated[float, typer.Option(help="Seconds without a neighbour's state before the trial is ended early.")] = 1.0,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """Run one manipulator; it gets its configuration from the coordinator."""
+    from dilic.agents.node import run_agent
+
+    _logging(verbose)
+    with _graceful() as stop, _bus(zenoh_config, listen, connect, mode) as bus:
+        try:
+            svc = run_agent(agent=id, experiment=experiment, bus=bus, checkpoint=checkpoint, stop=stop,
+                            join_timeout=join_timeout, watchdog=watchdog)
+        except DilicError as err:
+            fail(str(err), code=1)
+    if svc.dropped:
+        console.print(f"agent {id}: refused messages: {dict(svc.dropped)}")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@app.command()
+def run(
+    config: ConfigArg = None, iterations: IterationsOpt = None, dt: DtOpt = None, seed: SeedOpt = None,
+    out: OutOpt = None, set_: SetOpt = None, join_timeout: JoinOpt = 60.0,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+) -> None:
+    """The coordinator here and one OS process per agent, over Zenoh on loopback."""
+    _logging(verbose)
+    exp = load_experiment(config, set_, iterations, dt, seed)
+    out = out or default_out(exp.name)
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    console.print(f"experiment [bold]{exp.name}[/]: coordinator on {endpoint}, {len(exp.agents)} agent processes -> {out}")
+    procs: list[subprocess.Popen] = []
+    with _graceful() as stop, _bus(None, [endpoint], None, "peer") as bus:
+        try:
+            for a in exp.agents:
+                cmd = [sys.executable, "-m", "dilic.cli.main", "agent", "--id", str(a.id), "--experiment", exp.name,
+                       "--mode", "peer", "--connect", endpoint, "--listen", f"tcp/127.0.0.1:{free_port()}",
+                       "--join-timeout", str(join_timeout),
+                       "--checkpoint", str(results_mod.checkpoint_file(out, a.id))]
+                if verbose:
+                    cmd.append("--verbose")
+                procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL))
+            watcher = threading.Thread(target=_watch, args=(procs, stop), daemon=True)
+            watcher.start()
+            _run_coordinator(exp, out, bus, join_timeout)
+        except DilicError as err:
+            fail(str(err), code=1)
+        finally:
+            _cleanup(procs)
+
+
+def _watch(procs: list[subprocess.Popen], stop: threading.Event) -> None:
+    while not stop.wait(0.2):
+        pass
+
+
+def _cleanup(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
+    """End every agent process: they exit on their own after the experiment; else SIGTERM, then SIGKILL."""
+    deadline = time.monotonic() + grace
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+@app.command()
+def stop(
+    experiment: ExperimentOpt = "paper", listen: ListenOpt = None, connect: ConnectOpt = None,
+    zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None,
+    timeout: Annotated[float, typer.Option(help="Seconds to wait for the coordinator's answer.")] = 5.0,
+) -> None:
+    """Emergency stop: end the running trial now (learning takes it as a shorter trial)."""
+    with _bus(zenoh_config, listen, connect, mode) as bus:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if bus.request(keys.stop_request(experiment), timeout=min(1.0, deadline - time.monotonic())) is not None:
+                console.print(f"stop requested: the coordinator of '{experiment}' ends the running trial")
+                return
+        fail(f"no coordinator of experiment '{experiment}' answered within {timeout:g} s", code=1)
+
+
+@app.command()
+def status(
+    experiment: ExperimentOpt = "paper", listen: ListenOpt = None, connect: ConnectOpt = None,
+    zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None,
+    timeout: Annotated[float, typer.Option(help="Seconds to wait for answers.")] = 2.0,
+) -> None:
+    """Who is alive, and which iteration and sample each agent is at."""
+    with _bus(zenoh_config, listen, connect, mode) as bus:
+        alive = bus.tokens(keys.alive(experiment), timeout=timeout)
+        table = Table(title=f"dilic/{experiment}")
+        for col in ("process", "alive", "iteration", "sample", "running", "refused"):
+            table.add_column(col)
+        if keys.coordinator_alive(experiment) in alive:
+            table.add_row("coordinator", "yes", "", "", "", "")
+        for key in alive:
+            i = keys.agent_id(key)
+            if i is None:
+                continue
+            st = bus.request(keys.agent_status(experiment, i), timeout=timeout)
+            if st is None:
+                table.add_row(f"agent {i}", "yes", "?", "?", "?", "?")
+            else:
+                table.add_row(f"agent {i}", "yes", str(st.iteration), str(st.sample), "yes" if st.running else "no",
+                              str(st.refused))
+        if not alive:
+            fail(f"nobody of experiment '{experiment}' is alive (or the endpoints are wrong)", code=1)
+        console.print(table)
+
+
+@app.command()
+def router(
+    listen: ListenOpt = None, connect: ConnectOpt = None, zenoh_config: ZenohConfigOpt = None,
+) -> None:
+    """A Zenoh router for teams that want a hub (zenohd is not on PyPI; this session is one)."""
+    with _graceful() as stop, _bus(zenoh_config, listen or ["tcp/0.0.0.0:7447"], connect, "router"):
+        console.print(f"router listening on {listen or ['tcp/0.0.0.0:7447']}; Ctrl-C to stop")
+        while not stop.wait(0.5):
+            pass
