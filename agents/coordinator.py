@@ -84,12 +84,20 @@ class Coordinator:
         self._reports: dict[int, AgentReport] = {}
         self._running: TrialStart | None = None
         self._length = 0.0
+        self.configured: set[int] = set()  # agents that asked for their slice
         bus.subscribe(keys.agent_reports(experiment.name), self._on_report)
 
     def serve(self) -> None:
         """Answer every agent's request for its configuration slice."""
         slices = {i: agent_slice(self.exp, i) for i in self.ids}
-        self.bus.serve(keys.agent_config(self.exp.name, "*"), lambda key: slices.get(keys.agent_id(key)))
+
+        def respond(key: str) -> AgentConfig | None:
+            i = keys.agent_id(key)
+            if i in slices:
+                self.configured.add(i)
+            return slices.get(i)
+
+        self.bus.serve(keys.agent_config(self.exp.name, "*"), respond)
 
     def draw(self, k: int) -> tuple[float, int]:
         """(T_k, S_k) of iteration k."""

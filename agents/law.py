@@ -17,7 +17,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal as sps
 
 from .impedance import ImpedanceGains
 
@@ -221,11 +220,18 @@ def _unflat(buf: array, shape: tuple[int, ...]) -> np.ndarray:
     return np.frombuffer(buf, dtype=np.float64).reshape(shape).copy()
 
 
+def load_q_filter() -> None:
+    """Import scipy.signal now (it takes about a second), not at the end of the first trial."""
+    from scipy import signal  # noqa: F401
+
+
 def q_filter(profiles: Profiles, executed: int, f_q: float, dt: float) -> None:
     """Zero-phase 2nd-order Butterworth low-pass of the executed part of each profile,
     in place (section 5b). ``f_q = 0`` is the exact law (no filter)."""
     if f_q <= 0 or executed <= 30:
         return
+    from scipy import signal as sps  # here, not at import: scipy.signal takes a second to load
+
     b, a = sps.butter(2, 2.0 * f_q * dt)
     for arr in profiles.arrays().values():
         arr[:executed] = sps.filtfilt(b, a, arr[:executed], axis=0)

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from dilic.protocol import keys
-from dilic.protocol.messages import End, Hello, Message, StopRequest
+from dilic.protocol.messages import End, Hello, Message, Status, StopRequest, TeamStatus
 
 from .bus import Bus
 from .config import Experiment
@@ -30,6 +30,7 @@ log = logging.getLogger(__name__)
 
 HELLO_PERIOD = 0.05  # s between hellos while the handshake runs
 DEFAULT_WATCHDOG = 1.0  # s without a steppable sample before a trial is ended
+STATUS_PERIOD = 0.5  # s between an agent's status messages
 
 
 class Handshake:
@@ -90,7 +91,8 @@ def run_agent(
             )
     log.info("agent %d: configured (%d neighbours%s)", agent, len(svc.links), ", leader" if svc.leader_data else "")
     shake = Handshake(svc, bus)
-    bus.serve(keys.agent_status(experiment, agent), lambda key: svc.status())
+    status_key = keys.agent_status(experiment, agent)
+    next_status = 0.0
     for link in svc.links:
         bus.watch_tokens(keys.agent_alive(experiment, link.id),
                          lambda key, alive: None if alive else svc.peer_lost(keys.agent_id(key)))
@@ -106,6 +108,9 @@ def run_agent(
         now = time.monotonic()
         shake.tick(now)
         svc.check_watchdog(now, watchdog)
+        if now >= next_status:  # for `dilic status`, through the coordinator
+            next_status = now + STATUS_PERIOD
+            bus.publish(status_key, svc.status())
         bus.poll(0.05)
     return svc
 
@@ -120,9 +125,13 @@ class CoordinatorNode:
         self.alive: set[int] = set()
         self.lost: list[int] = []  # agents whose token went away during a trial
         self._stops: queue.SimpleQueue[str] = queue.SimpleQueue()
+        self.statuses: dict[int, Status] = {}
+        self.iteration = 0
         name = experiment.name
         self.co.serve()
         bus.serve(keys.stop_request(name), self._on_stop_request)
+        bus.subscribe(keys.agent_statuses(name), self._on_status)
+        bus.serve(keys.team_status(name), self._team_status)
         bus.watch_tokens(keys.agent_alive(name, "*"), self._on_token)
         bus.declare_token(keys.coordinator_alive(name))
 
@@ -130,6 +139,15 @@ class CoordinatorNode:
         # runs on a transport thread: hand over to the main loop
         self._stops.put("stop requested")
         return StopRequest(experiment=self.exp.name, reason="accepted")
+
+    def _on_status(self, key: str, msg: Message) -> None:
+        if isinstance(msg, Status) and msg.agent == keys.agent_id(key) and msg.agent in self.co.ids:
+            self.statuses[msg.agent] = msg
+
+    def _team_status(self, key: str) -> Message:
+        # runs on a transport thread: reads a snapshot only
+        return TeamStatus(experiment=self.exp.name, iteration=self.iteration, iterations=self.exp.iterations,
+                          alive=sorted(self.alive), agents=[self.statuses[i] for i in sorted(dict(self.statuses))])
 
     def _on_token(self, key: str, alive: bool) -> None:
         i = keys.agent_id(key)
@@ -144,9 +162,13 @@ class CoordinatorNode:
     def wait_for_agents(self, timeout: float) -> None:
         ids = set(self.co.ids)
         if not self.bus.run_until(lambda: ids <= self.alive, timeout):
-            missing = sorted(ids - self.alive)
+            absent = sorted(ids - self.alive - self.co.configured)
+            waiting = sorted((ids - self.alive) & self.co.configured)
+            msg = f"agents {absent} did not join within {timeout:g} s" if absent else f"the team was not ready within {timeout:g} s"
+            if waiting:
+                msg += f" (agents {waiting} have their configuration and wait for their neighbours)"
             raise DilicError(
-                f"agents {missing} did not join within {timeout:g} s; start each with "
+                f"{msg}; start each missing agent with "
                 f"`dilic agent --id I --experiment {self.exp.name} --connect <this coordinator's endpoint>`"
             )
 
@@ -156,21 +178,26 @@ class CoordinatorNode:
         rows: list[dict] = []
         try:
             for k in range(1, self.exp.iterations + 1):
-                self.co.start(k)
-                stopped = False
+                start = self.co.start(k)
+                self.iteration = k
+                log.info("trial %d: started, %d samples", k, start.samples)
+                stopped = None  # when the trial was stopped
                 while not self.co.complete():
                     self.bus.poll(0.05)
                     while not self._stops.empty():
                         reason = self._stops.get()
-                        if not stopped:
+                        if stopped is None:
+                            log.info("trial %d: %s", k, reason)
                             self.co.stop(reason)
-                            stopped = True
-                    if self.lost and not stopped:
+                            stopped = time.monotonic()
+                    if self.lost and stopped is None:
                         self.co.stop(f"agent {self.lost[-1]} lost")
-                        stopped = True
+                        stopped = time.monotonic()
                     if self.lost and not set(self.co.missing()) <= self.alive:
                         raise DilicError(f"agent {self.lost[-1]} was lost during trial {k}; "
                                          "restart it and run the coordinator again")
+                if stopped is not None:
+                    log.info("trial %d: every agent ended within %.3f s of the stop", k, time.monotonic() - stopped)
                 result = self.co.result()
                 trial_rows = self.writer.add(result) if self.writer is not None else result.rows(self.exp.dt)
                 rows.extend(trial_rows)

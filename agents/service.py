@@ -23,7 +23,7 @@ from dilic.protocol.messages import AgentConfig, AgentReport, AgentState, Messag
 
 from . import plant as plant_mod
 from .impedance import ImpedanceGains, split
-from .law import LawParams, LeaderTerm, Link, Profiles, TrialLearner, filter_step
+from .law import LawParams, LeaderTerm, Link, Profiles, TrialLearner, filter_step, load_q_filter
 from .bus import Bus
 from .errors import DilicError
 from .storage import load_checkpoint, save_checkpoint
@@ -103,6 +103,8 @@ class AgentService:
             ts = [s * dt for s in range(S)]
             ref = c.leader.reference
             self.leader_data = (c.leader.weight, tuple(c.leader.eps), ref.table(ts, 0), ref.table(ts, 1), ref.table(ts, 2))
+        if c.q_filter.f_q > 0:
+            load_q_filter()
         n, p = plant_mod.N_JOINTS, plant_mod.N_PARAMS
         self.profiles = Profiles.initial(S, n, p)
         if self.checkpoint is not None:

@@ -69,6 +69,7 @@ class ZenohBus(Bus):
         except Exception as err:
             raise TransportError(f"could not open a zenoh session: {err}") from None
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._held: tuple | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list = []  # subscribers, queryables, tokens: undeclared on close
         self.refused: Counter[str] = Counter()  # payloads that did not decode, by reason
@@ -92,18 +93,24 @@ class ZenohBus(Bus):
 
         self._declared.append(self.session.declare_subscriber(pattern, on_sample))
 
-    def poll(self, timeout: float) -> bool:
-        try:
-            item = self._inbox.get(timeout=max(timeout, 0.0)) if timeout > 0 else self._inbox.get_nowait()
-        except queue.Empty:
-            return False
-        while True:
+    def poll(self, timeout: float, batch: int = 256) -> bool:
+        """Deliver up to ``batch`` messages: a busy stream never keeps the caller's
+        loop (watchdog, status) from running."""
+        item, self._held = self._held, None
+        if item is None:
+            try:
+                item = self._inbox.get(timeout=max(timeout, 0.0)) if timeout > 0 else self._inbox.get_nowait()
+            except queue.Empty:
+                return False
+        for _ in range(batch):
             handler, key, msg = item
             handler(key, msg)
             try:
                 item = self._inbox.get_nowait()
             except queue.Empty:
                 return True
+        self._held = item  # taken but not delivered: first in line at the next poll
+        return True
 
     def close(self) -> None:
         with self._lock:

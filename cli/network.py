@@ -221,28 +221,28 @@ def stop(
 def status(
     experiment: ExperimentOpt = "paper", listen: ListenOpt = None, connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None,
-    timeout: Annotated[float, typer.Option(help="Seconds to wait for answers.")] = 2.0,
+    timeout: Annotated[float, typer.Option(help="Seconds to wait for the coordinator's answer.")] = 5.0,
 ) -> None:
-    """Who is alive, and which iteration and sample each agent is at."""
+    """Who is alive, and which iteration and sample each agent is at (asks the coordinator)."""
     with _bus(zenoh_config, listen, connect, mode) as bus:
-        alive = bus.tokens(keys.alive(experiment), timeout=timeout)
-        table = Table(title=f"dilic/{experiment}")
-        for col in ("process", "alive", "iteration", "sample", "running", "refused"):
-            table.add_column(col)
-        if keys.coordinator_alive(experiment) in alive:
-            table.add_row("coordinator", "yes", "", "", "", "")
-        for key in alive:
-            i = keys.agent_id(key)
-            if i is None:
-                continue
-            st = bus.request(keys.agent_status(experiment, i), timeout=timeout)
+        deadline = time.monotonic() + timeout
+        team = None
+        while team is None and time.monotonic() < deadline:
+            team = bus.request(keys.team_status(experiment), timeout=min(1.0, deadline - time.monotonic()))
+        if team is None:
+            fail(f"no coordinator of experiment '{experiment}' answered within {timeout:g} s", code=1)
+        table = Table(title=f"dilic/{experiment}: trial {team.iteration} of {team.iterations}")
+        for col in ("agent", "alive", "iteration", "sample", "running", "refused"):
+            table.add_column(col, justify="right")
+        seen = {st.agent: st for st in team.agents}
+        for i in sorted(set(seen) | set(team.alive)):
+            st = seen.get(i)
+            alive = "yes" if i in team.alive else "no"
             if st is None:
-                table.add_row(f"agent {i}", "yes", "?", "?", "?", "?")
+                table.add_row(str(i), alive, "", "", "", "")
             else:
-                table.add_row(f"agent {i}", "yes", str(st.iteration), str(st.sample), "yes" if st.running else "no",
+                table.add_row(str(i), alive, str(st.iteration), str(st.sample), "yes" if st.running else "no",
                               str(st.refused))
-        if not alive:
-            fail(f"nobody of experiment '{experiment}' is alive (or the endpoints are wrong)", code=1)
         console.print(table)
 
 

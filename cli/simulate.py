@@ -9,7 +9,6 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from dilic.agents import results as results_mod
-from dilic.agents.plots import render
 from dilic.agents.simulate import simulate as run_simulation
 
 from .common import (
@@ -47,6 +46,8 @@ def simulate(
         run_simulation(experiment=exp, out=out, on_trial=on_trial)
     res = results_mod.read(out)
     if plots:
+        from dilic.agents.plots import render  # matplotlib loads only when drawing
+
         render(res)
     show_summary(res)
     console.print(f"results in {out}")
@@ -65,5 +66,7 @@ def report(
     if not res.rows:
         fail(f"{folder}: metrics.csv holds no iteration yet")
     if plots:
+        from dilic.agents.plots import render
+
         render(res)
     show_summary(res)

@@ -37,6 +37,14 @@ def agent_status(experiment: str, agent: int) -> str:
     return f"dilic/{experiment}/agent/{agent}/status"
 
 
+def agent_statuses(experiment: str) -> str:
+    return f"dilic/{experiment}/agent/*/status"
+
+
+def team_status(experiment: str) -> str:
+    return f"dilic/{experiment}/status"
+
+
 def agent_alive(experiment: str, agent: int) -> str:
     """Liveliness token of an agent process, declared once it is configured and ready."""
     return f"dilic/{experiment}/alive/agent/{agent}"

@@ -214,10 +214,26 @@ class Status:
     refused: Count  # messages refused so far
 
 
-Message = AgentConfig | TrialStart | TrialStop | AgentState | AgentReport | Hello | StopRequest | End | Status
+@_message
+class TeamStatus:
+    """The coordinator's answer to ``dilic status``: who is alive and where each agent is."""
+
+    __pydantic_config__ = _CONFIG
+    v: int = PROTOCOL_VERSION
+    kind: Literal["team_status"] = "team_status"
+    experiment: str
+    iteration: Count  # the trial the coordinator runs (0 before the first)
+    iterations: Count  # of the experiment
+    alive: list[int]  # agents whose presence token is up
+    agents: list[Status]  # the latest status each agent sent
+
+
+Message = (AgentConfig | TrialStart | TrialStop | AgentState | AgentReport | Hello | StopRequest | End | Status
+           | TeamStatus)
 KINDS: dict[str, type] = {
     cls.__dataclass_fields__["kind"].default: cls
-    for cls in (AgentConfig, TrialStart, TrialStop, AgentState, AgentReport, Hello, StopRequest, End, Status)
+    for cls in (AgentConfig, TrialStart, TrialStop, AgentState, AgentReport, Hello, StopRequest, End, Status,
+                TeamStatus)
 }
 _ADAPTERS = {kind: TypeAdapter(cls) for kind, cls in KINDS.items()}
 

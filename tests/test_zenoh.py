@@ -1,0 +1,124 @@
+"""Integration: real processes over Zenoh on loopback give the in-process numbers."""
+
+from __future__ import annotations
+
+import csv
+import os
+import time
+
+import pytest
+
+from dilic.agents import results
+from dilic.agents.simulate import simulate
+
+from .conftest import experiment
+from .procs import Procs, free_port, wait_until
+
+pytestmark = pytest.mark.integration
+
+SHORT = ["--set", "T=2.0", "--set", 'trial_length={kind="uniform", low=1.0, high=2.0}']
+
+
+@pytest.fixture
+def procs(tmp_path):
+    p = Procs(tmp_path)
+    yield p
+    p.close()
+
+
+def sim_metrics(args: list[str], tmp_path) -> str:
+    overrides = []
+    it = iter(args)
+    for a in it:
+        v = next(it)
+        overrides.append(v if a == "--set" else f"{a.lstrip('-')}={v}")
+    out = tmp_path / "sim"
+    simulate(experiment=experiment(*overrides), out=out)
+    return (out / "metrics.csv").read_text()
+
+
+def no_process_left(p):
+    try:
+        os.killpg(p.pid, 0)
+        return False
+    except ProcessLookupError:
+        return True
+
+
+TEAMS = {
+    "paper": ["--iterations", "3", "--dt", "0.002", "--seed", "7"],
+    "ring4": ["--iterations", "2", "--dt", "0.002", *SHORT,
+              "--set", "agents=[{id=1, offset=[0.1, 0.1]}, {id=2, offset=[0.2, 0.2]}, {id=3, offset=[0.0, 0.3]}, {id=4, offset=[0.3, 0.0]}]",
+              "--set", "edges=[[1, 2], [2, 3], [3, 4], [4, 1]]"],
+    "line5": ["--iterations", "2", "--dt", "0.002", *SHORT,
+              "--set", "agents=[{id=1, offset=[0.1, 0.1]}, {id=2, offset=[0.2, 0.2]}, {id=3, offset=[0.0, 0.3]}, {id=4, offset=[0.3, 0.0]}, {id=5, offset=[0.1, 0.2]}]",
+              "--set", "edges=[[1, 2], [2, 3], [3, 4], [4, 5]]", "--set", "leaders=[3]"],
+}
+
+
+@pytest.mark.parametrize("team", TEAMS)
+def test_dilic_run_writes_the_numbers_of_dilic_simulate(team, procs, tmp_path):
+    args = TEAMS[team]
+    out = tmp_path / "run"
+    p = procs.start("run", *args, "--out", str(out), name="run")
+    assert procs.wait(p, 180) == 0, procs.log(p)
+    assert (out / "metrics.csv").read_text() == sim_metrics(args, tmp_path)
+    wait_until(lambda: no_process_left(p), 10, "every agent process to exit")
+
+
+def test_coordinator_and_agents_started_separately(procs, tmp_path):
+    port = free_port()
+    out = tmp_path / "run"
+    args = ["--iterations", "2", "--dt", "0.002"]
+    co = procs.start("coordinator", *args, "--listen", f"tcp/127.0.0.1:{port}", "--out", str(out), name="coordinator")
+    agents = [procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
+                          "--listen", f"tcp/127.0.0.1:{free_port()}", name=f"agent{i}") for i in (1, 2)]
+    assert procs.wait(co, 180) == 0, procs.log(co)
+    for a in agents:
+        assert procs.wait(a, 20) == 0, procs.log(a)
+    assert (out / "metrics.csv").read_text() == sim_metrics(args, tmp_path)
+
+
+def test_agent_reports_a_missing_coordinator(procs):
+    a = procs.start("agent", "--id", "1", "--connect", f"tcp/127.0.0.1:{free_port()}", "--join-timeout", "2", name="a")
+    assert procs.wait(a, 30) == 1
+    assert "no coordinator of experiment 'paper' answered" in procs.log(a)
+
+
+def test_coordinator_names_the_missing_agents(procs, tmp_path):
+    port = free_port()
+    co = procs.start("coordinator", "--listen", f"tcp/127.0.0.1:{port}", "--join-timeout", "3",
+                     "--out", str(tmp_path / "o"), name="co")
+    a = procs.start("agent", "--id", "1", "--connect", f"tcp/127.0.0.1:{port}", "--join-timeout", "3", name="a1")
+    assert procs.wait(co, 30) == 1
+    assert "agents [2] did not join" in procs.log(co).replace("\n", " ")
+    procs.wait(a, 30)
+
+
+def test_dilic_stop_ends_the_trial_for_everyone_and_the_next_trial_runs(procs, tmp_path):
+    port = free_port()
+    out = tmp_path / "run"
+    # full 12 s trials at dt = 1 ms take several seconds each: time to stop one
+    co = procs.start("coordinator", "--iterations", "2", "--set", "T=30.0", "--set", 'trial_length={kind="fixed"}',
+                     "--verbose", "--listen", f"tcp/127.0.0.1:{port}", "--out", str(out), name="co")
+    for i in (1, 2):
+        procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
+                    "--listen", f"tcp/127.0.0.1:{free_port()}", name=f"agent{i}")
+
+    wait_until(lambda: "trial 1: started" in procs.log(co), 60, "the first trial to start")
+    st = procs.start("status", "--connect", f"tcp/127.0.0.1:{port}", name="status")
+    assert procs.wait(st, 30) == 0, procs.log(st)
+    table = [line.replace("│", " ").split() for line in procs.log(st).splitlines() if line.startswith("│")]
+    assert [r[:3] + r[4:5] for r in table] == [["1", "yes", "1", "yes"], ["2", "yes", "1", "yes"]], procs.log(st)
+    assert "trial 1 of 2" in procs.log(st)
+    s = procs.start("stop", "--connect", f"tcp/127.0.0.1:{port}", name="stop")
+    assert procs.wait(s, 20) == 0, procs.log(s)
+    assert procs.wait(co, 120) == 0, procs.log(co)
+    # the coordinator measured it: from its stop to the last agent's report
+    (line,) = [ln for ln in procs.log(co).splitlines() if "every agent ended within" in ln]
+    assert float(line.split("within ")[1].split(" s")[0]) < 1.0, line
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    first = [r for r in rows if r["iteration"] == "1"]
+    assert all(r["status"] == "stopped: stop requested" for r in first), first
+    assert all(300 < int(r["samples"]) < 30000 for r in first)
+    assert all(r["status"] == "complete" and r["samples"] == "30000" for r in rows if r["iteration"] == "2")
