@@ -99,18 +99,23 @@ def test_dilic_stop_ends_the_trial_for_everyone_and_the_next_trial_runs(procs, t
     port = free_port()
     out = tmp_path / "run"
     # full 12 s trials at dt = 1 ms take several seconds each: time to stop one
-    co = procs.start("coordinator", "--iterations", "2", "--set", "T=30.0", "--set", 'trial_length={kind="fixed"}',
+    co = procs.start("coordinator", "--iterations", "2", "--set", "T=40.0", "--set", 'trial_length={kind="fixed"}',
                      "--verbose", "--listen", f"tcp/127.0.0.1:{port}", "--out", str(out), name="co")
     for i in (1, 2):
         procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
                     "--listen", f"tcp/127.0.0.1:{free_port()}", name=f"agent{i}")
 
     wait_until(lambda: "trial 1: started" in procs.log(co), 60, "the first trial to start")
-    st = procs.start("status", "--connect", f"tcp/127.0.0.1:{port}", name="status")
-    assert procs.wait(st, 30) == 0, procs.log(st)
-    table = [line.replace("│", " ").split() for line in procs.log(st).splitlines() if line.startswith("│")]
-    assert [r[:3] + r[4:5] for r in table] == [["1", "yes", "1", "yes"], ["2", "yes", "1", "yes"]], procs.log(st)
-    assert "trial 1 of 2" in procs.log(st)
+
+    def status_shows_both_running() -> bool:
+        st = procs.start("status", "--connect", f"tcp/127.0.0.1:{port}", name=f"status{time.monotonic_ns()}")
+        assert procs.wait(st, 30) == 0, procs.log(st)
+        table = [line.replace("│", " ").split() for line in procs.log(st).splitlines() if line.startswith("│")]
+        # agent, alive, iteration, sample, running, refused (agents report every 0.5 s)
+        return "trial 1 of 2" in procs.log(st) and [r[:3] + r[4:] for r in table] == [
+            ["1", "yes", "1", "yes", "0"], ["2", "yes", "1", "yes", "0"]]
+
+    wait_until(status_shows_both_running, 20, "dilic status to show both agents running trial 1")
     s = procs.start("stop", "--connect", f"tcp/127.0.0.1:{port}", name="stop")
     assert procs.wait(s, 20) == 0, procs.log(s)
     assert procs.wait(co, 120) == 0, procs.log(co)
@@ -120,5 +125,5 @@ def test_dilic_stop_ends_the_trial_for_everyone_and_the_next_trial_runs(procs, t
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     first = [r for r in rows if r["iteration"] == "1"]
     assert all(r["status"] == "stopped: stop requested" for r in first), first
-    assert all(300 < int(r["samples"]) < 30000 for r in first)
-    assert all(r["status"] == "complete" and r["samples"] == "30000" for r in rows if r["iteration"] == "2")
+    assert all(300 < int(r["samples"]) < 40000 for r in first)
+    assert all(r["status"] == "complete" and r["samples"] == "40000" for r in rows if r["iteration"] == "2")
