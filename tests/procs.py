@@ -33,10 +33,12 @@ class Procs:
         self.logdir = logdir
         self.procs: list[tuple[subprocess.Popen, Path]] = []
 
-    def start(self, *args: str, name: str) -> subprocess.Popen:
+    def start(self, *args: str, name: str, prefix: list[str] | None = None) -> subprocess.Popen:
+        """``dilic ARGS`` in a new session (``prefix`` runs it elsewhere, e.g. in a namespace)."""
         log = self.logdir / f"{name}.log"
         f = open(log, "w")
-        p = subprocess.Popen([sys.executable, "-m", "dilic.cli.main", *args], stdout=f, stderr=subprocess.STDOUT,
+        cmd = [*(prefix or []), sys.executable, "-m", "dilic.cli.main", *args]
+        p = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL, start_new_session=True,
                              env={**os.environ, "COLUMNS": "200"})
         f.close()

@@ -8,10 +8,7 @@ import time
 
 import pytest
 
-from dilic.agents import results
-from dilic.agents.simulate import simulate
-
-from .conftest import experiment
+from .conftest import simulated_metrics
 from .procs import Procs, free_port, wait_until
 
 pytestmark = pytest.mark.integration
@@ -27,14 +24,7 @@ def procs(tmp_path):
 
 
 def sim_metrics(args: list[str], tmp_path) -> str:
-    overrides = []
-    it = iter(args)
-    for a in it:
-        v = next(it)
-        overrides.append(v if a == "--set" else f"{a.lstrip('-')}={v}")
-    out = tmp_path / "sim"
-    simulate(experiment=experiment(*overrides), out=out)
-    return (out / "metrics.csv").read_text()
+    return simulated_metrics(args, tmp_path / "sim")
 
 
 def no_process_left(p):

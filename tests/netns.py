@@ -1,0 +1,75 @@
+"""Test hosts in Linux network namespaces joined by veth pairs through a bridge.
+
+Every host gets its own namespace with one interface on 10.199.<net>.0/24; the
+bridge lives in a namespace of its own. Needs root and iproute2; the traffic
+never leaves the namespaces this module creates.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, text=True, timeout=10)
+
+
+def why_not() -> str | None:
+    """Why namespaces cannot be made here, or None."""
+    if shutil.which("ip") is None:
+        return "iproute2 (ip) is not installed"
+    if os.geteuid() != 0:
+        return "network namespaces need root"
+    probe = f"dlprobe{os.getpid()}"
+    try:
+        _ip("netns", "add", probe)
+    except subprocess.CalledProcessError as err:
+        return f"cannot create a network namespace: {err.stderr.strip()}"
+    _ip("netns", "del", probe)
+    return None
+
+
+class Hosts:
+    """``Hosts(["c", "a1"])``: namespaces with addresses 10.199.N.1, .2, ... in that order."""
+
+    def __init__(self, names: list[str], net: int = 7) -> None:
+        tag = f"{os.getpid() % 10000}"
+        self.ns = {n: f"dl{tag}{n}" for n in names}
+        self.addr = {n: f"10.199.{net}.{i + 1}" for i, n in enumerate(names)}
+        self.switch = f"dl{tag}sw"
+        self._made: list[str] = []
+        try:
+            self._make(names)
+        except BaseException:
+            self.close()
+            raise
+
+    def _make(self, names: list[str]) -> None:
+        _ip("netns", "add", self.switch)
+        self._made.append(self.switch)
+        sw = ["-n", self.switch]
+        _ip(*sw, "link", "add", "br0", "type", "bridge")
+        _ip(*sw, "link", "set", "br0", "up")
+        for i, n in enumerate(names):
+            ns = self.ns[n]
+            _ip("netns", "add", ns)
+            self._made.append(ns)
+            peer = f"p{i}"
+            _ip("-n", ns, "link", "add", "eth0", "type", "veth", "peer", "name", peer, "netns", self.switch)
+            _ip(*sw, "link", "set", peer, "master", "br0")
+            _ip(*sw, "link", "set", peer, "up")
+            _ip("-n", ns, "addr", "add", f"{self.addr[n]}/24", "dev", "eth0")
+            _ip("-n", ns, "link", "set", "eth0", "up")
+            _ip("-n", ns, "link", "set", "lo", "up")
+
+    def prefix(self, host: str) -> list[str]:
+        """Command prefix that runs a program on ``host``."""
+        return ["ip", "netns", "exec", self.ns[host]]
+
+    def close(self) -> None:
+        for ns in reversed(self._made):
+            subprocess.run(["ip", "netns", "pids", ns], capture_output=True)
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        self._made.clear()

@@ -1,0 +1,57 @@
+"""Separate machines: coordinator and agents each in its own network namespace,
+over TCP between the namespaces, give the numbers of the in-process simulation."""
+
+from __future__ import annotations
+
+import pytest
+
+from .conftest import simulated_metrics
+from .netns import Hosts, why_not
+from .procs import Procs
+
+pytestmark = pytest.mark.integration
+
+REASON = why_not()
+
+
+@pytest.fixture
+def hosts():
+    if REASON:
+        pytest.skip(f"no network namespaces here: {REASON}")
+    h = Hosts(["c", "a1", "a2", "a3"])
+    yield h
+    h.close()
+
+
+@pytest.fixture
+def procs(tmp_path):
+    p = Procs(tmp_path)
+    yield p
+    p.close()
+
+
+@pytest.mark.parametrize("mode", ["peer", "client"])
+def test_agents_on_separate_hosts(hosts, procs, tmp_path, mode):
+    """peer: agents connect to the coordinator and to each other (each listens);
+    client: a router on its own host, everyone else a client of it."""
+    args = ["--iterations", "2", "--dt", "0.002", "--set", "T=3.0", "--set", 'trial_length={kind="uniform", low=1.5, high=3.0}',
+            "--set", "agents=[{id=1, offset=[0.1, 0.1]}, {id=2, offset=[0.2, 0.2]}]"]
+    out = tmp_path / "run"
+    c = hosts.addr["c"]
+    if mode == "peer":
+        co = procs.start("coordinator", *args, "--listen", f"tcp/{c}:7447", "--out", str(out), name="co",
+                         prefix=hosts.prefix("c"))
+        agents = [procs.start("agent", "--id", str(i), "--connect", f"tcp/{c}:7447",
+                              "--listen", f"tcp/{hosts.addr[f'a{i}']}:7447", name=f"a{i}", prefix=hosts.prefix(f"a{i}"))
+                  for i in (1, 2)]
+    else:
+        router = hosts.addr["a3"]
+        procs.start("router", "--listen", f"tcp/{router}:7447", name="router", prefix=hosts.prefix("a3"))
+        co = procs.start("coordinator", *args, "--mode", "client", "--connect", f"tcp/{router}:7447",
+                         "--out", str(out), name="co", prefix=hosts.prefix("c"))
+        agents = [procs.start("agent", "--id", str(i), "--mode", "client", "--connect", f"tcp/{router}:7447",
+                              name=f"a{i}", prefix=hosts.prefix(f"a{i}")) for i in (1, 2)]
+    assert procs.wait(co, 180) == 0, procs.log(co)
+    for a in agents:
+        assert procs.wait(a, 30) == 0, procs.log(a)
+    assert (out / "metrics.csv").read_text() == simulated_metrics(args, tmp_path / "sim")
