@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 
 from dilic.protocol.messages import Message
@@ -25,6 +25,8 @@ def key_matches(pattern: str, key: str) -> bool:
 
 
 class Bus(ABC):
+    refused: Counter[str]  # payloads that did not decode, by reason (none in memory)
+
     @abstractmethod
     def publish(self, key: str, message: Message) -> None:
         """Send ``message`` on ``key`` to every subscriber (none may be listening)."""
@@ -89,6 +91,7 @@ class InMemoryBus(Bus):
         self._tokens: set[str] = set()
         self._watchers: list[tuple[str, Callable[[str, bool], None]]] = []
         self.log = log
+        self.refused = Counter()
 
     def publish(self, key: str, message: Message) -> None:
         if self.log is not None:

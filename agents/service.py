@@ -206,7 +206,7 @@ class AgentService:
         return Status(experiment=self.experiment, agent=self.id,
                       iteration=t.iteration if t is not None else self.last_iteration,
                       sample=t.s if t is not None else 0, running=t is not None,
-                      refused=sum(self.dropped.values()))
+                      refused=sum(self.dropped.values()) + sum(self.bus.refused.values()))
 
     def _publish_state(self) -> None:
         t = self.trial

@@ -9,6 +9,7 @@ field, a vector or array of the wrong shape, or a non-finite number.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import msgpack
@@ -68,6 +69,8 @@ def decode(payload: bytes) -> Message:
     kind = data.get("kind")
     if kind not in KINDS:
         raise ProtocolError(f"unknown kind {kind!r}; known: {', '.join(sorted(KINDS))}")
+    if kind == "state":
+        return _state(data)
     if kind == "report":
         for name in _ARRAYS:
             if name in data:
@@ -78,6 +81,39 @@ def decode(payload: bytes) -> Message:
         first = err.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or kind
         raise ProtocolError(f"{kind}: {where}: {first['msg'].removeprefix('Value error, ')}") from None
+    _check_shapes(msg)
+    return msg
+
+
+_STATE_FIELDS = frozenset(AgentState.__dataclass_fields__)
+_finite = math.isfinite
+
+
+def _vec(name: str, v: Any) -> list[float]:
+    if type(v) is not list:
+        raise ProtocolError(f"state: {name}: expected a list of numbers, got {type(v).__name__}")
+    for x in v:
+        if type(x) is not float and (type(x) is not int):
+            raise ProtocolError(f"state: {name}: expected a number, got {type(x).__name__}")
+        if not _finite(x):
+            raise ProtocolError(f"state: {name}: non-finite number {x}")
+    return [float(x) for x in v]
+
+
+def _state(d: dict) -> AgentState:
+    """The per-sample hot path: the checks of the pydantic schema, written out
+    (a third of the time; tests/test_protocol.py holds the two to the same verdicts)."""
+    if d.keys() != _STATE_FIELDS:
+        missing, extra = sorted(_STATE_FIELDS - d.keys()), sorted(d.keys() - _STATE_FIELDS)
+        raise ProtocolError(f"state: {'missing fields ' + str(missing) if missing else 'unknown fields ' + str(extra)}")
+    exp, it, sa, ag = d["experiment"], d["iteration"], d["sample"], d["agent"]
+    if type(exp) is not str:
+        raise ProtocolError("state: experiment: expected text")
+    for name, val, low in (("iteration", it, 1), ("sample", sa, 0), ("agent", ag, 1)):
+        if type(val) is not int or val < low:
+            raise ProtocolError(f"state: {name}: expected a whole number >= {low}, got {val!r}")
+    q, qd, tl = _vec("q", d["q"]), _vec("qd", d["qd"]), _vec("tau_l", d["tau_l"])
+    msg = AgentState(experiment=exp, iteration=it, sample=sa, agent=ag, q=q, qd=qd, tau_l=tl)
     _check_shapes(msg)
     return msg
 

@@ -43,8 +43,8 @@ def _array(v: Any) -> np.ndarray:
 
 FloatVec = Annotated[list[float], BeforeValidator(_finite_floats)]
 Array = Annotated[np.ndarray, BeforeValidator(_array)]
-Id = Annotated[int, Field(ge=1)]
-Count = Annotated[int, Field(ge=0)]
+Id = Annotated[int, Field(ge=1, strict=True)]  # strict: true or 1.0 is not an id
+Count = Annotated[int, Field(ge=0, strict=True)]
 Positive = Annotated[float, Field(gt=0)]
 
 _CONFIG = ConfigDict(extra="forbid", arbitrary_types_allowed=True, strict=False)

@@ -53,9 +53,53 @@ def run(name: str) -> None:
     print(f"{name}: {exp.iterations} iterations in {time.perf_counter() - t0:.0f} s", flush=True)
 
 
-if __name__ == "__main__":
+if __name__ == "__main__" and sys.argv[1:] != ["--plot"]:
     names = sys.argv[1:]
     if names == ["all"]:
         names = list(VARIANTS)
     for n in names:
         run(n)
+
+
+def plot() -> None:
+    """The study's figures, from the data files."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from criteria import load  # noqa: E402 (this folder)
+
+    def series(name: str, agent: int, col: str):
+        rs = load(name)[agent]
+        ks = sorted(rs)
+        return ks, [float(rs[k][col]) for k in ks]
+
+    groups = {
+        "exact_vs_default": (["exact", "P10", "ramp10-30-20"], "the exact law, P = 10, and the default (P 10 -> 30 over 20 iterations)"),
+        "gain_P": (["P5", "P10", "P15", "P20", "ramp10-20-20", "ramp10-30-20", "ramp10-40-40"], "feedback gain P"),
+        "rate_eta_r": (["eta_r5", "P10", "eta_r20"], "rate eta_r (5, 10, 20; P = 10)"),
+        "q_filter": (["fq5", "P10", "fq20"], "Q-filter cut-off f_q (5, 10, 20 Hz; P = 10)"),
+        "seeds": (["ramp10-30-20", "ramp10-30-20-seed1", "ramp10-30-20-seed2", "ramp10-30-20-seed3",
+                   "ramp10-30-20-fixed"], "the default over trial-length seeds 0-3 and fixed full-length trials"),
+    }
+    for fig_name, (names, title) in groups.items():
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+        for ax, col in zip(axes, ("gamma_rms", "gamma_max")):
+            for n in names:
+                if not (DATA / f"{n}.csv").exists():
+                    continue
+                k, v = series(n, 2, col)
+                ax.semilogy(k, [x / v[0] for x in v], lw=1, label=n)
+            ax.set(xlabel="iteration k", ylabel=f"{col} / its value at k = 1 (agent 2)")
+            ax.grid(True, which="both", alpha=0.3)
+        axes[0].set_ylim(1e-4, 10)
+        axes[1].legend(fontsize=8)
+        fig.suptitle(title)
+        fig.tight_layout()
+        fig.savefig(HERE / f"{fig_name}.png", dpi=100)
+        plt.close(fig)
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--plot"]:
+    plot()

@@ -1,0 +1,161 @@
+"""Lock-steps per second over Zenoh against in-process, and the Zenoh round trip.
+
+    .venv/bin/python benchmarks/zenoh_lockstep.py [--samples S] [--sizes 2 4 8 16] [--paper]
+
+All in one run on this machine, so the figures compare as ratios:
+  * ping-pong round trip between two processes over Zenoh (peer, TCP loopback,
+    ~100-byte payloads, callback + queue as in dilic's bus): median and p99;
+  * for each team size N (ring, agent 1 the only leader, the paper's arms): one
+    trial of S samples with every agent its own process over Zenoh, against the
+    same trial in-process; lock-steps (samples) per second both ways;
+  * with --paper: the paper's experiment (50 iterations) wall time both ways.
+The floor for one lock-step over Zenoh is half the round trip plus one agent's
+compute for a sample (the in-process time per agent-step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import socket
+import statistics
+import subprocess
+import sys
+import time
+
+from dilic.agents import config
+from dilic.agents.node import CoordinatorNode
+from dilic.agents.simulate import simulate
+from dilic.agents.zenoh_bus import ZenohBus, session_config
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+PONG = r"""
+import sys, zenoh, json
+conf = zenoh.Config.from_json5(json.dumps({"mode": "peer", "connect": {"endpoints": [sys.argv[1]]},
+                                           "scouting": {"multicast": {"enabled": False}}}))
+with zenoh.open(conf) as s:
+    pub = s.declare_publisher("bench/pong", congestion_control=zenoh.CongestionControl.BLOCK)
+    sub = s.declare_subscriber("bench/ping", lambda sample: pub.put(sample.payload.to_bytes()))
+    tok = s.liveliness().declare_token("bench/pong/alive")
+    sys.stdin.read()
+"""
+
+
+def ping_pong(n: int = 3000) -> tuple[float, float]:
+    import zenoh
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    conf = zenoh.Config.from_json5(json.dumps({"mode": "peer", "listen": {"endpoints": [ep]},
+                                               "scouting": {"multicast": {"enabled": False}}}))
+    with zenoh.open(conf) as s:
+        q: queue.SimpleQueue = queue.SimpleQueue()
+        sub = s.declare_subscriber("bench/pong", lambda sample: q.put(sample.payload.to_bytes()))
+        alive = s.liveliness().declare_subscriber("bench/pong/alive", zenoh.handlers.FifoChannel(4), history=True)
+        pong = subprocess.Popen([sys.executable, "-c", PONG, ep], stdin=subprocess.PIPE)
+        try:
+            alive.recv()
+            pub = s.declare_publisher("bench/ping", congestion_control=zenoh.CongestionControl.BLOCK)
+            payload = bytes(100)
+            deadline = time.monotonic() + 10
+            while not pub.matching_status.matching and time.monotonic() < deadline:
+                time.sleep(0.01)
+            rtts = []
+            for i in range(n + 200):
+                t0 = time.perf_counter()
+                pub.put(payload)
+                q.get(timeout=5)
+                if i >= 200:  # warm-up
+                    rtts.append(time.perf_counter() - t0)
+        finally:
+            pong.stdin.close()
+            pong.wait(10)
+        sub.undeclare()
+        alive.undeclare()
+    rtts.sort()
+    return statistics.median(rtts), rtts[int(0.99 * len(rtts))]
+
+
+def team(N: int, samples: int, iterations: int = 2) -> config.Experiment:
+    agents = ", ".join(f"{{id={i}, offset=[{0.1 * (i % 3)}, {0.1 * (i % 2)}]}}" for i in range(1, N + 1))
+    edges = ", ".join(f"[{i}, {i % N + 1}]" for i in range(1, N + 1)) if N > 2 else "[1, 2]"
+    T = samples * 0.001
+    return config.load(None, [f"agents=[{agents}]", f"edges=[{edges}]", "leaders=[1]", f"T={T!r}",
+                              'trial_length={kind="fixed"}', f"iterations={iterations}", f"name=bench{N}"])
+
+
+def over_zenoh(exp: config.Experiment) -> list[float]:
+    """Wall time of each trial, every agent its own process."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    bus = ZenohBus(session_config(listen=[ep], mode="peer"))
+    procs = []
+    try:
+        node = CoordinatorNode(experiment=exp, bus=bus, out=None)
+        for a in exp.agents:
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "dilic.cli.main", "agent", "--id", str(a.id), "--experiment", exp.name,
+                 "--mode", "peer", "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}"],
+                stdin=subprocess.DEVNULL))
+        marks = []
+        orig_start = node.co.start
+
+        def start(k):
+            marks.append(time.perf_counter())
+            return orig_start(k)
+
+        node.co.start = start
+        ends = []
+        node.run(join_timeout=120, on_trial=lambda r, rows: ends.append(time.perf_counter()))
+        return [e - s for s, e in zip(marks, ends)]
+    finally:
+        bus.close()
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def in_process(exp: config.Experiment) -> list[float]:
+    marks = [time.perf_counter()]
+    simulate(experiment=exp, on_trial=lambda r, rows: marks.append(time.perf_counter()))
+    return [b - a for a, b in zip(marks, marks[1:])]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--samples", type=int, default=3000, help="samples per trial")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[2, 4, 8, 16])
+    ap.add_argument("--paper", action="store_true", help="also the paper's experiment, 50 iterations, both ways")
+    args = ap.parse_args()
+    med, p99 = ping_pong()
+    print(f"zenoh ping-pong round trip: median {med * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us (one way ~ {med * 5e5:.0f} us)")
+    print(f"{'N':>3} {'in-process steps/s':>19} {'zenoh steps/s':>14} {'ratio':>6} {'us/step zenoh':>14} {'floor us':>9} {'x floor':>8}")
+    for N in args.sizes:
+        exp = team(N, args.samples)
+        t_in = in_process(exp)[-1]  # the second trial: no start-up in it
+        t_z = over_zenoh(exp)[-1]
+        S = exp.samples
+        per_agent_step = t_in / (S * N)
+        floor = med / 2 + per_agent_step
+        print(f"{N:>3} {S / t_in:>19.0f} {S / t_z:>14.0f} {t_z / t_in:>6.2f} {t_z / S * 1e6:>14.1f} "
+              f"{floor * 1e6:>9.1f} {t_z / S / floor:>8.2f}")
+    if args.paper:
+        exp = config.Experiment()
+        t0 = time.perf_counter()
+        in_process(exp)
+        t_in = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        over_zenoh(exp)
+        t_z = time.perf_counter() - t0
+        print(f"paper experiment (50 iterations): in-process {t_in:.1f} s, over zenoh {t_z:.1f} s, ratio {t_z / t_in:.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,121 @@
+"""Messages, codec and keys: everything round-trips, bad payloads are refused with the reason."""
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+
+from dilic.agents.config import Experiment
+from dilic.agents.coordinator import agent_slice
+from dilic.agents.errors import ProtocolError
+from dilic.protocol import keys
+from dilic.protocol.codec import decode, encode
+from dilic.protocol.messages import (
+    AgentReport, AgentState, End, Hello, Status, StopRequest, TeamStatus, TrialStart, TrialStop, validate,
+)
+
+STATE = dict(v=1, kind="state", experiment="paper", iteration=3, sample=17, agent=2,
+             q=[0.1, 0.2], qd=[-0.3, 0.4], tau_l=[0.0, 1.5])
+
+
+def report(S_k=5, S=8):
+    rng = np.random.default_rng(1)
+    arr = lambda *shape: rng.normal(size=shape)  # noqa: E731
+    return AgentReport(experiment="paper", iteration=2, agent=1, samples=S_k, status="complete",
+                       q=arr(S_k, 2), qd=arr(S_k, 2), tau_l=arr(S_k, 2), tau=arr(S_k, 2), delta=arr(S_k, 2),
+                       alpha=arr(S), theta=arr(S, 3), sigma=arr(S, 2), r=arr(S, 2))
+
+
+MESSAGES = [
+    AgentState(**{k: v for k, v in STATE.items() if k not in ("v", "kind")}),
+    TrialStart(experiment="paper", iteration=1, samples=100, M_d=[1.0, 1.0], C_d=[15.5, 15.5], K_d=[7.5, 7.5], P=[10.0, 10.0]),
+    TrialStop(experiment="paper", iteration=4, reason="stop requested"),
+    Hello(experiment="paper", agent=2, heard=[1]),
+    StopRequest(experiment="paper", reason="accepted"),
+    End(experiment="paper", reason="experiment over"),
+    TeamStatus(experiment="paper", iteration=2, iterations=5, alive=[1, 2],
+               agents=[Status(experiment="paper", agent=1, iteration=2, sample=40, running=True, refused=0)]),
+    agent_slice(Experiment(), 1),
+    agent_slice(Experiment(), 2),
+]
+
+
+@pytest.mark.parametrize("msg", MESSAGES, ids=lambda m: m.kind)
+def test_round_trip_is_exact(msg):
+    assert decode(encode(msg)) == msg
+
+
+def test_report_round_trips_its_arrays_bit_for_bit():
+    rep = report()
+    back = decode(encode(rep))
+    for name in ("q", "qd", "tau_l", "tau", "delta", "alpha", "theta", "sigma", "r"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(rep, name))
+        assert getattr(back, name).dtype == np.float64
+
+
+def pack(**changes):
+    d = {**STATE, **changes}
+    return msgpack.packb({k: v for k, v in d.items() if v is not ...})
+
+
+@pytest.mark.parametrize("payload, reason", [
+    (b"", "empty payload"),
+    (b"\xc1\xc1\xc1", "not msgpack"),
+    (msgpack.packb([1, 2, 3]), "expected a map"),
+    (pack(v=2), "protocol version 2, expected 1"),
+    (pack(v=...), "protocol version None"),
+    (pack(kind="teleport"), "unknown kind 'teleport'"),
+    (pack(q=[0.1]), "lengths 1, 2, 2"),
+    (pack(q=[float("nan"), 0.0]), "non-finite"),
+    (pack(qd=[float("inf"), 0.0]), "non-finite"),
+    (pack(tau_l="zero"), "expected a list"),
+    (pack(q=[True, 0.0]), "expected a number"),
+    (pack(sample=-1), "sample"),
+    (pack(agent=0), "agent"),
+    (pack(iteration=1.5), "iteration"),
+    (pack(extra=1), "unknown fields ['extra']"),
+    (pack(q=...), "missing fields ['q']"),
+])
+def test_bad_state_payloads_are_refused_with_the_reason(payload, reason):
+    with pytest.raises(ProtocolError, match=reason.replace("[", r"\[").replace("]", r"\]").replace("(", r"\(")):
+        decode(payload)
+
+
+def test_fast_state_path_agrees_with_the_schema(rng):
+    """The written-out state checks give the pydantic schema's verdict on random payloads."""
+    values = [0, 1, -1, 2, 1.5, "x", True, None, [0.1, 0.2], [1, 2], [math.nan, 0.0], [], [0.1, "a"], {"a": 1}]
+    fields = ["iteration", "sample", "agent", "experiment", "q", "qd", "tau_l"]
+    for _ in range(400):
+        d = dict(STATE)
+        for f in rng.choice(fields, size=int(rng.integers(1, 3)), replace=False):
+            d[f] = values[int(rng.integers(len(values)))]
+        try:
+            schema = validate("state", dict(d))
+            ok = len(schema.q) == len(schema.qd) == len(schema.tau_l) >= 1
+        except Exception:
+            ok = False
+        try:
+            decode(msgpack.packb(d))
+            fast = True
+        except ProtocolError:
+            fast = False
+        assert fast == ok, (d, fast, ok)
+
+
+def test_report_with_inconsistent_shapes_is_refused():
+    rep = report()
+    rep.q = rep.q[:-1]
+    with pytest.raises(ProtocolError, match="report: q has shape"):
+        decode(encode(rep))
+    data = msgpack.unpackb(encode(report()))
+    data["tau"] = [[5, 2], b"\x00" * 16]
+    with pytest.raises(ProtocolError, match="do not fill shape"):
+        decode(msgpack.packb(data))
+
+
+def test_keys():
+    assert keys.agent_state("paper", 3) == "dilic/paper/agent/3/state"
+    assert keys.agent_id("dilic/paper/agent/12/report") == 12
+    assert keys.agent_id("dilic/paper/alive/agent/7") == 7
+    assert keys.agent_id("dilic/paper/trial/start") is None
