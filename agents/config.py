@@ -80,9 +80,11 @@ class Impedance(Strict):
 class Gains(Strict):
     """Feedback gain and learning rates (ALGORITHM.md sections 5-6)."""
 
+    # P rises from 10 to 30 over iterations 1-21: the low gain learns fastest at first,
+    # the high one goes furthest later (docs/learning.md). The paper's law: P constant.
     P: float | list[float] = 10.0  # diagonal of P at k = 1: one value for every joint, or (n,)
-    P_final: float | list[float] | None = None  # P after the ramp; omitted = P throughout
-    P_ramp: int = Field(default=0, ge=0)  # iterations over which P moves linearly to P_final
+    P_final: float | list[float] | None = 30.0  # P after the ramp; omitted = P throughout
+    P_ramp: int = Field(default=20, ge=0)  # iterations over which P moves linearly to P_final
     eta_alpha: float = Field(default=0.1, ge=0)  # rate of alpha_hat
     eta_theta: float = Field(default=0.1, ge=0)  # rate of theta_hat
     eta_sigma: float = Field(default=0.1, ge=0)  # rate of sigma_hat
@@ -268,8 +270,12 @@ def parse(data: dict[str, Any]) -> Experiment:
         raise
 
 
-def load(path: str | Path | None = None, overrides: list[str] | None = None) -> Experiment:
-    """The experiment of a TOML file (or the paper's with no file), with ``key=value`` overrides."""
+def load(path: str | Path | None = None, overrides: list[str] | None = None, *, exact: bool = False) -> Experiment:
+    """The experiment of a TOML file (or the paper's with no file), with ``key=value`` overrides.
+
+    ``exact``: the paper's law exactly as ALGORITHM.md states it, whatever the
+    file says: no Q-filter (f_q = 0) and a constant P (no ramp).
+    """
     data: dict[str, Any] = {}
     if path is not None:
         p = Path(path)
@@ -283,6 +289,11 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None) -> 
         data = Experiment().model_dump(mode="json", exclude_none=True)
     for item in overrides or []:
         apply_override(data, item)
+    if exact:
+        gains = data.setdefault("gains", {})
+        gains["P_final"] = gains.get("P", Gains().P)
+        gains["P_ramp"] = 0
+        data["q_filter"] = {"f_q": 0.0}
     return parse(data)
 
 

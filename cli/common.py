@@ -23,6 +23,7 @@ SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a f
 IterationsOpt = Annotated[Optional[int], typer.Option("--iterations", "-k", help="Number of trials.")]
 DtOpt = Annotated[Optional[float], typer.Option("--dt", help="Sample time [s].")]
 SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="Seed of the trial-length draws.")]
+ExactOpt = Annotated[bool, typer.Option("--exact-law", help="The paper's law exactly: no Q-filter, constant P.")]
 OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Results folder; default runs/<timestamp>-<name>/.")]
 
 
@@ -32,7 +33,7 @@ def fail(message: str, code: int = 2) -> None:
 
 
 def load_experiment(config: Path | None, sets: list[str] | None, iterations: int | None,
-                    dt: float | None, seed: int | None) -> Experiment:
+                    dt: float | None, seed: int | None, exact: bool = False) -> Experiment:
     """The experiment with every override applied; a bad one exits with the reason."""
     overrides = list(sets or [])
     # the common options are overrides like any other, applied last
@@ -40,7 +41,7 @@ def load_experiment(config: Path | None, sets: list[str] | None, iterations: int
         if value is not None:
             overrides.append(f"{field}={value!r}")
     try:
-        return config_mod.load(config, overrides)
+        return config_mod.load(config, overrides, exact=exact)
     except DilicError as err:
         fail(str(err))
         raise  # unreachable

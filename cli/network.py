@@ -23,7 +23,7 @@ from dilic.agents.errors import DilicError
 from dilic.protocol import keys
 
 from .common import (
-    ConfigArg, DtOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, default_out, fail, load_experiment,
+    ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, default_out, fail, load_experiment,
 )
 from .simulate import show_summary
 
@@ -102,13 +102,13 @@ def _run_coordinator(exp, out: Path, bus, join_timeout: float) -> None:
 @app.command()
 def coordinator(
     config: ConfigArg = None, iterations: IterationsOpt = None, dt: DtOpt = None, seed: SeedOpt = None,
-    out: OutOpt = None, set_: SetOpt = None, listen: ListenOpt = None, connect: ConnectOpt = None,
+    out: OutOpt = None, set_: SetOpt = None, exact_law: ExactOpt = False, listen: ListenOpt = None, connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None, join_timeout: JoinOpt = 120.0,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Serve the agents their configuration, run the trials, write the results folder."""
     _logging(verbose)
-    exp = load_experiment(config, set_, iterations, dt, seed)
+    exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     out = out or default_out(exp.name)
     console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
     with _bus(zenoh_config, listen, connect, mode) as bus:
@@ -150,12 +150,12 @@ def free_port() -> int:
 @app.command()
 def run(
     config: ConfigArg = None, iterations: IterationsOpt = None, dt: DtOpt = None, seed: SeedOpt = None,
-    out: OutOpt = None, set_: SetOpt = None, join_timeout: JoinOpt = 60.0,
+    out: OutOpt = None, set_: SetOpt = None, exact_law: ExactOpt = False, join_timeout: JoinOpt = 60.0,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """The coordinator here and one OS process per agent, over Zenoh on loopback."""
     _logging(verbose)
-    exp = load_experiment(config, set_, iterations, dt, seed)
+    exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     out = out or default_out(exp.name)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"

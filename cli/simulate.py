@@ -12,7 +12,7 @@ from dilic.agents import results as results_mod
 from dilic.agents.simulate import simulate as run_simulation
 
 from .common import (
-    ConfigArg, DtOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, default_out, fail,
+    ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, default_out, fail,
     load_experiment, summary_table,
 )
 
@@ -27,11 +27,11 @@ def show_summary(res: results_mod.Results) -> None:
 @app.command()
 def simulate(
     config: ConfigArg = None, iterations: IterationsOpt = None, dt: DtOpt = None, seed: SeedOpt = None,
-    out: OutOpt = None, set_: SetOpt = None,
+    out: OutOpt = None, set_: SetOpt = None, exact_law: ExactOpt = False,
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True,
 ) -> None:
     """Run the experiment with every agent in this process (in-memory bus)."""
-    exp = load_experiment(config, set_, iterations, dt, seed)
+    exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     out = out or default_out(exp.name)
     console.print(f"experiment [bold]{exp.name}[/]: {len(exp.agents)} agents, {exp.iterations} iterations, "
                   f"dt = {exp.dt} s, T = {exp.T} s -> {out}")

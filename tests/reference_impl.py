@@ -52,9 +52,9 @@ def Psi(q, qd, g=9.81):
     ])
 
 
-def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=10.0, f_q=10.0,
+def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=10.0,
         eta_a=0.1, eta_th=0.1, eta_s=0.1, eta_r=10.0):
-    """Metrics per iteration (a list of per-agent dicts) for the given S_k list."""
+    """Metrics per iteration (a list of per-agent dicts) for the given S_k list; P(k) is the gain."""
     S = round(T / dt)
     A = np.zeros((N, N))
     for i, j in edges:
@@ -101,7 +101,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=10.0, f_q=10.0,
                     rho = r_new
                 te = tau_e_fn(t)
                 tl_dot = kf * te - gam * tl[i]
-                taubar = P * delta + lam * qd[i] + tl_dot - Y @ th - sg - rho
+                taubar = P(k) * delta + lam * qd[i] + tl_dot - Y @ th - sg - rho
                 al = np.clip(alpha[i, s] + eta_a * delta @ taubar, 0.1, 20)
                 new[0][i, s], new[1][i, s], new[2][i, s], new[3][i, s] = al, th, sg, r_new
                 taus[i] = te - al * taubar

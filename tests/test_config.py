@@ -104,3 +104,11 @@ def test_toml_writer_round_trips_awkward_values():
             "b": True, "t": {"x": {"y": [1, 2]}}, "arr": [{"a": 1}, {"a": 2, "b": "x" * 120}],
             "inf": math.inf}
     assert tomllib.loads(tomlout.dumps(data)) == data
+
+
+def test_default_gain_ramp_and_the_exact_law():
+    e = config.Experiment()
+    assert [e.gains.P_at(k, 2)[0] for k in (1, 2, 11, 21, 22, 300)] == [10.0, 11.0, 20.0, 30.0, 30.0, 30.0]
+    x = config.load(None, ["gains.P=12"], exact=True)
+    assert x.q_filter.f_q == 0.0
+    assert {x.gains.P_at(k, 2)[0] for k in (1, 5, 50)} == {12.0}
