@@ -241,14 +241,19 @@ def filter_step(tl: Vec, te0: Vec, teh: Vec, te1: Vec, gains: ImpedanceGains, dt
     """One RK4 step of tau_l' = K_F tau_e - Gamma tau_l (eq. 11), with tau_e at t, t + dt/2, t + dt.
 
     Separate from the plant's step: the filter does not depend on q, so this is the
-    same arithmetic as a joint RK4 step of (q, q', tau_l).
+    same arithmetic as a joint RK4 step of (q, q', tau_l). Written out for n = 2.
     """
-    out = []
-    h = 0.5 * dt
-    for x, a0, ah, a1, kf, gm in zip(tl, te0, teh, te1, gains.kf, gains.gam):
-        k1 = kf * a0 - gm * x
-        k2 = kf * ah - gm * (x + h * k1)
-        k3 = kf * ah - gm * (x + h * k2)
-        k4 = kf * a1 - gm * (x + dt * k3)
-        out.append(x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
-    return out
+    h, w = 0.5 * dt, dt / 6.0
+    (f1, f2), (g1, g2) = gains.kf, gains.gam
+    x, y = tl
+    a1, b1, c1 = f1 * te0[0], f1 * teh[0], f1 * te1[0]
+    a2, b2, c2 = f2 * te0[1], f2 * teh[1], f2 * te1[1]
+    k1 = a1 - g1 * x
+    k2 = b1 - g1 * (x + h * k1)
+    k3 = b1 - g1 * (x + h * k2)
+    k4 = c1 - g1 * (x + dt * k3)
+    m1 = a2 - g2 * y
+    m2 = b2 - g2 * (y + h * m1)
+    m3 = b2 - g2 * (y + h * m2)
+    m4 = c2 - g2 * (y + dt * m3)
+    return [x + w * (k1 + 2.0 * k2 + 2.0 * k3 + k4), y + w * (m1 + 2.0 * m2 + 2.0 * m3 + m4)]

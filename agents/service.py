@@ -244,7 +244,8 @@ class AgentService:
             inbox.pop((t.iteration, s), None)
             t.s = s + 1
             self._progress = monotonic()
-            if not _finite(q, qd, tau):
+            x = q[0] + q[1] + qd[0] + qd[1] + tau[0] + tau[1]
+            if x - x != 0.0:  # inf - inf and nan - nan are nan: a non-finite state or torque
                 # The plant has diverged: the trial ends before this sample, for
                 # everyone (the coordinator stops the others); learning takes it
                 # as a shorter T_k.
@@ -282,7 +283,3 @@ class AgentService:
             log.warning("agent %d: refused a message (%s); counting further ones silently", self.id, reason)
         self.dropped[reason] += 1
 
-
-def _finite(*vectors: list[float]) -> bool:
-    # inf - inf is nan, and nan != nan: one comparison per vector finds both
-    return all((x := v[0] - v[0] + v[1] - v[1]) == x for v in vectors)

@@ -56,20 +56,22 @@ def numpy_rk4(arm: plant.TwoLink, dt: float, solve: bool):
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--iterations", type=int, default=3)
+    ap.add_argument("--iterations", type=int, default=5)
     ap.add_argument("--repeat", type=int, default=20000, help="calls per micro-benchmark")
     args = ap.parse_args()
 
     exp = config.load(None, [f"iterations={args.iterations}", 'trial_length={kind="fixed"}'])
-    steps = exp.iterations * exp.samples * len(exp.agents)
-    t0 = time.perf_counter()
-    simulate(experiment=exp)
-    wall = time.perf_counter() - t0
+    marks = [time.perf_counter()]
+    simulate(experiment=exp, on_trial=lambda r, rows: marks.append(time.perf_counter()))
+    total = marks[-1] - marks[0]
+    trials = [b - a for a, b in zip(marks[1:], marks[2:])]  # trial 2 on: no set-up in them
+    per_step = min(trials) / (exp.samples * len(exp.agents))
     print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}")
     print(f"config: paper experiment, {len(exp.agents)} agents, {exp.iterations} full trials of "
           f"S = {exp.samples} samples, dt = {exp.dt} s, Q-filter f_q = {exp.q_filter.f_q} Hz")
-    print(f"in-process simulation: {wall:.2f} s for {steps} agent-steps = {wall / steps * 1e6:.1f} us per agent-step"
-          " (including set-up, metrics and Q-filter)")
+    print(f"in-process simulation: {per_step * 1e6:.1f} us per agent-step (best of trials 2-{exp.iterations}, "
+          f"each including its Q-filter, report and metrics; median {np.median(trials) / (exp.samples * len(exp.agents)) * 1e6:.1f} us); "
+          f"whole run {total:.2f} s of which set-up and trial 1 {marks[1] - marks[0]:.2f} s")
 
     arm, dt, n = plant.TwoLink(), exp.dt, args.repeat
     sim = plant.Simulator(arm, dt, [(0.1, -0.2)] * 3)
@@ -80,6 +82,20 @@ def main() -> None:
     t_hand = timeit.timeit(lambda: hand(x, u, u, u), number=n) / n
     t_lin = timeit.timeit(lambda: lin(x, u, u, u), number=n) / n
     np.testing.assert_allclose(hand(x, u, u, u), np.concatenate(sim.step(0, q, qd, tau)), rtol=1e-12)
+    # the law's step (delta, updates, torque) and the tau_l filter, as the agent calls them
+    from dilic.agents.impedance import split
+    from dilic.agents.law import LawParams, Link, Profiles, TrialLearner, filter_step
+    gains = split([1.0, 1.0], [15.5, 15.5], [7.5, 7.5])
+    learner = TrialLearner(params=LawParams(P=(10.0, 10.0)), gains=gains, P=(10.0, 10.0),
+                           prev=Profiles.initial(exp.samples, 2, 3),
+                           regressor=lambda q, qd: plant.regressor(9.81, q, qd), leader=None)
+    own, links = (q, qd, [0.1, 0.2]), [Link(id=1, weight=1.0, eps=(-0.1, -0.1))]
+    nb = [([0.3, 0.5], [0.2, 0.1], [0.0, 0.1])]
+    t_law = timeit.timeit(lambda: learner.control(7, own, links, nb, [1.0, 1.0]), number=n) / n
+    t_filt = timeit.timeit(lambda: filter_step([0.1, 0.2], [1.0, 1.0], [1.0, 1.0], [1.0, 1.0], gains, dt), number=n) / n
+    print(f"parts of one agent-step: law (steps 2-9) {t_law * 1e6:.2f} us, plant RK4 {t_float * 1e6:.2f} us, "
+          f"tau_l filter {t_filt * 1e6:.2f} us; the rest of {per_step * 1e6:.1f} us is the service and bus "
+          "(state message, inbox, trajectory buffers)")
     print(f"plant RK4 step: plain floats {t_float * 1e6:.2f} us; numpy hand-written solve "
           f"{t_hand * 1e6:.2f} us ({t_hand / t_float:.1f}x); numpy np.linalg.solve {t_lin * 1e6:.2f} us "
           f"({t_lin / t_float:.1f}x)")

@@ -48,5 +48,30 @@ def main() -> None:
                   f"{100*c['worst_max_after_50']:9.3f}% {100*c['rms_last']:7.3f}% {c['last']:>4} {c['early']}")
 
 
+
+
+def paper_figures(path: str | Path) -> None:
+    """The four figures of the paper's section 9, from a run's metrics.csv."""
+    import statistics
+
+    by: dict[int, dict[int, dict]] = {}
+    with open(path) as f:
+        for r in csv.DictReader(f):
+            by.setdefault(int(r["agent"]), {})[int(r["iteration"])] = r
+    for a, rs in sorted(by.items()):
+        g = {k: float(r["gamma_mean"]) for k, r in rs.items()}
+        below = next((k for k in sorted(g) if g[k] < 0.05 * g[1]), None)
+        succ = statistics.median(g[k + 1] / g[k] for k in range(15, 50) if k + 1 in g)
+        mx = 1 - float(rs[50]["gamma_max"]) / float(rs[1]["gamma_max"])
+        t40, t50 = float(rs[40]["tau_l2"]), float(rs[50]["tau_l2"])
+        L40, L50 = float(rs[40]["trial_length"]), float(rs[50]["trial_length"])
+        print(f"agent {a}: mean error below 5 % of k=1 from k = {below}; median successive ratio k >= 15: {succ:.2f}; "
+              f"max |gamma| down {100 * mx:.1f} % from k = 1 to 50; tau L2 ratio k=50/k=40: {t50 / t40:.2f} "
+              f"(per unit trial length: {(t50 / L50 ** 0.5) / (t40 / L40 ** 0.5):.2f})")
+
+
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:2] == ["--paper"]:
+        paper_figures(sys.argv[2])
+    else:
+        main()

@@ -4,7 +4,9 @@ experiment and writes their metrics to docs/learning/data/<variant>.csv.
     .venv/bin/python docs/learning/study.py VARIANT [VARIANT ...]    # or: all
     .venv/bin/python docs/learning/study.py --plot                   # figures from the data
 
-Each variant is a list of --set overrides on the paper's experiment.
+Each variant is a list of --set overrides on the paper's experiment with dilic's
+default law (P from 10 to 30 over iterations 1-21, Q-filter at 10 Hz). The data
+files in data/ were written by the commands of docs/learning.md.
 """
 
 from __future__ import annotations
@@ -20,27 +22,27 @@ from dilic.agents.simulate import simulate
 HERE = Path(__file__).parent
 DATA = HERE / "data"
 
+CONST10 = ["gains.P=10", "gains.P_final=10"]  # the paper's constant P = 10
 VARIANTS: dict[str, list[str]] = {
-    "exact": ["q_filter.f_q=0", "iterations=200"],
-    "P10": ["iterations=300", "gains.P=10"],
-    "P20": ["iterations=300", "gains.P=20"],
-    "P15": ["iterations=300", "gains.P=15"],
+    "exact": ["iterations=200", "q_filter.f_q=0", *CONST10],
+    "P5": ["iterations=100", "gains.P=5", "gains.P_final=5"],
+    "P10": ["iterations=300", *CONST10],
+    "P15": ["iterations=300", "gains.P=15", "gains.P_final=15"],
+    "P20": ["iterations=300", "gains.P=20", "gains.P_final=20"],
     "ramp10-20-20": ["iterations=300", "gains.P=10", "gains.P_final=20", "gains.P_ramp=20"],
     "ramp10-20-40": ["iterations=300", "gains.P=10", "gains.P_final=20", "gains.P_ramp=40"],
-    "ramp10-30-40": ["iterations=300", "gains.P=10", "gains.P_final=30", "gains.P_ramp=40"],
+    "ramp10-30-20": ["iterations=300", "gains.P=10", "gains.P_final=30", "gains.P_ramp=20"],  # the default
     "ramp10-30-30": ["iterations=300", "gains.P=10", "gains.P_final=30", "gains.P_ramp=30"],
+    "ramp10-30-40": ["iterations=300", "gains.P=10", "gains.P_final=30", "gains.P_ramp=40"],
     "ramp10-40-40": ["iterations=300", "gains.P=10", "gains.P_final=40", "gains.P_ramp=40"],
-    "ramp10-30-20": ["iterations=300", "gains.P=10", "gains.P_final=30", "gains.P_ramp=20"],
-    "ramp10-30-20-seed1": ["iterations=300", "gains.P=10", "gains.P_final=30", "gains.P_ramp=20", "seed=1"],
-    "ramp10-30-20-seed2": ["iterations=300", "gains.P=10", "gains.P_final=30", "gains.P_ramp=20", "seed=2"],
-    "ramp10-30-20-seed3": ["iterations=300", "gains.P=10", "gains.P_final=30", "gains.P_ramp=20", "seed=3"],
-    "ramp10-30-20-fixed": ["iterations=300", "gains.P=10", "gains.P_final=30", "gains.P_ramp=20",
-                           'trial_length={kind="fixed"}'],
-    "eta_r5": ["iterations=100", "gains.eta_r=5"],
-    "eta_r20": ["iterations=100", "gains.eta_r=20"],
-    "fq5": ["iterations=100", "q_filter.f_q=5"],
-    "fq20": ["iterations=100", "q_filter.f_q=20"],
-    "P5": ["iterations=100", "gains.P=5"],
+    "ramp10-30-20-seed1": ["iterations=300", "seed=1"],
+    "ramp10-30-20-seed2": ["iterations=300", "seed=2"],
+    "ramp10-30-20-seed3": ["iterations=300", "seed=3"],
+    "ramp10-30-20-fixed": ["iterations=300", 'trial_length={kind="fixed"}'],
+    "eta_r5": ["iterations=100", "gains.eta_r=5", *CONST10],
+    "eta_r20": ["iterations=100", "gains.eta_r=20", *CONST10],
+    "fq5": ["iterations=100", "q_filter.f_q=5", *CONST10],
+    "fq20": ["iterations=100", "q_filter.f_q=20", *CONST10],
 }
 
 
