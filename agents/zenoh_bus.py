@@ -14,6 +14,7 @@ import logging
 import os
 import queue
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -63,11 +64,18 @@ def session_config(
 class ZenohBus(Bus):
     """A :class:`Bus` over one Zenoh session."""
 
-    def __init__(self, conf: zenoh.Config) -> None:
-        try:
-            self.session = zenoh.open(conf)
-        except Exception as err:
-            raise TransportError(f"could not open a zenoh session: {err}") from None
+    def __init__(self, conf: zenoh.Config, open_timeout: float = 0.0) -> None:
+        """``open_timeout``: keep trying that long when nothing listens yet (a client
+        mode session fails at once if its router is not up)."""
+        deadline = time.monotonic() + open_timeout
+        while True:
+            try:
+                self.session = zenoh.open(conf)
+                break
+            except Exception as err:
+                if time.monotonic() >= deadline:
+                    raise TransportError(f"could not open a zenoh session: {err}") from None
+                time.sleep(0.25)
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._held: tuple | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}

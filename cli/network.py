@@ -43,12 +43,13 @@ def _logging(verbose: bool) -> None:
 
 
 @contextmanager
-def _bus(zenoh_config: Path | None, listen: list[str] | None, connect: list[str] | None, mode: str | None = None):
+def _bus(zenoh_config: Path | None, listen: list[str] | None, connect: list[str] | None, mode: str | None = None,
+         open_timeout: float = 0.0):
     from dilic.agents.zenoh_bus import ZenohBus, session_config  # zenoh only where a command needs it
 
     try:
         conf = session_config(zenoh_config=zenoh_config, listen=listen or (), connect=connect or (), mode=mode)
-        bus = ZenohBus(conf)
+        bus = ZenohBus(conf, open_timeout=open_timeout)
     except DilicError as err:
         fail(str(err))
     try:
@@ -111,7 +112,7 @@ def coordinator(
     exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     out = out or default_out(exp.name)
     console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
-    with _bus(zenoh_config, listen, connect, mode) as bus:
+    with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout) as bus:
         try:
             _run_coordinator(exp, out, bus, join_timeout)
         except DilicError as err:
@@ -131,7 +132,7 @@ def agent(
     from dilic.agents.node import run_agent
 
     _logging(verbose)
-    with _graceful() as stop, _bus(zenoh_config, listen, connect, mode) as bus:
+    with _graceful() as stop, _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout) as bus:
         try:
             svc = run_agent(agent=id, experiment=experiment, bus=bus, checkpoint=checkpoint, stop=stop,
                             join_timeout=join_timeout, watchdog=watchdog)
@@ -208,7 +209,7 @@ def stop(
     timeout: Annotated[float, typer.Option(help="Seconds to wait for the coordinator's answer.")] = 5.0,
 ) -> None:
     """Emergency stop: end the running trial now (learning takes it as a shorter trial)."""
-    with _bus(zenoh_config, listen, connect, mode) as bus:
+    with _bus(zenoh_config, listen, connect, mode, open_timeout=timeout) as bus:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if bus.request(keys.stop_request(experiment), timeout=min(1.0, deadline - time.monotonic())) is not None:
@@ -224,7 +225,7 @@ def status(
     timeout: Annotated[float, typer.Option(help="Seconds to wait for the coordinator's answer.")] = 5.0,
 ) -> None:
     """Who is alive, and which iteration and sample each agent is at (asks the coordinator)."""
-    with _bus(zenoh_config, listen, connect, mode) as bus:
+    with _bus(zenoh_config, listen, connect, mode, open_timeout=timeout) as bus:
         deadline = time.monotonic() + timeout
         team = None
         while team is None and time.monotonic() < deadline:

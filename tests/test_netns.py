@@ -47,6 +47,7 @@ def test_agents_on_separate_hosts(hosts, procs, tmp_path, mode):
     else:
         router = hosts.addr["a3"]
         procs.start("router", "--listen", f"tcp/{router}:7447", name="router", prefix=hosts.prefix("a3"))
+        # clients started before their router keep trying to connect (no wait needed here)
         co = procs.start("coordinator", *args, "--mode", "client", "--connect", f"tcp/{router}:7447",
                          "--out", str(out), name="co", prefix=hosts.prefix("c"))
         agents = [procs.start("agent", "--id", str(i), "--mode", "client", "--connect", f"tcp/{router}:7447",
