@@ -12,6 +12,7 @@ import time
 from abc import ABC, abstractmethod
 from collections import Counter, deque
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 
 from dilic.protocol.messages import Message
 
@@ -26,6 +27,8 @@ def key_matches(pattern: str, key: str) -> bool:
 
 class Bus(ABC):
     refused: Counter[str]  # payloads that did not decode, by reason (none in memory)
+    # Held while a handler runs; a process's own loop holds it to touch the services.
+    lock: AbstractContextManager = nullcontext()
 
     @abstractmethod
     def publish(self, key: str, message: Message) -> None:

@@ -81,7 +81,7 @@ def run_agent(
     stop = stop or threading.Event()
     svc = AgentService(agent=agent, experiment=experiment, bus=bus, checkpoint=checkpoint)
     deadline = time.monotonic() + join_timeout
-    while not svc.fetch_config(timeout=1.0):
+    while not _locked(bus, svc.fetch_config, 1.0):
         if stop.is_set():
             return svc
         if time.monotonic() > deadline:
@@ -90,7 +90,8 @@ def run_agent(
                 "start `dilic coordinator` and check the endpoints (--connect/--listen) and the experiment name"
             )
     log.info("agent %d: configured (%d neighbours%s)", agent, len(svc.links), ", leader" if svc.leader_data else "")
-    shake = Handshake(svc, bus)
+    with bus.lock:
+        shake = Handshake(svc, bus)
     status_key = keys.agent_status(experiment, agent)
     next_status = 0.0
     for link in svc.links:
@@ -100,19 +101,26 @@ def run_agent(
         if time.monotonic() > deadline:
             missing = sorted(svc._neighbour_ids - (shake.heard & shake.heard_me))
             raise DilicError(f"agent {agent}: neighbours {missing} did not answer within {join_timeout:g} s")
-        shake.tick(time.monotonic())
+        with bus.lock:
+            shake.tick(time.monotonic())
         bus.poll(HELLO_PERIOD / 2)
     bus.declare_token(keys.agent_alive(experiment, agent))
     log.info("agent %d: ready", agent)
     while not stop.is_set() and not svc.ended:
-        now = time.monotonic()
-        shake.tick(now)
-        svc.check_watchdog(now, watchdog)
-        if now >= next_status:  # for `dilic status`, through the coordinator
-            next_status = now + STATUS_PERIOD
-            bus.publish(status_key, svc.status())
+        with bus.lock:
+            now = time.monotonic()
+            shake.tick(now)
+            svc.check_watchdog(now, watchdog)
+            if now >= next_status:  # for `dilic status`, through the coordinator
+                next_status = now + STATUS_PERIOD
+                bus.publish(status_key, svc.status())
         bus.poll(0.05)
     return svc
+
+
+def _locked(bus: Bus, fn: Callable, *args):
+    with bus.lock:
+        return fn(*args)
 
 
 class CoordinatorNode:
@@ -178,7 +186,8 @@ class CoordinatorNode:
         rows: list[dict] = []
         try:
             for k in range(1, self.exp.iterations + 1):
-                start = self.co.start(k)
+                with self.bus.lock:
+                    start = self.co.start(k)
                 self.iteration = k
                 log.info("trial %d: started, %d samples", k, start.samples)
                 stopped = None  # when the trial was stopped
@@ -188,17 +197,20 @@ class CoordinatorNode:
                         reason = self._stops.get()
                         if stopped is None:
                             log.info("trial %d: %s", k, reason)
-                            self.co.stop(reason)
+                            with self.bus.lock:
+                                self.co.stop(reason)
                             stopped = time.monotonic()
                     if self.lost and stopped is None:
-                        self.co.stop(f"agent {self.lost[-1]} lost")
+                        with self.bus.lock:
+                            self.co.stop(f"agent {self.lost[-1]} lost")
                         stopped = time.monotonic()
                     if self.lost and not set(self.co.missing()) <= self.alive:
                         raise DilicError(f"agent {self.lost[-1]} was lost during trial {k}; "
                                          "restart it and run the coordinator again")
                 if stopped is not None:
                     log.info("trial %d: every agent ended within %.3f s of the stop", k, time.monotonic() - stopped)
-                result = self.co.result()
+                with self.bus.lock:
+                    result = self.co.result()
                 trial_rows = self.writer.add(result) if self.writer is not None else result.rows(self.exp.dt)
                 rows.extend(trial_rows)
                 if on_trial is not None:

@@ -1,10 +1,11 @@
 """The Zenoh bus: the only module of dilic that imports zenoh.
 
-Each process opens one session. Subscriber callbacks run on zenoh's threads;
-they only decode and enqueue, and :meth:`ZenohBus.poll` hands the messages to
-the service's handlers in the polling thread, one at a time, as the in-memory
-bus does. A payload that does not decode is counted and logged once per reason,
-never handed on.
+Each process opens one session. Handlers run where the message arrives, on
+zenoh's callback thread, one at a time under the bus's lock (``bus.lock``): a
+hand-off to another thread cost about a third of a lock-step
+(docs/benchmarks.md). Whatever else touches the services (a process's main loop:
+watchdog, status, starting trials) holds the same lock. A payload that does not
+decode is counted and logged once per reason, never handed on.
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import queue
 import threading
 import time
 from collections import Counter
@@ -76,52 +76,55 @@ class ZenohBus(Bus):
                 if time.monotonic() >= deadline:
                     raise TransportError(f"could not open a zenoh session: {err}") from None
                 time.sleep(0.25)
-        self._inbox: queue.SimpleQueue = queue.SimpleQueue()
-        self._held: tuple | None = None
+        self.lock = threading.RLock()  # held while a handler runs; hold it to touch the services
+        self._activity = threading.Event()  # set after each delivery: wakes poll()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list = []  # subscribers, queryables, tokens: undeclared on close
         self.refused: Counter[str] = Counter()  # payloads that did not decode, by reason
-        self._lock = threading.Lock()
+        self._count_lock = threading.Lock()
         self._closed = False
+        self.errors = 0  # handler exceptions (logged)
 
     # Bus
 
     def publish(self, key: str, message: Message) -> None:
         pub = self._publishers.get(key)
         if pub is None:
+            # express: sent at once, not held back for batching (every message here waits on another)
             pub = self._publishers[key] = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
+                key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
+                express=True)
         pub.put(encode(message))
 
     def subscribe(self, pattern: str, handler: Handler) -> None:
         def on_sample(sample: zenoh.Sample) -> None:
-            msg = self._decode(str(sample.key_expr), sample.payload.to_bytes())
+            key = str(sample.key_expr)
+            msg = self._decode(key, sample.payload.to_bytes())
             if msg is not None:
-                self._inbox.put((handler, str(sample.key_expr), msg))
+                self._deliver(handler, key, msg)
 
         self._declared.append(self.session.declare_subscriber(pattern, on_sample))
 
-    def poll(self, timeout: float, batch: int = 256) -> bool:
-        """Deliver up to ``batch`` messages: a busy stream never keeps the caller's
-        loop (watchdog, status) from running."""
-        item, self._held = self._held, None
-        if item is None:
+    def _deliver(self, fn: Callable, key: str, arg: object) -> None:
+        with self.lock:
+            if self._closed:
+                return
             try:
-                item = self._inbox.get(timeout=max(timeout, 0.0)) if timeout > 0 else self._inbox.get_nowait()
-            except queue.Empty:
-                return False
-        for _ in range(batch):
-            handler, key, msg = item
-            handler(key, msg)
-            try:
-                item = self._inbox.get_nowait()
-            except queue.Empty:
-                return True
-        self._held = item  # taken but not delivered: first in line at the next poll
-        return True
+                fn(key, arg)
+            except Exception:
+                # a handler's bug must not kill zenoh's callback thread silently
+                log.exception("handling a message on %s", key)
+                self.errors += 1
+        self._activity.set()
+
+    def poll(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for a delivery (handlers run as messages arrive)."""
+        got = self._activity.wait(timeout) if timeout > 0 else self._activity.is_set()
+        self._activity.clear()
+        return got
 
     def close(self) -> None:
-        with self._lock:
+        with self.lock:
             if self._closed:
                 return
             self._closed = True
@@ -167,8 +170,7 @@ class ZenohBus(Bus):
     def watch_tokens(self, pattern: str, on_change: Callable[[str, bool], None]) -> None:
         """``on_change(key, alive)`` from the polling thread, for tokens present now and later."""
         def on_sample(sample: zenoh.Sample) -> None:
-            alive = sample.kind == zenoh.SampleKind.PUT
-            self._inbox.put((lambda k, a: on_change(k, a), str(sample.key_expr), alive))
+            self._deliver(on_change, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
         self._declared.append(self.session.liveliness().declare_subscriber(pattern, on_sample, history=True))
 
@@ -184,7 +186,7 @@ class ZenohBus(Bus):
             return decode(payload)
         except ProtocolError as err:
             reason = str(err)
-            with self._lock:
+            with self._count_lock:
                 self.refused[reason] += 1
                 first = self.refused[reason] == 1
             if first:

@@ -9,7 +9,6 @@ field, a vector or array of the wrong shape, or a non-finite number.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import msgpack
@@ -86,34 +85,30 @@ def decode(payload: bytes) -> Message:
 
 
 _STATE_FIELDS = frozenset(AgentState.__dataclass_fields__)
-_finite = math.isfinite
-
-
-def _vec(name: str, v: Any) -> list[float]:
-    if type(v) is not list:
-        raise ProtocolError(f"state: {name}: expected a list of numbers, got {type(v).__name__}")
-    for x in v:
-        if type(x) is not float and (type(x) is not int):
-            raise ProtocolError(f"state: {name}: expected a number, got {type(x).__name__}")
-        if not _finite(x):
-            raise ProtocolError(f"state: {name}: non-finite number {x}")
-    return [float(x) for x in v]
 
 
 def _state(d: dict) -> AgentState:
-    """The per-sample hot path: the checks of the pydantic schema, written out
-    (a third of the time; tests/test_protocol.py holds the two to the same verdicts)."""
-    if d.keys() != _STATE_FIELDS:
-        missing, extra = sorted(_STATE_FIELDS - d.keys()), sorted(d.keys() - _STATE_FIELDS)
-        raise ProtocolError(f"state: {'missing fields ' + str(missing) if missing else 'unknown fields ' + str(extra)}")
-    exp, it, sa, ag = d["experiment"], d["iteration"], d["sample"], d["agent"]
-    if type(exp) is not str:
-        raise ProtocolError("state: experiment: expected text")
-    for name, val, low in (("iteration", it, 1), ("sample", sa, 0), ("agent", ag, 1)):
-        if type(val) is not int or val < low:
-            raise ProtocolError(f"state: {name}: expected a whole number >= {low}, got {val!r}")
-    q, qd, tl = _vec("q", d["q"]), _vec("qd", d["qd"]), _vec("tau_l", d["tau_l"])
-    msg = AgentState(experiment=exp, iteration=it, sample=sa, agent=ag, q=q, qd=qd, tau_l=tl)
+    """The per-sample hot path. A state whose every field has exactly the type we
+    send (text, whole numbers, lists of floats) is checked here, in a fraction of
+    the schema's time; anything else goes through the pydantic schema, so the
+    verdict is always the schema's (tests/test_protocol.py holds the two together)."""
+    if len(d) == len(_STATE_FIELDS):
+        exp, it, sa, ag = d.get("experiment"), d.get("iteration"), d.get("sample"), d.get("agent")
+        q, qd, tl = d.get("q"), d.get("qd"), d.get("tau_l")
+        if (type(exp) is str and type(it) is int and type(sa) is int and type(ag) is int
+                and it >= 1 and sa >= 0 and ag >= 1 and type(q) is list and type(qd) is list and type(tl) is list
+                and len(q) == len(qd) == len(tl) >= 1):
+            vals = q + qd + tl
+            if all(type(x) is float for x in vals):
+                x = sum(vals)
+                if x - x == 0.0:  # a finite sum: no inf or nan among them
+                    return AgentState(experiment=exp, iteration=it, sample=sa, agent=ag, q=q, qd=qd, tau_l=tl)
+    try:
+        msg = validate("state", d)
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "state"
+        raise ProtocolError(f"state: {where}: {first['msg'].removeprefix('Value error, ')}") from None
     _check_shapes(msg)
     return msg
 

@@ -74,8 +74,8 @@ def pack(**changes):
     (pack(sample=-1), "sample"),
     (pack(agent=0), "agent"),
     (pack(iteration=1.5), "iteration"),
-    (pack(extra=1), "unknown fields ['extra']"),
-    (pack(q=...), "missing fields ['q']"),
+    (pack(extra=1), "state: extra: Unexpected keyword argument"),
+    (pack(q=...), "state: q: Field required"),
 ])
 def test_bad_state_payloads_are_refused_with_the_reason(payload, reason):
     with pytest.raises(ProtocolError, match=reason.replace("[", r"\[").replace("]", r"\]").replace("(", r"\(")):
