@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import queue
 import threading
 import time
 from collections import Counter
@@ -64,9 +65,13 @@ def session_config(
 class ZenohBus(Bus):
     """A :class:`Bus` over one Zenoh session."""
 
-    def __init__(self, conf: zenoh.Config, open_timeout: float = 0.0) -> None:
+    def __init__(self, conf: zenoh.Config, open_timeout: float = 0.0, delivery: str | None = None) -> None:
         """``open_timeout``: keep trying that long when nothing listens yet (a client
-        mode session fails at once if its router is not up)."""
+        mode session fails at once if its router is not up). ``delivery``: "direct"
+        (handlers run on zenoh's callback thread) or "queue" (callbacks only decode;
+        :meth:`poll` runs the handlers in the polling thread); default
+        ``$DILIC_DELIVERY``, else direct. docs/benchmarks.md compares them."""
+        self.direct = (delivery or os.environ.get("DILIC_DELIVERY") or "direct") == "direct"
         deadline = time.monotonic() + open_timeout
         while True:
             try:
@@ -78,6 +83,7 @@ class ZenohBus(Bus):
                 time.sleep(0.25)
         self.lock = threading.RLock()  # held while a handler runs; hold it to touch the services
         self._activity = threading.Event()  # set after each delivery: wakes poll()
+        self._inbox: queue.SimpleQueue = queue.SimpleQueue()  # queue delivery only
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list = []  # subscribers, queryables, tokens: undeclared on close
         self.refused: Counter[str] = Counter()  # payloads that did not decode, by reason
@@ -106,6 +112,14 @@ class ZenohBus(Bus):
         self._declared.append(self.session.declare_subscriber(pattern, on_sample))
 
     def _deliver(self, fn: Callable, key: str, arg: object) -> None:
+        if not self.direct:
+            self._inbox.put((fn, key, arg))
+            self._activity.set()
+            return
+        self._run(fn, key, arg)
+        self._activity.set()
+
+    def _run(self, fn: Callable, key: str, arg: object) -> None:
         with self.lock:
             if self._closed:
                 return
@@ -115,12 +129,21 @@ class ZenohBus(Bus):
                 # a handler's bug must not kill zenoh's callback thread silently
                 log.exception("handling a message on %s", key)
                 self.errors += 1
-        self._activity.set()
 
-    def poll(self, timeout: float) -> bool:
-        """Wait up to ``timeout`` s for a delivery (handlers run as messages arrive)."""
+    def poll(self, timeout: float, batch: int = 256) -> bool:
+        """Wait up to ``timeout`` s for a delivery. Direct delivery: handlers ran as
+        messages arrived. Queue delivery: run up to ``batch`` of them now (a busy
+        stream never keeps the caller's loop, the watchdog and status, from running)."""
         got = self._activity.wait(timeout) if timeout > 0 else self._activity.is_set()
         self._activity.clear()
+        for _ in range(batch):
+            try:
+                fn, key, arg = self._inbox.get_nowait()
+            except queue.Empty:
+                break
+            self._run(fn, key, arg)
+        else:
+            self._activity.set()  # more waiting: the next poll returns at once
         return got
 
     def close(self) -> None:

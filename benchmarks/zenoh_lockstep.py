@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import socket
 import statistics
@@ -132,20 +133,24 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=int, default=3000, help="samples per trial")
     ap.add_argument("--sizes", type=int, nargs="+", default=[2, 4, 8, 16])
+    ap.add_argument("--delivery", nargs="+", default=["direct", "queue"], help="bus delivery modes to compare")
     ap.add_argument("--paper", action="store_true", help="also the paper's experiment, 50 iterations, both ways")
     args = ap.parse_args()
     med, p99 = ping_pong()
     print(f"zenoh ping-pong round trip: median {med * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us (one way ~ {med * 5e5:.0f} us)")
-    print(f"{'N':>3} {'in-process steps/s':>19} {'zenoh steps/s':>14} {'ratio':>6} {'us/step zenoh':>14} {'floor us':>9} {'x floor':>8}")
+    print(f"{'N':>3} {'delivery':>8} {'in-process steps/s':>19} {'zenoh steps/s':>14} {'ratio':>6} "
+          f"{'us/step zenoh':>14} {'floor us':>9} {'x floor':>8}")
     for N in args.sizes:
         exp = team(N, args.samples)
         t_in = in_process(exp)[-1]  # the second trial: no start-up in it
-        t_z = over_zenoh(exp)[-1]
         S = exp.samples
         per_agent_step = t_in / (S * N)
         floor = med / 2 + per_agent_step
-        print(f"{N:>3} {S / t_in:>19.0f} {S / t_z:>14.0f} {t_z / t_in:>6.2f} {t_z / S * 1e6:>14.1f} "
-              f"{floor * 1e6:>9.1f} {t_z / S / floor:>8.2f}")
+        for delivery in args.delivery:
+            os.environ["DILIC_DELIVERY"] = delivery  # the agent processes inherit it
+            t_z = over_zenoh(exp)[-1]
+            print(f"{N:>3} {delivery:>8} {S / t_in:>19.0f} {S / t_z:>14.0f} {t_z / t_in:>6.2f} {t_z / S * 1e6:>14.1f} "
+                  f"{floor * 1e6:>9.1f} {t_z / S / floor:>8.2f}")
     if args.paper:
         exp = config.Experiment()
         t0 = time.perf_counter()
