@@ -59,6 +59,11 @@ class Bus(ABC):
         """Call ``on_change(key, alive)`` from :meth:`poll` for every token matching
         ``pattern`` that is present now or appears or disappears later."""
 
+    def idle(self, timeout: float) -> None:
+        """Let up to ``timeout`` s pass while messages are handled (a loop that has
+        no condition to wait for: it need not wake for every message)."""
+        self.poll(timeout)
+
     def run_until(self, done: Callable[[], bool], timeout: float) -> bool:
         """Poll until ``done()`` or ``timeout`` s pass; returns ``done()``."""
         deadline = time.monotonic() + timeout

@@ -103,7 +103,7 @@ def run_agent(
             raise DilicError(f"agent {agent}: neighbours {missing} did not answer within {join_timeout:g} s")
         with bus.lock:
             shake.tick(time.monotonic())
-        bus.poll(HELLO_PERIOD / 2)
+        bus.idle(HELLO_PERIOD / 2)
     bus.declare_token(keys.agent_alive(experiment, agent))
     log.info("agent %d: ready", agent)
     while not stop.is_set() and not svc.ended:
@@ -114,7 +114,7 @@ def run_agent(
             if now >= next_status:  # for `dilic status`, through the coordinator
                 next_status = now + STATUS_PERIOD
                 bus.publish(status_key, svc.status())
-        bus.poll(0.05)
+        bus.idle(0.05)
     return svc
 
 

@@ -130,6 +130,12 @@ class ZenohBus(Bus):
                 log.exception("handling a message on %s", key)
                 self.errors += 1
 
+    def idle(self, timeout: float) -> None:
+        if self.direct:
+            time.sleep(timeout)  # handlers run on their own; waking per message would cost a thread switch each
+        else:
+            self.poll(timeout)
+
     def poll(self, timeout: float, batch: int = 256) -> bool:
         """Wait up to ``timeout`` s for a delivery. Direct delivery: handlers ran as
         messages arrived. Queue delivery: run up to ``batch`` of them now (a busy
