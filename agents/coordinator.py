@@ -4,13 +4,15 @@ every eps_i0)."""
 
 from __future__ import annotations
 
+import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from dilic.protocol import keys
 from dilic.protocol.messages import (
-    AgentConfig, AgentReport, LeaderSlice, Message, NeighbourSlice, TrialStart, TrialStop,
+    AgentConfig, AgentReport, End, LeaderSlice, Message, NeighbourSlice, TrialStart, TrialStop,
 )
 
 from .bus import Bus
@@ -20,7 +22,13 @@ from .metrics import impedance_error, reference_table, trial_metrics
 from .trial_length import draw_length, samples_of
 
 
-def agent_slice(exp: Experiment, i: int) -> AgentConfig:
+def config_run_id(exp: Experiment) -> str:
+    """A run identity that depends only on the experiment (the in-process simulation:
+    the same configuration gives the same bytes everywhere, checkpoints included)."""
+    return "sim-" + hashlib.sha256(exp.to_toml().encode()).hexdigest()[:16]
+
+
+def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
     """What agent i may know: its plant, its neighbours with eps_ij, and (a leader
     only) the reference and eps_i0."""
     spec = exp.agent(i)
@@ -32,7 +40,7 @@ def agent_slice(exp: Experiment, i: int) -> AgentConfig:
     if i in graph.leaders:
         leader = LeaderSlice(weight=1.0, eps=spec.offset, reference=exp.reference)
     return AgentConfig(
-        experiment=exp.name, agent=i, dt=exp.dt, samples=exp.samples, arm=spec.arm,
+        experiment=exp.name, run=run, agent=i, dt=exp.dt, samples=exp.samples, arm=spec.arm,
         # The plant starts aligned (A3): the robot is placed at q_0(0) + eps_i0. This is
         # the plant's initial condition; the controller never reads it.
         initial_q=[a + b for a, b in zip(q0, spec.offset)], initial_qd=q0d,
@@ -77,22 +85,29 @@ class TrialResult:
 class Coordinator:
     """Drives the experiment over a bus; call :meth:`serve`, then :meth:`start` per trial."""
 
-    def __init__(self, *, experiment: Experiment, bus: Bus) -> None:
-        self.exp, self.bus = experiment, bus
+    def __init__(self, *, experiment: Experiment, bus: Bus, run: str = "") -> None:
+        self.exp, self.bus, self.run = experiment, bus, run
         self.ids = [a.id for a in experiment.agents]
         self._q0, self._q0d = reference_table(experiment.reference, experiment.samples, experiment.dt)
         self._reports: dict[int, AgentReport] = {}
+        self._lost: dict[int, str] = {}  # agents gone during the running trial, and why
+        self._stopped = False
         self._running: TrialStart | None = None
         self._length = 0.0
         self.configured: set[int] = set()  # agents that asked for their slice
         bus.subscribe(keys.agent_reports(experiment.name), self._on_report)
 
-    def serve(self) -> None:
-        """Answer every agent's request for its configuration slice."""
-        slices = {i: agent_slice(self.exp, i) for i in self.ids}
+    def serve(self, busy: Callable[[int], bool] = lambda i: False) -> None:
+        """Answer every agent's request for its configuration slice; an id for which
+        ``busy(id)`` holds (a process with that id is alive) is told to go away."""
+        slices = {i: agent_slice(self.exp, i, run=self.run) for i in self.ids}
 
-        def respond(key: str) -> AgentConfig | None:
+        def respond(key: str) -> Message | None:
             i = keys.agent_id(key)
+            if i in slices and busy(i):
+                return End(experiment=self.exp.name, reason=(
+                    f"agent {i} of experiment '{self.exp.name}' is already running (its presence token is alive); "
+                    "stop that process first, or give this one another --id"))
             if i in slices:
                 self.configured.add(i)
             return slices.get(i)
@@ -113,26 +128,42 @@ class Coordinator:
         msg = TrialStart(experiment=e.name, iteration=k, samples=S_k, M_d=M_d, C_d=C_d, K_d=K_d,
                          P=e.gains.P_at(k, e.n))
         self._reports = {}
+        self._lost = {}
+        self._stopped = False
         self._running = msg
         self.bus.publish(keys.trial_start(e.name), msg)
         return msg
 
+    @property
+    def stopping(self) -> bool:
+        """The running trial was ended early (a stop was sent)."""
+        return self._stopped
+
     def stop(self, reason: str) -> None:
         if self._running is not None:
+            self._stopped = True
             self.bus.publish(keys.trial_stop(self.exp.name),
                              TrialStop(experiment=self.exp.name, iteration=self._running.iteration, reason=reason))
 
     def _on_report(self, key: str, msg: Message) -> None:
-        if (isinstance(msg, AgentReport) and self._running is not None
-                and msg.iteration == self._running.iteration and msg.agent in self.ids):
+        if (isinstance(msg, AgentReport) and self._running is not None and msg.experiment == self.exp.name
+                and msg.iteration == self._running.iteration and msg.agent == keys.agent_id(key)
+                and msg.agent in self.ids and msg.q.shape[1:] == (self.exp.n,)):
             self._reports[msg.agent] = msg
             if msg.status != COMPLETE and self.missing():
                 # one agent could not go on: the trial ends early for the whole team
                 self.stop(f"agent {msg.agent} {msg.status}")
 
+    def agent_lost(self, i: int, why: str) -> None:
+        """Agent i's process is gone: the running trial ends for everyone, and its
+        report is not awaited (its row says how far its neighbours saw it get)."""
+        if self._running is not None and i in self.ids and i not in self._reports:
+            self._lost[i] = why
+            self.stop(f"agent {i} {why}")
+
     def missing(self) -> list[int]:
-        """Agents whose report of the running trial has not arrived."""
-        return [i for i in self.ids if i not in self._reports]
+        """Agents whose report of the running trial is still awaited."""
+        return [i for i in self.ids if i not in self._reports and i not in self._lost]
 
     def complete(self) -> bool:
         return self._running is not None and not self.missing()
@@ -142,11 +173,28 @@ class Coordinator:
         start = self._running
         gains = self.exp.gains_at(start.iteration)
         agents = {}
+        for i, why in self._lost.items():
+            if i not in self._reports:  # its report may still have come in
+                self._reports[i] = self._lost_report(i, why)
         for i in self.ids:
             rep = self._reports[i]
             gamma = impedance_error(rep.q, rep.qd, rep.tau_l, self._q0, self._q0d,
                                     self.exp.agent(i).offset, gains.lam)
             agents[i] = AgentResult(report=rep, gamma=gamma, metrics=trial_metrics(gamma, rep.tau, self.exp.dt))
         self._running = None
+        self._lost = {}
         return TrialResult(iteration=start.iteration, samples=start.samples,
                            trial_length=self._length, agents=agents)
+
+    def _lost_report(self, i: int, why: str) -> AgentReport:
+        # How far it got: the last of its states that a neighbour received (it had
+        # stepped that many samples). Its trajectory and this trial's learning died
+        # with it; it resumes from its checkpoint of the trial before.
+        seen = [s for rep in self._reports.values() for j, s in rep.heard if j == i]
+        n, empty = self.exp.n, np.zeros((0, self.exp.n))
+        return AgentReport(
+            experiment=self.exp.name, iteration=self._running.iteration, agent=i,
+            samples=max(seen, default=0), status=why, heard=[],
+            q=empty, qd=empty, tau_l=empty, tau=empty, delta=empty,
+            alpha=np.zeros(0), theta=np.zeros((0, 3)), sigma=np.zeros((0, n)), r=np.zeros((0, n)),
+        )

@@ -10,9 +10,11 @@ known, presence tokens, a watchdog on the per-sample wait, ``dilic stop`` and
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 import time
+import uuid
 from collections.abc import Callable
 from pathlib import Path
 
@@ -43,6 +45,7 @@ class Handshake:
         self.heard_me: set[int] = set()  # neighbours that said they heard this agent
         self._key = keys.agent_hello(svc.experiment, svc.id)
         self._next = 0.0
+        self._joined_after = svc.last_iteration  # a restarted agent resumes after its checkpoint's trial
         for link in svc.links:
             bus.subscribe(keys.agent_hello(svc.experiment, link.id), self._on_hello)
 
@@ -55,8 +58,8 @@ class Handshake:
         self.bus.publish(self._key, Hello(experiment=self.svc.experiment, agent=self.svc.id, heard=sorted(self.heard)))
 
     def tick(self, now: float) -> None:
-        """Say hello every HELLO_PERIOD until the first trial starts."""
-        if self.svc.last_iteration == 0 and self.svc.trial is None and now >= self._next:
+        """Say hello every HELLO_PERIOD until this process's first trial starts."""
+        if self.svc.last_iteration == self._joined_after and self.svc.trial is None and now >= self._next:
             self._next = now + HELLO_PERIOD
             self.say()
 
@@ -68,9 +71,15 @@ class Handshake:
         self.heard.add(j)
         if self.svc.id in msg.heard:
             self.heard_me.add(j)
-        elif not new or self.svc.last_iteration or self.svc.trial:
+        elif not new or self.svc.last_iteration > self._joined_after or self.svc.trial:
             # a neighbour (perhaps restarted) has not heard us yet: answer at once
             self.say()
+
+
+def default_checkpoint(experiment: str, agent: int) -> Path:
+    """Where an agent keeps its learned profiles unless told: the user's state folder."""
+    base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
+    return base / "dilic" / experiment / f"agent-{agent}.npz"
 
 
 def run_agent(
@@ -79,6 +88,11 @@ def run_agent(
 ) -> AgentService:
     """Serve as agent ``agent`` until the coordinator ends the experiment or ``stop`` is set."""
     stop = stop or threading.Event()
+    if bus.tokens(keys.agent_alive(experiment, agent), timeout=1.0):
+        raise DilicError(
+            f"agent {agent} of experiment '{experiment}' is already running (its presence token is alive); "
+            "stop that process first, or give this one another --id"
+        )
     svc = AgentService(agent=agent, experiment=experiment, bus=bus, checkpoint=checkpoint)
     deadline = time.monotonic() + join_timeout
     while not _locked(bus, svc.fetch_config, 1.0):
@@ -128,15 +142,16 @@ class CoordinatorNode:
 
     def __init__(self, *, experiment: Experiment, bus: Bus, out: Path | None) -> None:
         self.exp, self.bus = experiment, bus
-        self.co = Coordinator(experiment=experiment, bus=bus)
+        # A fresh identity per coordinator run: agents resume a checkpoint only of this run.
+        self.run_id = f"{experiment.name}-{uuid.uuid4().hex[:12]}"
+        self.co = Coordinator(experiment=experiment, bus=bus, run=self.run_id)
         self.writer = ResultsWriter(out, experiment) if out is not None else None
         self.alive: set[int] = set()
-        self.lost: list[int] = []  # agents whose token went away during a trial
         self._stops: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.statuses: dict[int, Status] = {}
         self.iteration = 0
         name = experiment.name
-        self.co.serve()
+        self.co.serve(busy=lambda i: i in self.alive)
         bus.serve(keys.stop_request(name), self._on_stop_request)
         bus.subscribe(keys.agent_statuses(name), self._on_status)
         bus.serve(keys.team_status(name), self._team_status)
@@ -165,7 +180,8 @@ class CoordinatorNode:
             self.alive.add(i)
         else:
             self.alive.discard(i)
-            self.lost.append(i)
+            log.warning("agent %d: its process is gone", i)
+            self.co.agent_lost(i, "lost: its process ended")
 
     def wait_for_agents(self, timeout: float) -> None:
         ids = set(self.co.ids)
@@ -180,12 +196,17 @@ class CoordinatorNode:
                 f"`dilic agent --id I --experiment {self.exp.name} --connect <this coordinator's endpoint>`"
             )
 
-    def run(self, *, join_timeout: float = 60.0,
+    def run(self, *, join_timeout: float = 60.0, rejoin_timeout: float = 120.0,
             on_trial: Callable[[TrialResult, list[dict]], None] | None = None) -> list[dict]:
+        """Every trial; before each, the whole team must be alive (a restarted
+        agent rejoins; after ``rejoin_timeout`` s without it the run ends)."""
         self.wait_for_agents(join_timeout)
         rows: list[dict] = []
         try:
             for k in range(1, self.exp.iterations + 1):
+                if k > 1 and set(self.co.ids) - self.alive:
+                    log.warning("trial %d waits for agents %s to come back", k, sorted(set(self.co.ids) - self.alive))
+                    self.wait_for_agents(rejoin_timeout)
                 with self.bus.lock:
                     start = self.co.start(k)
                 self.iteration = k
@@ -200,13 +221,8 @@ class CoordinatorNode:
                             with self.bus.lock:
                                 self.co.stop(reason)
                             stopped = time.monotonic()
-                    if self.lost and stopped is None:
-                        with self.bus.lock:
-                            self.co.stop(f"agent {self.lost[-1]} lost")
+                    if stopped is None and self.co.stopping:
                         stopped = time.monotonic()
-                    if self.lost and not set(self.co.missing()) <= self.alive:
-                        raise DilicError(f"agent {self.lost[-1]} was lost during trial {k}; "
-                                         "restart it and run the coordinator again")
                 if stopped is not None:
                     log.info("trial %d: every agent ended within %.3f s of the stop", k, time.monotonic() - stopped)
                 with self.bus.lock:

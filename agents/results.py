@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import Experiment, parse
+from .errors import ConfigError
 from .coordinator import TrialResult
 from .metrics import COLUMNS, sample_times
 from .storage import atomic_write_text, save_npz
@@ -45,6 +46,8 @@ class ResultsWriter:
     def __init__(self, out: Path, experiment: Experiment) -> None:
         self.out, self.exp = Path(out), experiment
         self.rows: list[dict] = []
+        if (self.out / "metrics.csv").exists():
+            raise ConfigError(f"{self.out} already holds a run (metrics.csv); choose another --out")
         self.out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.out / "config.toml", experiment.to_toml())
 

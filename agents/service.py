@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from dilic.protocol import keys
-from dilic.protocol.messages import AgentConfig, AgentReport, AgentState, Message, Status, TrialStart, TrialStop
+from dilic.protocol.messages import AgentConfig, AgentReport, AgentState, End, Message, Status, TrialStart, TrialStop
 
 from . import plant as plant_mod
 from .impedance import ImpedanceGains, split
@@ -44,6 +44,7 @@ class _Trial:
     qd: list[float]
     tl: list[float]
     s: int = 0  # the sample whose step comes next
+    heard: dict[int, int] = field(default_factory=dict)  # last sample received from each neighbour
     # trajectory so far, flat float buffers (no per-sample objects for the GC to scan)
     traj: dict[str, array] = field(default_factory=lambda: {k: array("d") for k in TRAJECTORY})
 
@@ -76,6 +77,8 @@ class AgentService:
         msg = self.bus.request(keys.agent_config(self.experiment, self.id), timeout)
         if msg is None:
             return False
+        if isinstance(msg, End):  # the coordinator refuses this agent, and says why
+            raise DilicError(msg.reason)
         self.configure(msg)
         return True
 
@@ -109,8 +112,13 @@ class AgentService:
         self.profiles = Profiles.initial(S, n, p)
         if self.checkpoint is not None:
             saved = load_checkpoint(self.checkpoint)
-            if saved is not None and saved[1].alpha.shape == (S,):
-                self.last_iteration, self.profiles = saved
+            if saved is not None:
+                iteration, run, profiles = saved
+                if run == c.run and profiles.alpha.shape == (S,):
+                    self.last_iteration, self.profiles = iteration, profiles
+                    log.info("agent %d: resumed its profiles after trial %d from %s", self.id, iteration, self.checkpoint)
+                else:
+                    log.info("agent %d: %s is of another run; starting with fresh profiles", self.id, self.checkpoint)
         self._n = len(c.initial_q)
         self._neighbour_ids = {link.id for link in self.links}
         self._state_keys = {keys.agent_state(self.experiment, link.id): link.id for link in self.links}
@@ -124,7 +132,8 @@ class AgentService:
 
     def _on_start(self, key: str, msg: Message) -> None:
         c = self.config
-        if not isinstance(msg, TrialStart) or c is None:
+        if not isinstance(msg, TrialStart) or c is None or msg.experiment != self.experiment:
+            self._drop("not a trial start of this experiment")
             return
         if self.trial is not None:
             if msg.iteration == self.trial.iteration:
@@ -157,7 +166,10 @@ class AgentService:
         self._advance()
 
     def _on_stop(self, key: str, msg: Message) -> None:
-        if isinstance(msg, TrialStop) and self.trial is not None and msg.iteration == self.trial.iteration:
+        if not isinstance(msg, TrialStop) or msg.experiment != self.experiment:
+            self._drop("not a trial stop of this experiment")
+            return
+        if self.trial is not None and msg.iteration == self.trial.iteration:
             self._finish(f"stopped: {msg.reason}")
 
     def _on_state(self, key: str, msg: Message) -> None:
@@ -170,18 +182,35 @@ class AgentService:
         if len(msg.q) != self._n or len(msg.qd) != self._n or len(msg.tau_l) != self._n:
             self._drop(f"state with vectors of the wrong length (the arms have {self._n} joints)")
             return
-        running = self.trial.iteration if self.trial is not None else self.last_iteration + 1
+        t = self.trial
+        running = t.iteration if t is not None else self.last_iteration + 1
         if msg.iteration < running:
             # a neighbour's last states of a trial that ended early here: expected, not an error
             self._drop("state of a finished trial", quiet=msg.iteration == self.last_iteration)
             return
-        if msg.iteration > running + 1 or msg.sample >= self.config.samples:
-            self._drop("state of a trial too far ahead, or beyond the nominal trial")
+        # Lock-step bounds what a neighbour can send: it needs our state s to step s,
+        # so it is at most one sample ahead of us, and in a trial we have not started
+        # yet it can only be at sample 0. Anything else is not from a neighbour.
+        if t is not None and msg.iteration == t.iteration:
+            ok = t.s <= msg.sample <= t.s + 1
+        else:
+            ok = msg.iteration == running + (t is not None) and msg.sample == 0
+        if not ok:
+            self._drop("state out of lock-step (a past or future sample or trial)")
             return
-        self._inbox[(msg.iteration, msg.sample)][msg.agent] = msg
+        slot = self._inbox[(msg.iteration, msg.sample)]
+        if msg.agent in slot:
+            self._drop("a second state for the same sample")
+            return
+        slot[msg.agent] = msg
+        if t is not None and msg.iteration == t.iteration:
+            t.heard[msg.agent] = msg.sample
         self._advance()
 
     def _on_end(self, key: str, msg: Message) -> None:
+        if not isinstance(msg, End) or msg.experiment != self.experiment:
+            self._drop("not an end of this experiment")
+            return
         if self.trial is not None:
             self._finish("stopped: experiment ended")
         self.ended = True
@@ -265,7 +294,7 @@ class AgentService:
         self.profiles = t.learner.finish(q_filter_hz=c.q_filter.f_q, dt=c.dt)
         self.last_iteration = t.iteration
         if self.checkpoint is not None:
-            save_checkpoint(self.checkpoint, t.iteration, self.profiles)
+            save_checkpoint(self.checkpoint, t.iteration, self.profiles, run=c.run)
         n = len(c.initial_q)
 
         def arr(name: str) -> np.ndarray:
@@ -273,7 +302,7 @@ class AgentService:
 
         self.bus.publish(keys.agent_report(self.experiment, self.id), AgentReport(
             experiment=self.experiment, iteration=t.iteration, agent=self.id,
-            samples=t.learner.executed, status=status,
+            samples=t.learner.executed, status=status, heard=sorted([j, s] for j, s in t.heard.items()),
             q=arr("q"), qd=arr("qd"), tau_l=arr("tau_l"), tau=arr("tau"), delta=arr("delta"),
             **self.profiles.arrays(),
         ))

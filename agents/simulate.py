@@ -8,7 +8,7 @@ from pathlib import Path
 
 from .bus import InMemoryBus
 from .config import Experiment
-from .coordinator import Coordinator, TrialResult
+from .coordinator import Coordinator, TrialResult, config_run_id
 from .errors import DilicError
 from .results import ResultsWriter, checkpoint_file
 from .service import AgentService
@@ -27,7 +27,7 @@ def simulate(
     """
     bus = bus if bus is not None else InMemoryBus()
     writer = ResultsWriter(out, experiment) if out is not None else None
-    coordinator = Coordinator(experiment=experiment, bus=bus)
+    coordinator = Coordinator(experiment=experiment, bus=bus, run=config_run_id(experiment))
     coordinator.serve()
     for a in experiment.agents:
         agent = AgentService(agent=a.id, experiment=experiment.name, bus=bus,

@@ -76,16 +76,16 @@ def save_npz(path: str | Path, arrays: Mapping[str, np.ndarray], compress: bool 
     atomic_write_bytes(path, npz_bytes(arrays, compress))
 
 
-def save_checkpoint(path: str | Path, iteration: int, profiles: Profiles) -> None:
-    """An agent's learned profiles after trial ``iteration``."""
-    save_npz(path, {"iteration": np.array(iteration), **profiles.arrays()}, compress=False)
+def save_checkpoint(path: str | Path, iteration: int, profiles: Profiles, run: str = "") -> None:
+    """An agent's learned profiles after trial ``iteration`` of run ``run``."""
+    save_npz(path, {"iteration": np.array(iteration), "run": np.array(run), **profiles.arrays()}, compress=False)
 
 
-def load_checkpoint(path: str | Path) -> tuple[int, Profiles] | None:
-    """(iteration, profiles) from a checkpoint, or None when there is none."""
+def load_checkpoint(path: str | Path) -> tuple[int, str, Profiles] | None:
+    """(iteration, run, profiles) from a checkpoint, or None when there is none."""
     try:
         with np.load(path) as z:
-            return int(z["iteration"]), Profiles(
+            return int(z["iteration"]), str(z["run"]), Profiles(
                 alpha=z["alpha"].copy(), theta=z["theta"].copy(), sigma=z["sigma"].copy(), r=z["r"].copy()
             )
     except FileNotFoundError:

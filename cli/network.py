@@ -124,14 +124,15 @@ def agent(
     id: Annotated[int, typer.Option("--id", "-i", help="This agent's id.")],
     experiment: ExperimentOpt = "paper", listen: ListenOpt = None, connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None, join_timeout: JoinOpt = 120.0,
-    checkpoint: Annotated[Optional[Path], typer.Option(help="File for this agent's learned profiles (resumed from when present).")] = None,
+    checkpoint: Annotated[Optional[Path], typer.Option(help="File for this agent's learned profiles, resumed from after a restart of the same run; default ~/.local/state/dilic/<experiment>/agent-<id>.npz.")] = None,
     watchdog: Annotated[float, typer.Option(help="Seconds without a neighbour's state before the trial is ended early.")] = 1.0,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Run one manipulator; it gets its configuration from the coordinator."""
-    from dilic.agents.node import run_agent
+    from dilic.agents.node import default_checkpoint, run_agent
 
     _logging(verbose)
+    checkpoint = checkpoint or default_checkpoint(experiment, id)
     with _graceful() as stop, _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout) as bus:
         try:
             svc = run_agent(agent=id, experiment=experiment, bus=bus, checkpoint=checkpoint, stop=stop,

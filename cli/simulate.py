@@ -9,6 +9,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from dilic.agents import results as results_mod
+from dilic.agents.errors import DilicError
 from dilic.agents.simulate import simulate as run_simulation
 
 from .common import (
@@ -43,7 +44,11 @@ def simulate(
             err = "  ".join(f"{r['agent']}: {r['gamma_rms']:.3g}" for r in rows)
             progress.update(task, advance=1, error=f"rms gamma {err}")
 
-        run_simulation(experiment=exp, out=out, on_trial=on_trial)
+        try:
+            run_simulation(experiment=exp, out=out, on_trial=on_trial)
+        except DilicError as err:
+            progress.stop()
+            fail(str(err))
     res = results_mod.read(out)
     if plots:
         from dilic.agents.plots import render  # matplotlib loads only when drawing

@@ -79,6 +79,7 @@ class AgentConfig:
     v: int = PROTOCOL_VERSION
     kind: Literal["agent_config"] = "agent_config"
     experiment: str
+    run: str  # this run's identity: an agent resumes a checkpoint only of the same run
     agent: Id
     dt: Positive  # sample time [s]
     samples: Id  # S, samples of the nominal trial
@@ -153,6 +154,7 @@ class AgentReport:
     agent: Id
     samples: Count  # S_k actually executed
     status: str  # "complete", or why the trial ended early
+    heard: list[list[int]]  # [neighbour, last sample of its state received] (how far a lost one got)
     q: Array  # (S_k, n) q(t_s) before each step [rad]
     qd: Array  # (S_k, n) [rad/s]
     tau_l: Array  # (S_k, n) filter state [N m]

@@ -40,7 +40,7 @@ class Procs:
         cmd = [*(prefix or []), sys.executable, "-m", "dilic.cli.main", *args]
         p = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL, start_new_session=True,
-                             env={**os.environ, "COLUMNS": "200"})
+                             env={**os.environ, "COLUMNS": "200", "XDG_STATE_HOME": str(self.logdir / "state")})
         f.close()
         self.procs.append((p, log))
         return p

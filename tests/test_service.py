@@ -120,7 +120,9 @@ def test_a_restarted_agent_resumes_its_profiles_from_its_checkpoint(tmp_path):
     from dilic.agents.service import AgentService
     bus = InMemoryBus()
     a = AgentService(agent=2, experiment="paper", bus=bus, checkpoint=tmp_path / "checkpoints" / "agent-2.npz")
-    a.configure(agent_slice(exp, 2))
+    from dilic.agents.coordinator import config_run_id
+
+    a.configure(agent_slice(exp, 2, run=config_run_id(exp)))
     assert a.last_iteration == 2
     np.testing.assert_array_equal(a.profiles.alpha, read(tmp_path).trial(2)["agent2/alpha"])
 
@@ -162,3 +164,22 @@ def test_a_plant_step_that_leaves_the_reals_counts_as_divergence():
     rows = co.result().rows(exp.dt)
     assert rows[1]["status"] == "diverged at sample 50" and rows[1]["samples"] == 50
     assert rows[0]["status"] == "stopped: agent 2 diverged at sample 50" and rows[0]["samples"] in (50, 51)
+
+
+def test_a_checkpoint_of_another_run_is_not_resumed(tmp_path):
+    exp = experiment("iterations=1", "dt=0.002", "T=2.0", 'trial_length={kind="fixed"}')
+    simulate(experiment=exp, out=tmp_path)
+    from dilic.agents.service import AgentService
+    a = AgentService(agent=2, experiment="paper", bus=InMemoryBus(), checkpoint=tmp_path / "checkpoints" / "agent-2.npz")
+    a.configure(agent_slice(exp, 2, run="another-run"))
+    assert a.last_iteration == 0 and np.all(a.profiles.alpha == 1.0)
+
+
+def test_a_results_folder_is_never_overwritten(tmp_path):
+    from dilic.agents.errors import ConfigError
+    exp = experiment("iterations=1", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
+    simulate(experiment=exp, out=tmp_path)
+    before = (tmp_path / "metrics.csv").read_bytes()
+    with pytest.raises(ConfigError, match="already holds a run"):
+        simulate(experiment=exp, out=tmp_path)
+    assert (tmp_path / "metrics.csv").read_bytes() == before

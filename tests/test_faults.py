@@ -1,0 +1,105 @@
+"""Faults on real processes: a killed agent, junk on the real keys, a duplicate id."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from .conftest import simulated_metrics
+from .procs import Procs, free_port, wait_until
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture
+def procs(tmp_path):
+    p = Procs(tmp_path)
+    yield p
+    p.close()
+
+
+def team(procs, tmp_path, args, *, agents=(1, 2), verbose=False):
+    port = free_port()
+    out = tmp_path / "run"
+    co = procs.start("coordinator", *args, "--listen", f"tcp/127.0.0.1:{port}", "--out", str(out), "--verbose",
+                     name="co")
+    eps = {i: f"tcp/127.0.0.1:{free_port()}" for i in agents}
+
+    def agent(i, name=None):
+        extra = ["--verbose"] if verbose else []
+        return procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}", "--listen", eps[i],
+                           "--checkpoint", str(tmp_path / f"agent-{i}.npz"), *extra, name=name or f"agent{i}")
+
+    return co, out, port, eps, agent
+
+
+def test_junk_on_the_real_keys_changes_no_number(procs, tmp_path):
+    args = ["--iterations", "3", "--dt", "0.002", "--set", "T=4.0",
+            "--set", 'trial_length={kind="uniform", low=2.0, high=4.0}']
+    co, out, port, eps, agent = team(procs, tmp_path, args)
+    agents = [agent(1), agent(2)]
+    junk = subprocess.Popen([sys.executable, str(Path(__file__).parent / "junk.py"),
+                             ",".join([f"tcp/127.0.0.1:{port}", *eps.values()]), "paper"],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert procs.wait(co, 240) == 0, procs.log(co)
+    finally:
+        sent, _ = junk.communicate(timeout=30)
+    assert "bad messages" in sent and int(sent.split()[1]) > 1000, sent
+    for a in agents:
+        assert procs.wait(a, 30) == 0, procs.log(a)
+    assert (out / "metrics.csv").read_text() == simulated_metrics(args, tmp_path / "sim")
+    logs = procs.log(agents[1])
+    for reason in ("not msgpack", "empty payload", "protocol version 99", "unknown kind 'teleport'", "non-finite"):
+        assert reason in logs, reason
+
+
+def rows(out):
+    return list(csv.DictReader(open(out / "metrics.csv")))
+
+
+def test_a_killed_agent_ends_the_trial_early_and_rejoins_from_its_checkpoint(procs, tmp_path):
+    args = ["--iterations", "4", "--set", 'trial_length={kind="fixed"}']
+    co, out, port, eps, agent = team(procs, tmp_path, args, verbose=True)
+    agent(1)
+    victim = agent(2)
+    wait_until(lambda: "trial 2: started" in procs.log(co), 120, "trial 2 to start")
+    time.sleep(0.5)  # into the trial
+    os.killpg(victim.pid, signal.SIGKILL)
+    victim.wait()
+    wait_until(lambda: "agent 2: its process is gone" in procs.log(co), 5, "the coordinator to notice")
+    time.sleep(2.0)
+    again = agent(2, name="agent2-again")  # the same command again
+    assert procs.wait(co, 240) == 0, procs.log(co)
+    assert procs.wait(again, 30) == 0, procs.log(again)
+    got = rows(out)
+    assert [(r["iteration"], r["agent"]) for r in got] == [(str(k), str(i)) for k in range(1, 5) for i in (1, 2)]
+    cut = {r["agent"]: r for r in got if r["iteration"] == "2"}
+    assert cut["2"]["status"] == "lost: its process ended", cut
+    assert cut["1"]["status"] in ("peer lost: agent 2", "stopped: agent 2 lost: its process ended"), cut
+    assert 0 < int(cut["2"]["samples"]) <= int(cut["1"]["samples"]) < 12000
+    assert all(r["status"] == "complete" and r["samples"] == "12000" for r in got if r["iteration"] != "2")
+    # noticed at once, and the restarted agent went on from its own checkpoint of trial 1
+    (line,) = [ln for ln in procs.log(co).splitlines() if "every agent ended within" in ln]
+    assert float(line.split("within ")[1].split(" s")[0]) < 1.0, line
+    assert "resumed its profiles after trial 1" in procs.log(again)
+
+
+def test_a_second_process_with_a_live_id_is_refused(procs, tmp_path):
+    args = ["--iterations", "2", "--set", 'trial_length={kind="fixed"}']
+    co, out, port, eps, agent = team(procs, tmp_path, args)
+    agent(1)
+    agent(2)
+    wait_until(lambda: "trial 1: started" in procs.log(co), 120, "trial 1 to start")
+    twin = procs.start("agent", "--id", "2", "--connect", f"tcp/127.0.0.1:{port}", name="twin")
+    assert procs.wait(twin, 30) == 1
+    assert "agent 2 of experiment 'paper' is already running" in procs.log(twin).replace("\n", " ")
+    assert procs.wait(co, 240) == 0, procs.log(co)
+    assert all(r["status"] == "complete" for r in rows(out))
