@@ -111,6 +111,7 @@ def run_agent(
     for link in svc.links:
         bus.watch_tokens(keys.agent_alive(experiment, link.id),
                          lambda key, alive: None if alive else svc.peer_lost(keys.agent_id(key)))
+    bus.watch_tokens(keys.coordinator_alive(experiment), lambda key, alive: None if alive else svc.coordinator_lost())
     while not stop.is_set() and not shake.complete:
         if time.monotonic() > deadline:
             missing = sorted(svc._neighbour_ids - (shake.heard & shake.heard_me))

@@ -230,6 +230,13 @@ class AgentService:
         if self.trial is not None and agent in self._neighbour_ids:
             self._finish(f"peer lost: agent {agent}")
 
+    def coordinator_lost(self) -> None:
+        """The coordinator's process is gone: end the running trial here, keep the
+        profiles (checkpointed) and wait for a coordinator to come back."""
+        if self.trial is not None:
+            log.warning("agent %d: the coordinator is gone; trial %d ends here", self.id, self.trial.iteration)
+            self._finish("stopped: coordinator lost")
+
     def status(self) -> Status:
         t = self.trial
         return Status(experiment=self.experiment, agent=self.id,

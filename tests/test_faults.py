@@ -103,3 +103,20 @@ def test_a_second_process_with_a_live_id_is_refused(procs, tmp_path):
     assert "agent 2 of experiment 'paper' is already running" in procs.log(twin).replace("\n", " ")
     assert procs.wait(co, 240) == 0, procs.log(co)
     assert all(r["status"] == "complete" for r in rows(out))
+
+
+def test_a_killed_coordinator_ends_the_trial_and_the_agents_keep_their_profiles(procs, tmp_path):
+    args = ["--iterations", "3", "--set", 'trial_length={kind="fixed"}']
+    co, out, port, eps, agent = team(procs, tmp_path, args, verbose=True)
+    agents = [agent(1), agent(2)]
+    wait_until(lambda: "trial 2: started" in procs.log(co), 120, "trial 2 to start")
+    time.sleep(0.5)
+    os.killpg(co.pid, signal.SIGKILL)
+    co.wait()
+    for a in agents:
+        wait_until(lambda: "the coordinator is gone; trial 2 ends here" in procs.log(a), 5, "the agents to notice")
+        assert a.poll() is None  # still there, waiting for a coordinator
+    import numpy as np
+    for i in (1, 2):
+        with np.load(tmp_path / f"agent-{i}.npz") as z:
+            assert int(z["iteration"]) == 2  # the interrupted trial's learning is kept
