@@ -203,6 +203,17 @@ def _cleanup(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
             p.wait()
 
 
+def _ask_coordinator(bus, key: str, experiment: str, timeout: float):
+    """The coordinator's answer to a query on ``key``, asked again until ``timeout``
+    (a session just opened may not reach it at once); exits when none comes."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        answer = bus.request(key, timeout=min(1.0, deadline - time.monotonic()))
+        if answer is not None:
+            return answer
+    fail(f"no coordinator of experiment '{experiment}' answered within {timeout:g} s", code=1)
+
+
 @app.command()
 def stop(
     experiment: ExperimentOpt = "paper", listen: ListenOpt = None, connect: ConnectOpt = None,
@@ -211,12 +222,8 @@ def stop(
 ) -> None:
     """Emergency stop: end the running trial now (learning takes it as a shorter trial)."""
     with _bus(zenoh_config, listen, connect, mode, open_timeout=timeout) as bus:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if bus.request(keys.stop_request(experiment), timeout=min(1.0, deadline - time.monotonic())) is not None:
-                console.print(f"stop requested: the coordinator of '{experiment}' ends the running trial")
-                return
-        fail(f"no coordinator of experiment '{experiment}' answered within {timeout:g} s", code=1)
+        _ask_coordinator(bus, keys.stop_request(experiment), experiment, timeout)
+        console.print(f"stop requested: the coordinator of '{experiment}' ends the running trial")
 
 
 @app.command()
@@ -227,12 +234,7 @@ def status(
 ) -> None:
     """Who is alive, and which iteration and sample each agent is at (asks the coordinator)."""
     with _bus(zenoh_config, listen, connect, mode, open_timeout=timeout) as bus:
-        deadline = time.monotonic() + timeout
-        team = None
-        while team is None and time.monotonic() < deadline:
-            team = bus.request(keys.team_status(experiment), timeout=min(1.0, deadline - time.monotonic()))
-        if team is None:
-            fail(f"no coordinator of experiment '{experiment}' answered within {timeout:g} s", code=1)
+        team = _ask_coordinator(bus, keys.team_status(experiment), experiment, timeout)
         table = Table(title=f"dilic/{experiment}: trial {team.iteration} of {team.iterations}")
         for col in ("agent", "alive", "iteration", "sample", "running", "refused"):
             table.add_column(col, justify="right")
