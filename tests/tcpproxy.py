@@ -43,7 +43,12 @@ class Proxy:
                 down, _ = self._sock.accept()
             except OSError:
                 continue
-            up = socket.create_connection(self.upstream)
+            try:
+                up = socket.create_connection(self.upstream, timeout=2.0)
+                up.settimeout(None)
+            except OSError:  # nothing listens upstream yet: the client will try again
+                down.close()
+                continue
             for s in (down, up):
                 s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
                 self._conns.append(s)

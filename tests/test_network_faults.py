@@ -26,7 +26,8 @@ def procs(tmp_path):
 
 def start_team(procs, tmp_path, proxy_kw):
     router = free_port()
-    procs.start("router", "--listen", f"tcp/127.0.0.1:{router}", name="router")
+    r = procs.start("router", "--listen", f"tcp/127.0.0.1:{router}", name="router")
+    wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
     proxy = Proxy(("127.0.0.1", router), **proxy_kw)
     out = tmp_path / "run"
     co = procs.start("coordinator", *ARGS, "--mode", "client", "--connect", f"tcp/127.0.0.1:{router}",
