@@ -163,7 +163,8 @@ def run(
     endpoint = f"tcp/127.0.0.1:{port}"
     console.print(f"experiment [bold]{exp.name}[/]: coordinator on {endpoint}, {len(exp.agents)} agent processes -> {out}")
     procs: list[subprocess.Popen] = []
-    with _graceful() as stop, _bus(None, [endpoint], None, "peer") as bus:
+    # Ctrl-C raises KeyboardInterrupt here: the finally below ends every agent process.
+    with _bus(None, [endpoint], None, "peer") as bus:
         try:
             for a in exp.agents:
                 cmd = [sys.executable, "-m", "dilic.cli.main", "agent", "--id", str(a.id), "--experiment", exp.name,
@@ -173,18 +174,11 @@ def run(
                 if verbose:
                     cmd.append("--verbose")
                 procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL))
-            watcher = threading.Thread(target=_watch, args=(procs, stop), daemon=True)
-            watcher.start()
             _run_coordinator(exp, out, bus, join_timeout)
         except DilicError as err:
             fail(str(err), code=1)
         finally:
             _cleanup(procs)
-
-
-def _watch(procs: list[subprocess.Popen], stop: threading.Event) -> None:
-    while not stop.wait(0.2):
-        pass
 
 
 def _cleanup(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
