@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import datetime as _dt
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from dilic.agents import config as config_mod
 from dilic.agents.config import Experiment
 from dilic.agents.errors import DilicError
+from dilic.agents import results as results_mod
 from dilic.agents.results import AgentSummary
 
 console = Console()
@@ -68,3 +72,34 @@ def summary_table(summaries: list[AgentSummary], first: int, last: int) -> Table
         table.add_row(str(s.agent), f"{s.first_rms:.4g}", f"{s.last_rms:.4g}", f"{100 * s.ratio:.3g} %",
                       str(s.below_5pc) if s.below_5pc is not None else "never")
     return table
+
+
+@contextmanager
+def trial_progress(total: int, waiting: str = "") -> Iterator:
+    """A progress bar over iterations showing the current error; yields the
+    ``on_trial(result, rows)`` callback that advances it."""
+    with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.fields[error]}"), TimeElapsedColumn(), console=console) as progress:
+        task = progress.add_task("iterations", total=total, error=waiting)
+
+        def on_trial(result, rows) -> None:
+            err = "  ".join(f"{r['agent']}: {r['gamma_rms']:.3g}" for r in rows)
+            progress.update(task, advance=1, error=f"rms gamma {err}")
+
+        yield on_trial
+
+
+def show_summary(res: results_mod.Results) -> None:
+    its = res.iterations
+    console.print(summary_table(results_mod.summarise(res.rows), its[0], its[-1]))
+
+
+def finish_run(out: Path, plots: bool = True) -> None:
+    """After a run: the figures, the summary table, where the results are."""
+    res = results_mod.read(out)
+    if plots:
+        from dilic.agents.plots import render  # matplotlib loads only when drawing
+
+        render(res)
+    show_summary(res)
+    console.print(f"results in {out}")

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from dilic.agents import results as results_mod
@@ -23,9 +22,9 @@ from dilic.agents.errors import DilicError
 from dilic.protocol import keys
 
 from .common import (
-    ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, default_out, fail, load_experiment,
+    ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, default_out, fail, finish_run,
+    load_experiment, trial_progress,
 )
-from .simulate import show_summary
 
 app = typer.Typer()
 
@@ -76,28 +75,13 @@ def _graceful():
             signal.signal(s, h)
 
 
-def _progress():
-    return Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.fields[error]}"), TimeElapsedColumn(), console=console)
-
-
 def _run_coordinator(exp, out: Path, bus, join_timeout: float) -> None:
     from dilic.agents.node import CoordinatorNode
-    from dilic.agents.plots import render
 
     node = CoordinatorNode(experiment=exp, bus=bus, out=out)
-    with _progress() as progress:
-        task = progress.add_task("iterations", total=exp.iterations, error="waiting for agents")
-
-        def on_trial(result, rows) -> None:
-            err = "  ".join(f"{r['agent']}: {r['gamma_rms']:.3g}" for r in rows)
-            progress.update(task, advance=1, error=f"rms gamma {err}")
-
+    with trial_progress(exp.iterations, waiting="waiting for agents") as on_trial:
         node.run(join_timeout=join_timeout, on_trial=on_trial)
-    res = results_mod.read(out)
-    render(res)
-    show_summary(res)
-    console.print(f"results in {out}")
+    finish_run(out)
 
 
 @app.command()

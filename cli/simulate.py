@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from dilic.agents import results as results_mod
 from dilic.agents.errors import DilicError
@@ -14,15 +13,10 @@ from dilic.agents.simulate import simulate as run_simulation
 
 from .common import (
     ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, default_out, fail,
-    load_experiment, summary_table,
+    finish_run, load_experiment, show_summary, trial_progress,
 )
 
 app = typer.Typer()
-
-
-def show_summary(res: results_mod.Results) -> None:
-    its = res.iterations
-    console.print(summary_table(results_mod.summarise(res.rows), its[0], its[-1]))
 
 
 @app.command()
@@ -36,26 +30,12 @@ def simulate(
     out = out or default_out(exp.name)
     console.print(f"experiment [bold]{exp.name}[/]: {len(exp.agents)} agents, {exp.iterations} iterations, "
                   f"dt = {exp.dt} s, T = {exp.T} s -> {out}")
-    with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TextColumn("{task.fields[error]}"), TimeElapsedColumn(), console=console) as progress:
-        task = progress.add_task("iterations", total=exp.iterations, error="")
-
-        def on_trial(result, rows) -> None:
-            err = "  ".join(f"{r['agent']}: {r['gamma_rms']:.3g}" for r in rows)
-            progress.update(task, advance=1, error=f"rms gamma {err}")
-
-        try:
+    try:
+        with trial_progress(exp.iterations) as on_trial:
             run_simulation(experiment=exp, out=out, on_trial=on_trial)
-        except DilicError as err:
-            progress.stop()
-            fail(str(err))
-    res = results_mod.read(out)
-    if plots:
-        from dilic.agents.plots import render  # matplotlib loads only when drawing
-
-        render(res)
-    show_summary(res)
-    console.print(f"results in {out}")
+    except DilicError as err:  # the bar is gone before the reason is printed
+        fail(str(err))
+    finish_run(out, plots)
 
 
 @app.command()
