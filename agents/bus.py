@@ -59,10 +59,6 @@ class Bus(ABC):
         """Call ``on_change(key, alive)`` from :meth:`poll` for every token matching
         ``pattern`` that is present now or appears or disappears later."""
 
-    @abstractmethod
-    def tokens(self, pattern: str, timeout: float = 1.0) -> list[str]:
-        """Keys of the presence tokens matching ``pattern`` alive now."""
-
     def idle(self, timeout: float) -> None:
         """Let up to ``timeout`` s pass while messages are handled (a loop that has
         no condition to wait for: it need not wake for every message)."""
@@ -151,6 +147,3 @@ class InMemoryBus(Bus):
         for key in sorted(self._tokens):
             if key_matches(pattern, key):
                 self._queue.append((on_change, key, True))
-
-    def tokens(self, pattern: str, timeout: float = 0.0) -> list[str]:
-        return sorted(k for k in self._tokens if key_matches(pattern, k))

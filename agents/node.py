@@ -51,7 +51,7 @@ class Handshake:
 
     @property
     def complete(self) -> bool:
-        ids = self.svc._neighbour_ids
+        ids = self.svc.neighbour_ids
         return self.heard >= ids and self.heard_me >= ids
 
     def say(self) -> None:
@@ -65,7 +65,7 @@ class Handshake:
 
     def _on_hello(self, key: str, msg: Message) -> None:
         j = keys.agent_id(key)
-        if not isinstance(msg, Hello) or msg.agent != j or j not in self.svc._neighbour_ids:
+        if not isinstance(msg, Hello) or msg.agent != j or j not in self.svc.neighbour_ids:
             return
         new = j not in self.heard
         self.heard.add(j)
@@ -88,11 +88,7 @@ def run_agent(
 ) -> AgentService:
     """Serve as agent ``agent`` until the coordinator ends the experiment or ``stop`` is set."""
     stop = stop or threading.Event()
-    if bus.tokens(keys.agent_alive(experiment, agent), timeout=1.0):
-        raise DilicError(
-            f"agent {agent} of experiment '{experiment}' is already running (its presence token is alive); "
-            "stop that process first, or give this one another --id"
-        )
+    # A second process with a live id is refused by the coordinator (fetch_config raises).
     svc = AgentService(agent=agent, experiment=experiment, bus=bus, checkpoint=checkpoint)
     deadline = time.monotonic() + join_timeout
     while not _locked(bus, svc.fetch_config, 1.0):
@@ -114,7 +110,7 @@ def run_agent(
     bus.watch_tokens(keys.coordinator_alive(experiment), lambda key, alive: None if alive else svc.coordinator_lost())
     while not stop.is_set() and not shake.complete:
         if time.monotonic() > deadline:
-            missing = sorted(svc._neighbour_ids - (shake.heard & shake.heard_me))
+            missing = sorted(svc.neighbour_ids - (shake.heard & shake.heard_me))
             raise DilicError(f"agent {agent}: neighbours {missing} did not answer within {join_timeout:g} s")
         with bus.lock:
             shake.tick(time.monotonic())

@@ -120,7 +120,7 @@ class AgentService:
                 else:
                     log.info("agent %d: %s is of another run; starting with fresh profiles", self.id, self.checkpoint)
         self._n = len(c.initial_q)
-        self._neighbour_ids = {link.id for link in self.links}
+        self.neighbour_ids = {link.id for link in self.links}
         self._state_keys = {keys.agent_state(self.experiment, link.id): link.id for link in self.links}
         for key in self._state_keys:
             self.bus.subscribe(key, self._on_state)
@@ -227,7 +227,7 @@ class AgentService:
 
     def peer_lost(self, agent: int) -> None:
         """A neighbour's process is gone: the running trial ends here."""
-        if self.trial is not None and agent in self._neighbour_ids:
+        if self.trial is not None and agent in self.neighbour_ids:
             self._finish(f"peer lost: agent {agent}")
 
     def coordinator_lost(self) -> None:

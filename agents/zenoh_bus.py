@@ -26,7 +26,7 @@ from dilic.protocol.codec import decode, encode
 from dilic.protocol.messages import Message
 
 from .bus import Bus, Handler
-from .errors import ConfigError, DilicError, ProtocolError, TransportError
+from .errors import ConfigError, ProtocolError, TransportError
 
 log = logging.getLogger(__name__)
 
@@ -112,11 +112,10 @@ class ZenohBus(Bus):
         self._declared.append(self.session.declare_subscriber(pattern, on_sample))
 
     def _deliver(self, fn: Callable, key: str, arg: object) -> None:
-        if not self.direct:
+        if self.direct:
+            self._run(fn, key, arg)
+        else:
             self._inbox.put((fn, key, arg))
-            self._activity.set()
-            return
-        self._run(fn, key, arg)
         self._activity.set()
 
     def _run(self, fn: Callable, key: str, arg: object) -> None:
@@ -203,11 +202,6 @@ class ZenohBus(Bus):
 
         self._declared.append(self.session.liveliness().declare_subscriber(pattern, on_sample, history=True))
 
-    def tokens(self, pattern: str, timeout: float = 1.0) -> list[str]:
-        """Keys of the tokens alive now."""
-        return sorted({str(r.ok.key_expr) for r in self.session.liveliness().get(pattern, timeout=timeout)
-                       if r.ok is not None})
-
     # decoding
 
     def _decode(self, key: str, payload: bytes) -> Message | None:
@@ -221,5 +215,3 @@ class ZenohBus(Bus):
             if first:
                 log.warning("refused a message on %s: %s (counting further ones)", key, reason)
             return None
-        except DilicError:
-            raise
