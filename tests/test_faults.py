@@ -117,6 +117,10 @@ def test_a_killed_coordinator_ends_the_trial_and_the_agents_keep_their_profiles(
         wait_until(lambda: "the coordinator is gone; trial 2 ends here" in procs.log(a), 5, "the agents to notice")
         assert a.poll() is None  # still there, waiting for a coordinator
     import numpy as np
-    for i in (1, 2):
+
+    def checkpointed(i: int) -> int:
         with np.load(tmp_path / f"agent-{i}.npz") as z:
-            assert int(z["iteration"]) == 2  # the interrupted trial's learning is kept
+            return int(z["iteration"])
+
+    for i in (1, 2):  # the interrupted trial's learning is kept (written just after the log line)
+        wait_until(lambda: checkpointed(i) == 2, 5, f"agent {i}'s checkpoint of trial 2")
