@@ -137,12 +137,19 @@ def _locked(bus: Bus, fn: Callable, *args):
 class CoordinatorNode:
     """The coordinator's process loop; :meth:`run` drives every trial."""
 
-    def __init__(self, *, experiment: Experiment, bus: Bus, out: Path | None) -> None:
+    def __init__(self, *, experiment: Experiment, bus: Bus, out: Path | None = None,
+                 resume: ResultsWriter | None = None) -> None:
+        """A new run writing to ``out`` (None: no results folder), or, with ``resume``,
+        the run of that folder, continued after its last recorded trial."""
         self.exp, self.bus = experiment, bus
-        # A fresh identity per coordinator run: agents resume a checkpoint only of this run.
-        self.run_id = f"{experiment.name}-{uuid.uuid4().hex[:12]}"
+        if resume is not None:
+            self.writer, self.run_id = resume, resume.run
+        else:
+            # A fresh identity per run: agents resume a checkpoint only of this run.
+            self.run_id = f"{experiment.name}-{uuid.uuid4().hex[:12]}"
+            self.writer = ResultsWriter(out, experiment, self.run_id) if out is not None else None
+        self.first = self.writer.recorded + 1 if self.writer is not None else 1
         self.co = Coordinator(experiment=experiment, bus=bus, run=self.run_id)
-        self.writer = ResultsWriter(out, experiment) if out is not None else None
         self.alive: set[int] = set()
         self._stops: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.statuses: dict[int, Status] = {}
@@ -200,8 +207,8 @@ class CoordinatorNode:
         self.wait_for_agents(join_timeout)
         rows: list[dict] = []
         try:
-            for k in range(1, self.exp.iterations + 1):
-                if k > 1 and set(self.co.ids) - self.alive:
+            for k in range(self.first, self.exp.iterations + 1):
+                if k > self.first and set(self.co.ids) - self.alive:
                     log.warning("trial %d waits for agents %s to come back", k, sorted(set(self.co.ids) - self.alive))
                     self.wait_for_agents(rejoin_timeout)
                 with self.bus.lock:

@@ -1,18 +1,24 @@
 """The results folder of a run, and reading it back.
 
     config.toml          the resolved experiment (loads back to the same model)
+    manifest.jsonl       the run's journal, append-only and fsynced line by line:
+                         the run (its id), each recorded trial with its rows,
+                         each resume; `dilic coordinator --resume` reads it
     metrics.csv          one row per iteration and agent (columns: metrics.COLUMNS)
     trials/trial-KKKK.npz  per trial: t, and per agent q, qd, tau_l, gamma, delta,
                          tau (executed samples) and the learned profiles after it
     checkpoints/agent-I.npz  each agent's own learned profiles (written by the agent)
     plots/               figures as PNG and PDF (dilic.agents.plots)
 
-Every file is written atomically (dilic.agents.storage).
+Every other file is written atomically (dilic.agents.storage). A trial counts
+as recorded once its manifest line is on disk (its trials/ file is written
+first, metrics.csv after).
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import tomllib
 from dataclasses import dataclass
@@ -24,7 +30,7 @@ from .config import Experiment, parse
 from .errors import ConfigError
 from .coordinator import TrialResult
 from .metrics import COLUMNS, sample_times
-from .storage import atomic_write_text, save_npz
+from .storage import Manifest, atomic_write_text, save_npz
 
 
 def trial_file(out: Path, iteration: int) -> Path:
@@ -40,16 +46,71 @@ def _row_text(row: dict) -> list[str]:
     return [repr(row[c]) if isinstance(row[c], float) else str(row[c]) for c in COLUMNS]
 
 
-class ResultsWriter:
-    """Writes a results folder as the trials come in."""
+MANIFEST_VERSION = 1
 
-    def __init__(self, out: Path, experiment: Experiment) -> None:
-        self.out, self.exp = Path(out), experiment
+
+def _sha256(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+class ResultsWriter:
+    """Writes a results folder as the trials come in; :meth:`resume` reopens one."""
+
+    def __init__(self, out: Path, experiment: Experiment, run: str = "", *, _resumed: list[dict] | None = None) -> None:
+        self.out, self.exp, self.run = Path(out), experiment, run
+        self.manifest = Manifest(self.out / "manifest.jsonl")
         self.rows: list[dict] = []
-        if (self.out / "metrics.csv").exists():
-            raise ConfigError(f"{self.out} already holds a run (metrics.csv); choose another --out")
+        if _resumed is not None:
+            self.rows = _resumed
+            return
+        for name in ("metrics.csv", "manifest.jsonl"):
+            if (self.out / name).exists():
+                raise ConfigError(f"{self.out} already holds a run ({name}); choose another --out, "
+                                  f"or continue it with `dilic coordinator --resume {self.out}`")
         self.out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(self.out / "config.toml", experiment.to_toml())
+        text = experiment.to_toml()
+        atomic_write_text(self.out / "config.toml", text)
+        self.manifest.append({"record": "run", "version": MANIFEST_VERSION, "run": run, "experiment": experiment.name,
+                              "iterations": experiment.iterations, "config_sha256": _sha256(text)})
+
+    @classmethod
+    def resume(cls, out: Path) -> ResultsWriter:
+        """Reopen the folder of an interrupted run: its experiment, run id and the
+        trials its manifest records (metrics.csv is rewritten from those)."""
+        out = Path(out)
+        config = out / "config.toml"
+        if not config.exists() or not (out / "manifest.jsonl").exists():
+            raise ConfigError(f"{out}: no config.toml and manifest.jsonl here; --resume takes the folder "
+                              "of a run started by `dilic coordinator` or `dilic run`")
+        text = config.read_text()
+        try:
+            records = Manifest(out / "manifest.jsonl").read()
+        except ValueError as err:
+            raise ConfigError(f"{err}; the manifest must not be edited by hand") from None
+        head = records[0] if records else {}
+        if head.get("record") != "run" or head.get("version") != MANIFEST_VERSION:
+            raise ConfigError(f"{out / 'manifest.jsonl'}: does not start with a version-{MANIFEST_VERSION} run record")
+        if head.get("config_sha256") != _sha256(text):
+            raise ConfigError(f"{config} was changed after the run started; restore it, or start a new run "
+                              "with this configuration")
+        exp = parse(tomllib.loads(text))
+        rows: list[dict] = []
+        done = 0
+        for rec in records[1:]:
+            if rec.get("record") == "trial":
+                if rec["iteration"] != done + 1:
+                    raise ConfigError(f"{out / 'manifest.jsonl'}: trial {rec['iteration']} follows trial {done}")
+                done = rec["iteration"]
+                rows.extend(rec["rows"])
+        writer = cls(out, exp, head["run"], _resumed=rows)
+        atomic_write_text(out / "metrics.csv", metrics_csv(rows))
+        writer.manifest.append({"record": "resume", "next": done + 1})
+        return writer
+
+    @property
+    def recorded(self) -> int:
+        """The last trial recorded (0: none)."""
+        return self.rows[-1]["iteration"] if self.rows else 0
 
     def add(self, result: TrialResult) -> list[dict]:
         """Record one trial; returns its metrics rows (one per agent)."""
@@ -67,6 +128,7 @@ class ResultsWriter:
             arrays[f"agent{i}/gamma"] = a.gamma
         rows = result.rows(dt)
         save_npz(trial_file(self.out, result.iteration), arrays)
+        self.manifest.append({"record": "trial", "iteration": result.iteration, "rows": rows})
         self.rows.extend(rows)
         atomic_write_text(self.out / "metrics.csv", metrics_csv(self.rows))
         return rows

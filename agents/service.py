@@ -26,7 +26,7 @@ from .impedance import ImpedanceGains, split
 from .law import LawParams, LeaderTerm, Link, Profiles, TrialLearner, filter_step, load_q_filter
 from .bus import Bus
 from .errors import DilicError
-from .storage import load_checkpoint, save_checkpoint
+from .storage import Checkpoint, load_checkpoint, save_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +63,11 @@ class AgentService:
         self.profiles: Profiles | None = None
         self.trial: _Trial | None = None
         self.last_iteration = 0  # the last trial this agent finished
+        self._before: Profiles | None = None  # the profiles that trial started from
+        # The coordinator may not have recorded the last trial: it was lost since,
+        # or this process started from a checkpoint. A start of that trial then
+        # means "run it again" (a resumed coordinator), from self._before.
+        self._unconfirmed = False
         self.ended = False  # the coordinator declared the experiment over
         self._progress = 0.0  # monotonic time of the last trial start or step (watchdog)
         self.dropped: dict[str, int] = defaultdict(int)  # refused messages, by reason
@@ -113,10 +118,10 @@ class AgentService:
         if self.checkpoint is not None:
             saved = load_checkpoint(self.checkpoint)
             if saved is not None:
-                iteration, run, profiles = saved
-                if run == c.run and profiles.alpha.shape == (S,):
-                    self.last_iteration, self.profiles = iteration, profiles
-                    log.info("agent %d: resumed its profiles after trial %d from %s", self.id, iteration, self.checkpoint)
+                if saved.run == c.run and saved.profiles.alpha.shape == (S,):
+                    self.last_iteration, self.profiles, self._before = saved.iteration, saved.profiles, saved.before
+                    self._unconfirmed = True
+                    log.info("agent %d: resumed its profiles after trial %d from %s", self.id, saved.iteration, self.checkpoint)
                 else:
                     log.info("agent %d: %s is of another run; starting with fresh profiles", self.id, self.checkpoint)
         self._n = len(c.initial_q)
@@ -139,9 +144,16 @@ class AgentService:
             if msg.iteration == self.trial.iteration:
                 return  # a repeat of the running trial's start
             self._finish(f"superseded by trial {msg.iteration}")
+        if msg.iteration == self.last_iteration and self._unconfirmed and self._before is not None:
+            # a resumed coordinator that never recorded this trial runs it again
+            log.warning("agent %d: trial %d runs again (the coordinator did not record it); "
+                        "learning restarts from the profiles before it", self.id, msg.iteration)
+            self.profiles, self.last_iteration = self._before, msg.iteration - 1
         if msg.iteration <= self.last_iteration:
             self._drop("start of a finished trial")
             return
+        self._unconfirmed = False
+        self._before = self.profiles
         gains = split(msg.M_d, msg.C_d, msg.K_d)
         params = LawParams(
             P=tuple(msg.P), eta_alpha=c.eta_alpha, eta_theta=c.eta_theta, eta_sigma=c.eta_sigma,
@@ -236,6 +248,7 @@ class AgentService:
         if self.trial is not None:
             log.warning("agent %d: the coordinator is gone; trial %d ends here", self.id, self.trial.iteration)
             self._finish("stopped: coordinator lost")
+        self._unconfirmed = True
 
     def status(self) -> Status:
         t = self.trial
@@ -301,7 +314,8 @@ class AgentService:
         self.profiles = t.learner.finish(q_filter_hz=c.q_filter.f_q, dt=c.dt)
         self.last_iteration = t.iteration
         if self.checkpoint is not None:
-            save_checkpoint(self.checkpoint, t.iteration, self.profiles, run=c.run)
+            save_checkpoint(self.checkpoint, Checkpoint(iteration=t.iteration, run=c.run, profiles=self.profiles,
+                                                        before=self._before))
         n = len(c.initial_q)
 
         def arr(name: str) -> np.ndarray:

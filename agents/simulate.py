@@ -26,8 +26,9 @@ def simulate(
     each trial. ``bus`` lets a caller watch the messages (``InMemoryBus(log=[])``).
     """
     bus = bus if bus is not None else InMemoryBus()
-    writer = ResultsWriter(out, experiment) if out is not None else None
-    coordinator = Coordinator(experiment=experiment, bus=bus, run=config_run_id(experiment))
+    run = config_run_id(experiment)
+    writer = ResultsWriter(out, experiment, run) if out is not None else None
+    coordinator = Coordinator(experiment=experiment, bus=bus, run=run)
     coordinator.serve()
     for a in experiment.agents:
         agent = AgentService(agent=a.id, experiment=experiment.name, bus=bus,

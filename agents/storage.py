@@ -8,10 +8,12 @@ arrays give the same bytes.
 from __future__ import annotations
 
 import io
+import json
 import os
 import tempfile
 import zipfile
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +30,14 @@ def _umask() -> int:
 
 
 _FILE_MODE = 0o666 & ~_umask()  # what open() would give; mkstemp makes 0600
+
+
+def _fsync_dir(folder: Path) -> None:
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
@@ -47,11 +57,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
         except FileNotFoundError:
             pass
         raise
-    dfd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dfd)
-    finally:
-        os.close(dfd)
+    _fsync_dir(path.parent)
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
@@ -76,17 +82,74 @@ def save_npz(path: str | Path, arrays: Mapping[str, np.ndarray], compress: bool 
     atomic_write_bytes(path, npz_bytes(arrays, compress))
 
 
-def save_checkpoint(path: str | Path, iteration: int, profiles: Profiles, run: str = "") -> None:
-    """An agent's learned profiles after trial ``iteration`` of run ``run``."""
-    save_npz(path, {"iteration": np.array(iteration), "run": np.array(run), **profiles.arrays()}, compress=False)
+@dataclass
+class Checkpoint:
+    """An agent's learned profiles after trial ``iteration`` of run ``run``, and the
+    profiles it started that trial from (``before``): a coordinator that resumes a
+    run the trial of which it never recorded has it run again from those."""
+
+    iteration: int
+    run: str
+    profiles: Profiles
+    before: Profiles | None = None
 
 
-def load_checkpoint(path: str | Path) -> tuple[int, str, Profiles] | None:
-    """(iteration, run, profiles) from a checkpoint, or None when there is none."""
+def save_checkpoint(path: str | Path, cp: Checkpoint) -> None:
+    arrays = {"iteration": np.array(cp.iteration), "run": np.array(cp.run), **cp.profiles.arrays()}
+    if cp.before is not None:
+        arrays.update({f"before/{k}": v for k, v in cp.before.arrays().items()})
+    save_npz(path, arrays, compress=False)
+
+
+def load_checkpoint(path: str | Path) -> Checkpoint | None:
+    """The checkpoint at ``path``, or None when there is none."""
     try:
         with np.load(path) as z:
-            return int(z["iteration"]), str(z["run"]), Profiles(
-                alpha=z["alpha"].copy(), theta=z["theta"].copy(), sigma=z["sigma"].copy(), r=z["r"].copy()
-            )
+            def profiles(prefix: str) -> Profiles:
+                return Profiles(**{k: z[prefix + k].copy() for k in ("alpha", "theta", "sigma", "r")})
+
+            before = profiles("before/") if "before/alpha" in z.files else None
+            return Checkpoint(iteration=int(z["iteration"]), run=str(z["run"]), profiles=profiles(""), before=before)
     except FileNotFoundError:
         return None
+
+
+class Manifest:
+    """An append-only journal of JSON lines, each fsynced before :meth:`append`
+    returns: what it holds survives a crash (a torn last line is cut off when read)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    def read(self) -> list[dict]:
+        """Every complete record; a torn last line (a crash while writing it) is cut off."""
+        try:
+            data = self.path.read_bytes()
+        except FileNotFoundError:
+            return []
+        records, good = [], 0
+        for line in data.splitlines(keepends=True):
+            try:
+                if not line.endswith(b"\n"):
+                    raise ValueError("no end of line")
+                records.append(json.loads(line))
+            except ValueError:
+                if good + len(line) < len(data):  # not the last line: the file was edited
+                    raise ValueError(f"{self.path}: line {len(records) + 1} is not a manifest record") from None
+                with open(self.path, "r+b") as f:  # the last record was torn: drop it
+                    f.truncate(good)
+                    os.fsync(f.fileno())
+                break
+            good += len(line)
+        return records
+
+    def append(self, record: dict) -> None:
+        line = json.dumps(record, separators=(",", ":"), allow_nan=True) + "\n"
+        new = not self.path.exists()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path, "ab") as f:
+            f.write(line.encode())
+            f.flush()
+            os.fsync(f.fileno())
+        if new:  # the file's name is durable too
+            _fsync_dir(self.path.parent)

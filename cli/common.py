@@ -75,12 +75,12 @@ def summary_table(summaries: list[AgentSummary], first: int, last: int) -> Table
 
 
 @contextmanager
-def trial_progress(total: int, waiting: str = "") -> Iterator:
+def trial_progress(total: int, waiting: str = "", done: int = 0) -> Iterator:
     """A progress bar over iterations showing the current error; yields the
     ``on_trial(result, rows)`` callback that advances it."""
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TextColumn("{task.fields[error]}"), TimeElapsedColumn(), console=console) as progress:
-        task = progress.add_task("iterations", total=total, error=waiting)
+        task = progress.add_task("iterations", total=total, completed=done, error=waiting)
 
         def on_trial(result, rows) -> None:
             err = "  ".join(f"{r['agent']}: {r['gamma_rms']:.3g}" for r in rows)

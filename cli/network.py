@@ -75,12 +75,15 @@ def _graceful():
             signal.signal(s, h)
 
 
-def _run_coordinator(exp, out: Path, bus, join_timeout: float) -> None:
+def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None) -> None:
     from dilic.agents.node import CoordinatorNode
 
-    node = CoordinatorNode(experiment=exp, bus=bus, out=out)
-    with trial_progress(exp.iterations, waiting="waiting for agents") as on_trial:
-        node.run(join_timeout=join_timeout, on_trial=on_trial)
+    node = CoordinatorNode(experiment=exp, bus=bus, out=out, resume=resume)
+    if node.first > exp.iterations:
+        console.print(f"{out} already holds all {exp.iterations} iterations: nothing to resume")
+    else:
+        with trial_progress(exp.iterations, waiting="waiting for agents", done=node.first - 1) as on_trial:
+            node.run(join_timeout=join_timeout, on_trial=on_trial)
     finish_run(out)
 
 
@@ -89,16 +92,36 @@ def coordinator(
     config: ConfigArg = None, iterations: IterationsOpt = None, dt: DtOpt = None, seed: SeedOpt = None,
     out: OutOpt = None, set_: SetOpt = None, exact_law: ExactOpt = False, listen: ListenOpt = None, connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None, join_timeout: JoinOpt = 120.0,
+    resume: Annotated[Optional[Path], typer.Option(
+        "--resume", help="Continue the run of this results folder after its last recorded trial "
+        "(the experiment and run id come from the folder).")] = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Serve the agents their configuration, run the trials, write the results folder."""
     _logging(verbose)
-    exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
-    out = out or default_out(exp.name)
-    console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
+    writer = None
+    if resume is not None:
+        given = [name for name, v in (("CONFIG", config), ("--iterations", iterations), ("--dt", dt), ("--seed", seed),
+                                      ("--out", out), ("--set", set_), ("--exact-law", exact_law or None))
+                 if v is not None]
+        if given:
+            fail(f"--resume takes the experiment from {resume / 'config.toml'}; drop {', '.join(given)}")
+        from dilic.agents.results import ResultsWriter
+
+        try:
+            writer = ResultsWriter.resume(resume)
+        except DilicError as err:
+            fail(str(err))
+        exp, out = writer.exp, resume
+        console.print(f"coordinator of [bold]{exp.name}[/]: resuming {out} after trial {writer.recorded} "
+                      f"of {exp.iterations}; waiting for agents {[a.id for a in exp.agents]}")
+    else:
+        exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
+        out = out or default_out(exp.name)
+        console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
     with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout) as bus:
         try:
-            _run_coordinator(exp, out, bus, join_timeout)
+            _run_coordinator(exp, out, bus, join_timeout, resume=writer)
         except DilicError as err:
             fail(str(err), code=1)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -105,12 +106,13 @@ def test_a_second_process_with_a_live_id_is_refused(procs, tmp_path):
     assert all(r["status"] == "complete" for r in rows(out))
 
 
-def test_a_killed_coordinator_ends_the_trial_and_the_agents_keep_their_profiles(procs, tmp_path):
-    args = ["--iterations", "3", "--set", 'trial_length={kind="fixed"}']
+def test_a_killed_coordinator_resumed_from_its_folder_finishes_with_the_numbers_of_a_clean_run(procs, tmp_path):
+    # Random trial lengths: the resumed run must draw the same T_k as a clean one.
+    args = ["--iterations", "3"]
     co, out, port, eps, agent = team(procs, tmp_path, args, verbose=True)
     agents = [agent(1), agent(2)]
     wait_until(lambda: "trial 2: started" in procs.log(co), 120, "trial 2 to start")
-    time.sleep(0.5)
+    time.sleep(0.3)
     os.killpg(co.pid, signal.SIGKILL)
     co.wait()
     for a in agents:
@@ -124,3 +126,31 @@ def test_a_killed_coordinator_ends_the_trial_and_the_agents_keep_their_profiles(
 
     for i in (1, 2):  # the interrupted trial's learning is kept (written just after the log line)
         wait_until(lambda: checkpointed(i) == 2, 5, f"agent {i}'s checkpoint of trial 2")
+    assert [r["iteration"] for r in rows(out)] == ["1", "1"]  # trial 2 was never recorded
+
+    co2 = procs.start("coordinator", "--resume", str(out), "--listen", f"tcp/127.0.0.1:{port}", "--verbose",
+                      name="co2")
+    assert procs.wait(co2, 240) == 0, procs.log(co2)
+    log = procs.log(co2)
+    assert "trial 1: started" not in log and "trial 2: started" in log  # the finished trial is not redone
+    for a in agents:
+        assert procs.wait(a, 30) == 0, procs.log(a)
+        assert "trial 2 runs again" in procs.log(a)
+    # The unrecorded trial ran again from the profiles before it: every number as in a clean run.
+    assert (out / "metrics.csv").read_text() == simulated_metrics(args, tmp_path / "sim")
+    records = [json.loads(line) for line in (out / "manifest.jsonl").read_text().splitlines()]
+    assert [r["record"] for r in records] == ["run", "trial", "resume", "trial", "trial"]
+    assert records[2]["next"] == 2
+    for i in (1, 2):  # the resumed run is the same run: the agents' checkpoints are of it
+        with np.load(tmp_path / f"agent-{i}.npz") as z:
+            assert str(z["run"]) == records[0]["run"] and int(z["iteration"]) == 3
+
+
+def test_resume_refuses_a_folder_that_is_not_a_run_and_extra_options(procs, tmp_path):
+    (tmp_path / "empty").mkdir()
+    p = procs.start("coordinator", "--resume", str(tmp_path / "empty"), name="bad")
+    assert procs.wait(p, 30) == 2
+    assert "no config.toml and manifest.jsonl here" in procs.log(p).replace("\n", " ")
+    p = procs.start("coordinator", "--resume", str(tmp_path), "--iterations", "5", name="extra")
+    assert procs.wait(p, 30) == 2
+    assert "drop --iterations" in procs.log(p)

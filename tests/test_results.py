@@ -1,0 +1,85 @@
+"""The results folder's manifest, and resuming a run from it."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from dilic.agents.bus import InMemoryBus
+from dilic.agents.coordinator import Coordinator, config_run_id
+from dilic.agents.errors import ConfigError
+from dilic.agents.results import ResultsWriter, checkpoint_file, read
+from dilic.agents.service import AgentService
+from dilic.agents.simulate import simulate
+from dilic.agents.storage import Manifest
+
+from .conftest import experiment
+
+
+def test_a_torn_last_manifest_line_is_cut_off_and_the_records_before_it_kept(tmp_path):
+    m = Manifest(tmp_path / "manifest.jsonl")
+    m.append({"record": "run", "x": 1.5})
+    m.append({"record": "trial", "iteration": 1, "v": float("nan")})
+    with open(m.path, "ab") as f:
+        f.write(b'{"record": "tri')  # the process died while writing
+    records = m.read()
+    assert [r["record"] for r in records] == ["run", "trial"]
+    m.append({"record": "resume"})  # appends after the cut, not onto the torn bytes
+    assert [r["record"] for r in m.read()] == ["run", "trial", "resume"]
+
+
+def test_a_manifest_edited_in_the_middle_is_refused(tmp_path):
+    m = Manifest(tmp_path / "manifest.jsonl")
+    m.append({"record": "run"})
+    with open(m.path, "ab") as f:
+        f.write(b"not json\n")
+    m.append({"record": "trial"})
+    with pytest.raises(ValueError, match="line 2 is not a manifest record"):
+        m.read()
+
+
+def _folder(tmp_path, iterations=3):
+    exp = experiment(f"iterations={iterations}", "dt=0.002", "T=1.0", "trial_length.T_min=0.5")
+    out = tmp_path / "run"
+    simulate(experiment=exp, out=out)
+    return exp, out
+
+
+def test_resume_takes_the_recorded_trials_from_the_manifest_and_rewrites_metrics(tmp_path):
+    exp, out = _folder(tmp_path)
+    full = read(out).rows
+    lines = (out / "manifest.jsonl").read_text().splitlines(keepends=True)
+    (out / "manifest.jsonl").write_text("".join(lines[:2]))  # the run and trial 1: the rest was never recorded
+    w = ResultsWriter.resume(out)
+    assert w.recorded == 1 and w.run == config_run_id(exp) and w.exp == exp
+    assert read(out).rows == [r for r in full if r["iteration"] == 1]
+    assert json.loads((out / "manifest.jsonl").read_text().splitlines()[-1]) == {"record": "resume", "next": 2}
+
+
+def test_resume_refuses_a_changed_config_and_a_new_run_refuses_the_folder(tmp_path):
+    exp, out = _folder(tmp_path, iterations=1)
+    with pytest.raises(ConfigError, match="continue it with `dilic coordinator --resume"):
+        ResultsWriter(out, exp)
+    (out / "config.toml").write_text((out / "config.toml").read_text().replace("iterations = 1", "iterations = 2"))
+    with pytest.raises(ConfigError, match="config.toml was changed after the run started"):
+        ResultsWriter.resume(out)
+
+
+def test_an_unrecorded_trial_run_again_from_the_checkpoints_gives_the_same_numbers(tmp_path):
+    # Agents that start from their checkpoints of trial 2, asked by a resumed
+    # coordinator to run trial 2 again, learn it from the profiles before it.
+    exp, out = _folder(tmp_path, iterations=2)
+    recorded = [r for r in read(out).rows if r["iteration"] == 2]
+    bus = InMemoryBus()
+    co = Coordinator(experiment=exp, bus=bus, run=config_run_id(exp))
+    co.serve()
+    agents = [AgentService(agent=a.id, experiment=exp.name, bus=bus, checkpoint=checkpoint_file(out, a.id))
+              for a in exp.agents]
+    for a in agents:
+        a.fetch_config(0.0)
+        assert a.last_iteration == 2
+    co.start(2)
+    bus.poll()
+    assert co.complete()
+    assert co.result().rows(exp.dt) == recorded
