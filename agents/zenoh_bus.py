@@ -72,6 +72,7 @@ class ZenohBus(Bus):
         :meth:`poll` runs the handlers in the polling thread); default
         ``$DILIC_DELIVERY``, else direct. docs/benchmarks.md compares them."""
         self.direct = (delivery or os.environ.get("DILIC_DELIVERY") or "direct") == "direct"
+        self._listen = json.loads(conf.get_json("listen/endpoints"))
         deadline = time.monotonic() + open_timeout
         while True:
             try:
@@ -167,6 +168,10 @@ class ZenohBus(Bus):
             except Exception:
                 pass
         self.session.close()
+
+    def listening(self) -> list[str]:
+        """The endpoints this session's configuration listens on."""
+        return self._listen
 
     # request/reply and presence
 

@@ -255,8 +255,11 @@ def status(
 def router(
     listen: ListenOpt = None, connect: ConnectOpt = None, zenoh_config: ZenohConfigOpt = None,
 ) -> None:
-    """A Zenoh router for teams that want a hub (zenohd is not on PyPI; this session is one)."""
-    with _graceful() as stop, _bus(zenoh_config, listen or ["tcp/0.0.0.0:7447"], connect, "router"):
-        console.print(f"router listening on {listen or ['tcp/0.0.0.0:7447']}; Ctrl-C to stop")
+    """A Zenoh router for teams that want a hub (zenohd is not on PyPI; this session is one).
+    With a configuration from `dilic lockdown`, it holds the team's access-control list."""
+    if not listen and zenoh_config is None and not os.environ.get("ZENOH_CONFIG"):
+        listen = ["tcp/0.0.0.0:7447"]
+    with _graceful() as stop, _bus(zenoh_config, listen, connect, "router") as bus:
+        console.print(f"router listening on {listen or bus.listening()}; Ctrl-C to stop")
         while not stop.wait(0.5):
             pass

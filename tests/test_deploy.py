@@ -1,5 +1,8 @@
 """The deployment files load and name what they should."""
 
+import re
+import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -30,3 +33,53 @@ def test_systemd_units_run_dilic():
     assert "dilic agent --id %i" in agent and "--checkpoint" in agent
     co = (DEPLOY / "systemd" / "dilic-coordinator.service").read_text()
     assert "dilic coordinator" in co
+
+
+SECURE = DEPLOY / "secure"
+
+
+@pytest.mark.parametrize("path", sorted(SECURE.glob("*/*.json5")), ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_locked_down_configs_load(path):
+    conf = session_config(zenoh_config=path)
+    assert '"enabled":false' in conf.get_json("scouting/multicast").replace(" ", "")
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed to make the test certificates")
+@pytest.mark.parametrize("auth", ["mtls", "password"])
+def test_the_locked_down_examples_are_what_dilic_lockdown_writes(auth, tmp_path):
+    """deploy/secure/<auth>/ is `dilic lockdown` for the paper's team (passwords replaced by placeholders)."""
+    from typer.testing import CliRunner
+
+    from dilic.cli.main import app
+
+    subprocess.run(["sh", str(SECURE / "make-test-ca.sh"), str(tmp_path / "certs"), "router", "coordinator",
+                    "operator", "agent-1", "agent-2"], check=True, capture_output=True)
+    out = tmp_path / auth
+    result = CliRunner().invoke(app, ["lockdown", "--out", str(out), "--auth", auth, "--certs", str(tmp_path / "certs"),
+                                      "--certs-at", "/etc/dilic/certs", "--endpoint", "tls/hub.lab:7447"])
+    assert result.exit_code == 0, result.output
+    names = sorted(p.name for p in out.iterdir())
+    assert names == sorted(p.name for p in (SECURE / auth).iterdir())
+    for name in names:
+        text = (out / name).read_text()
+        if name == "credentials.txt" or "usrpwd" in text:
+            text = re.sub(r"([\w-]+):[\w-]+\n", r"\1:example-\1-make-your-own\n", text) if name == "credentials.txt" \
+                else re.sub(r'"user": "([\w-]+)",(\s+)"password": "[^"]*"',
+                            r'"user": "\1",\2"password": "example-\1-make-your-own"', text)
+        assert text == (SECURE / auth / name).read_text(), name
+
+
+def test_the_acl_lets_each_agent_write_only_its_own_keys_and_read_its_neighbours():
+    from dilic.protocol.access import access_control, team_roles
+
+    roles = {r.name: r for r in team_roles("x", {1: [2, 4], 2: [1, 3], 3: [2, 4], 4: [3, 1]})}
+    a1 = roles["agent-1"]
+    assert all(k.startswith("dilic/x/agent/1/") for k in a1.writes)
+    assert {k for k in a1.reads if k.endswith("/state")} == {"dilic/x/agent/2/state", "dilic/x/agent/4/state"}
+    assert a1.asks == ["dilic/x/agent/1/config"] and a1.serves == []
+    assert roles["operator"].writes == [] and roles["operator"].reads == []
+    acl = access_control("x", list(roles.values()), "mtls")
+    assert acl["default_permission"] == "deny"
+    puts = {r["id"]: r["key_exprs"] for r in acl["rules"] if r["messages"] == ["put"] and r["flows"] == ["ingress"]}
+    assert puts["agent-3 writes"] == [f"dilic/x/agent/3/{k}" for k in ("state", "hello", "report", "status")]
+    assert {s["id"]: s["cert_common_names"] for s in acl["subjects"]}["agent-3"] == ["agent-3"]

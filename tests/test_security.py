@@ -1,0 +1,163 @@
+"""A locked-down team (`dilic lockdown`): outsiders cannot join, read or write,
+and members write only their own keys, while the team runs to the same numbers."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from .conftest import simulated_metrics
+from .procs import Procs, free_port, wait_until
+
+pytestmark = [
+    pytest.mark.integration,
+    pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed to make the test certificates"),
+]
+
+ROOT = Path(__file__).parent.parent
+MAKE_CA = ROOT / "deploy" / "secure" / "make-test-ca.sh"
+TEAM = ["router", "coordinator", "operator", "agent-1", "agent-2"]
+
+
+@pytest.fixture
+def procs(tmp_path):
+    p = Procs(tmp_path)
+    yield p
+    p.close()
+
+
+def make_ca(folder: Path, *names: str) -> None:
+    subprocess.run(["sh", str(MAKE_CA), str(folder), *names], check=True, capture_output=True)
+
+
+def lockdown(procs, tmp_path, *args: str) -> Path:
+    out = tmp_path / "lockdown"
+    p = procs.start("lockdown", "--out", str(out), *args, name="lockdown")
+    assert procs.wait(p, 60) == 0, procs.log(p)
+    return out
+
+
+def client(conf_dir: Path, name: str, tmp_path: Path, edit) -> Path:
+    """A copy of ``name``.json5 changed by ``edit(dict)``: the credentials an intruder tries."""
+    conf = json.loads((conf_dir / f"{name}.json5").read_text())
+    edit(conf)
+    path = tmp_path / f"intruder-{len(list(tmp_path.glob('intruder-*')))}.json5"
+    path.write_text(json.dumps(conf))
+    return path
+
+
+def intruders(confs: list[Path]) -> list[subprocess.Popen]:
+    return [subprocess.Popen([sys.executable, str(Path(__file__).parent / "intruder.py"), str(c), "paper"],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) for c in confs]
+
+
+def outcome(p: subprocess.Popen) -> dict:
+    try:
+        p.wait(timeout=30)  # its stdin is closed: it reports and exits
+        out = p.stdout.read()
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    return json.loads(out)
+
+
+def run_team(procs, tmp_path, conf_dir: Path, args: list[str], confs: list[Path]) -> list[dict]:
+    """The router, coordinator and agents of ``conf_dir``; the intruders try while the trials run."""
+    procs.start("router", "--zenoh-config", str(conf_dir / "router.json5"), name="router")
+    co = procs.start("coordinator", *args, "--zenoh-config", str(conf_dir / "coordinator.json5"),
+                     "--out", str(tmp_path / "run"), "--verbose", name="co")
+    for i in (1, 2):
+        procs.start("agent", "--id", str(i), "--zenoh-config", str(conf_dir / f"agent-{i}.json5"),
+                    "--checkpoint", str(tmp_path / f"agent-{i}.npz"), name=f"agent{i}")
+    wait_until(lambda: "trial 1: started" in procs.log(co), 120, "trial 1 to start")
+    tries = intruders(confs)
+    try:
+        assert procs.wait(co, 240) == 0, procs.log(co)
+    finally:
+        for p in tries:
+            p.stdin.close()
+    results = [outcome(p) for p in tries]
+    assert (tmp_path / "run" / "metrics.csv").read_text() == simulated_metrics(args, tmp_path / "sim")
+    return results
+
+
+def test_mutual_tls_and_the_acl_keep_out_whoever_is_not_the_team(procs, tmp_path):
+    certs, other = tmp_path / "certs", tmp_path / "other-ca"
+    make_ca(certs, *TEAM, "agent-3")  # agent-3: a certificate of this CA, but no member of the team
+    make_ca(other, "agent-1")  # someone else's CA, claiming to be agent 1
+    port = free_port()
+    conf_dir = lockdown(procs, tmp_path, "--certs", str(certs), "--endpoint", f"tls/localhost:{port}",
+                        "--listen", f"tls/127.0.0.1:{port}")
+    tls = ("transport", "link", "tls")
+
+    def set_tls(**kw):
+        def edit(conf):
+            t = conf
+            for k in tls:
+                t = t[k]
+            for k, v in kw.items():
+                if v is None:
+                    t.pop(k, None)
+                else:
+                    t[k] = v
+        return edit
+
+    confs = [
+        client(conf_dir, "agent-1", tmp_path, set_tls(connect_certificate=None, connect_private_key=None)),
+        client(conf_dir, "agent-1", tmp_path, set_tls(connect_certificate=str(other / "agent-1.pem"),
+                                                      connect_private_key=str(other / "agent-1.key"))),
+        client(conf_dir, "agent-1", tmp_path, set_tls(connect_certificate=str(certs / "agent-3.pem"),
+                                                      connect_private_key=str(certs / "agent-3.key"))),
+        conf_dir / "operator.json5",
+        conf_dir / "agent-2.json5",  # a member, trying to write agent 1's keys and read its slice
+    ]
+    no_cert, other_ca, no_role, operator, member = run_team(
+        procs, tmp_path, conf_dir, ["--iterations", "2", "--dt", "0.002"], confs)
+    assert not no_cert["opened"] and not other_ca["opened"]
+    assert no_role["opened"] and no_role["sent"] > 0 and no_role["received"] == {}
+    # the operator may only ask the coordinator: the team's status, nothing else
+    assert set(operator["received"]) == {"reply:dilic/paper/status"}
+    # agent 2 reads what agent 2 may read (agent 1's state: the positive control) and nothing else
+    assert member["received"].get("dilic/paper/agent/1/state", 0) > 0
+    allowed = {f"dilic/paper/{k}" for k in ("agent/1/state", "agent/1/hello", "trial/start", "trial/stop",
+                                             "control/end", "alive/agent/1", "alive/coordinator")}
+    assert set(member["received"]) <= allowed
+    # every forged state, stop and end was dropped by the router: metrics.csv is a clean run's (run_team)
+
+
+def test_user_password_keeps_out_wrong_and_missing_credentials(procs, tmp_path):
+    port = free_port()
+    conf_dir = lockdown(procs, tmp_path, "--auth", "password", "--endpoint", f"tcp/127.0.0.1:{port}")
+    assert oct((conf_dir / "credentials.txt").stat().st_mode & 0o777) == "0o600"
+
+    def auth(user=None, password=None, drop=False):
+        def edit(conf):
+            if drop:
+                conf.pop("transport")
+            else:
+                conf["transport"]["auth"]["usrpwd"].update(
+                    {k: v for k, v in (("user", user), ("password", password)) if v is not None})
+        return edit
+
+    confs = [
+        client(conf_dir, "agent-1", tmp_path, auth(drop=True)),
+        client(conf_dir, "agent-1", tmp_path, auth(password="not-the-password")),
+        client(conf_dir, "agent-1", tmp_path, auth(user="mallory")),
+    ]
+    missing, wrong, unknown = run_team(procs, tmp_path, conf_dir, ["--iterations", "1", "--dt", "0.002"], confs)
+    assert not missing["opened"] and not wrong["opened"] and not unknown["opened"]
+
+
+def test_lockdown_refuses_what_it_cannot_secure(procs, tmp_path):
+    p = procs.start("lockdown", "--out", str(tmp_path / "a"), "--endpoint", "tcp/127.0.0.1:7447", name="plain")
+    assert procs.wait(p, 30) == 2
+    assert "--auth mtls needs a tls/ endpoint" in procs.log(p)
+    p = procs.start("lockdown", "--out", str(tmp_path / "b"), "--certs", str(tmp_path), name="nocerts")
+    assert procs.wait(p, 30) == 2
+    assert "missing ca.pem" in procs.log(p) and "make-test-ca.sh" in procs.log(p)
