@@ -184,8 +184,8 @@ class CoordinatorNode:
             self.alive.add(i)
         else:
             self.alive.discard(i)
-            log.warning("agent %d: its process is gone", i)
-            self.co.agent_lost(i, "lost: its process ended")
+            log.warning("agent %d: gone (its process ended or its link was lost)", i)
+            self.co.agent_lost(i, "lost: process ended or unreachable")
 
     def wait_for_agents(self, timeout: float) -> None:
         ids = set(self.co.ids)

@@ -75,7 +75,7 @@ def test_a_killed_agent_ends_the_trial_early_and_rejoins_from_its_checkpoint(pro
     time.sleep(0.5)  # into the trial
     os.killpg(victim.pid, signal.SIGKILL)
     victim.wait()
-    wait_until(lambda: "agent 2: its process is gone" in procs.log(co), 5, "the coordinator to notice")
+    wait_until(lambda: "agent 2: gone (its process ended" in procs.log(co), 5, "the coordinator to notice")
     time.sleep(2.0)
     again = agent(2, name="agent2-again")  # the same command again
     assert procs.wait(co, 240) == 0, procs.log(co)
@@ -83,8 +83,8 @@ def test_a_killed_agent_ends_the_trial_early_and_rejoins_from_its_checkpoint(pro
     got = rows(out)
     assert [(r["iteration"], r["agent"]) for r in got] == [(str(k), str(i)) for k in range(1, 5) for i in (1, 2)]
     cut = {r["agent"]: r for r in got if r["iteration"] == "2"}
-    assert cut["2"]["status"] == "lost: its process ended", cut
-    assert cut["1"]["status"] in ("peer lost: agent 2", "stopped: agent 2 lost: its process ended"), cut
+    assert cut["2"]["status"] == "lost: process ended or unreachable", cut
+    assert cut["1"]["status"] in ("peer lost: agent 2", "stopped: agent 2 lost: process ended or unreachable"), cut
     assert 0 < int(cut["2"]["samples"]) <= int(cut["1"]["samples"]) < 12000
     assert all(r["status"] == "complete" and r["samples"] == "12000" for r in got if r["iteration"] != "2")
     # noticed at once, and the restarted agent went on from its own checkpoint of trial 1

@@ -77,3 +77,21 @@ def test_a_partition_longer_than_the_watchdog_ends_the_trial_early_and_nothing_h
     assert any(r["status"].startswith("timeout: no state from agent") for r in cut), cut
     assert all(r["status"] != "complete" and int(r["samples"]) < 2000 for r in cut), cut
     assert all(r["status"] == "complete" for r in rows if r["iteration"] == "3"), rows
+
+
+def test_a_partition_longer_than_the_lease_ends_the_trial_and_the_team_reforms(procs, tmp_path):
+    proxy, co, out, agents = start_team(procs, tmp_path, {})
+    wait_until(lambda: "trial 2: started" in procs.log(co), 120, "trial 2 to start")
+    time.sleep(0.2)
+    proxy.paused.set()
+    # zenoh's lease is 10 s: the router closes agent 2's link, and its presence goes
+    wait_until(lambda: "agent 2: gone (its process ended" in procs.log(co), 20, "the lease to end")
+    time.sleep(1.0)
+    proxy.paused.clear()
+    finish(procs, proxy, co, agents)
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    assert len(rows) == 6
+    cut = {r["agent"]: r for r in rows if r["iteration"] == "2"}
+    assert cut["1"]["status"].startswith(("timeout: no state from agent 2", "peer lost: agent 2")), cut
+    assert cut["2"]["status"].startswith("lost:") and int(cut["2"]["samples"]) < 2000, cut
+    assert all(r["status"] == "complete" for r in rows if r["iteration"] == "3"), rows
