@@ -41,6 +41,26 @@ class Arm(Strict):
     lc: float = Field(default=0.5, gt=0)  # joint to centre of mass [m]
     I: float = Field(default=0.5, gt=0)  # link inertia about its centre of mass [kg m^2]
     g: float = 9.81  # gravity [m/s^2]
+    # Joint limits: a state beyond them ends the trial for the team, as a safety
+    # stop (the paper's runs stay below 1 rad and 1 rad/s).
+    q_min: list[float] = [-math.pi, -math.pi]  # lowest joint angles [rad]
+    q_max: list[float] = [math.pi, math.pi]  # highest joint angles [rad]
+    qd_max: list[float] = [10.0, 10.0]  # highest joint speeds |q'| [rad/s]
+
+    @model_validator(mode="after")
+    def _limits(self) -> Arm:
+        for fld in ("q_min", "q_max", "qd_max"):
+            v = getattr(self, fld)
+            if len(v) != N_JOINTS:
+                raise ValueError(f"{fld} has {len(v)} entries; the arms have n = {N_JOINTS} joints, give {N_JOINTS}")
+            if not all(math.isfinite(x) for x in v):
+                raise ValueError(f"{fld} = {v}: give finite limits (a very large one, e.g. 1e300, is no limit)")
+        for j, (lo, hi) in enumerate(zip(self.q_min, self.q_max)):
+            if not lo < hi:
+                raise ValueError(f"joint {j + 1}: q_min = {lo} is not below q_max = {hi}")
+        if not all(v > 0 for v in self.qd_max):
+            raise ValueError(f"qd_max = {self.qd_max}: give speed limits > 0")
+        return self
 
     def plant(self) -> TwoLink:
         return TwoLink(m=self.m, l=self.l, lc=self.lc, I=self.I, g=self.g)
@@ -206,8 +226,18 @@ def _check_experiment(e: Experiment) -> None:
         if len(v) != n:
             raise ValueError(f"{field} has {len(v)} entries; the arms have n = {n} joints, give {n}")
 
+    q0, q0d = e.reference.value(0.0, 0), e.reference.value(0.0, 1)
     for idx, a in enumerate(e.agents):
         length(f"agents[{idx}].offset", a.offset)
+        arm = a.arm
+        for j in range(n):
+            start = q0[j] + a.offset[j]  # the aligned initial state (A3)
+            if not arm.q_min[j] <= start <= arm.q_max[j] or abs(q0d[j]) > arm.qd_max[j]:
+                raise ValueError(
+                    f"agents[{idx}]: joint {j + 1} starts at q = {start:.6g} rad, q' = {q0d[j]:.6g} rad/s, outside "
+                    f"its limits [{arm.q_min[j]:g}, {arm.q_max[j]:g}] rad, |q'| <= {arm.qd_max[j]:g} rad/s; "
+                    f"widen agents[{idx}].arm.q_min/q_max/qd_max or change the offset or the reference"
+                )
         for fld in ("interaction_force", "disturbance"):
             sig = getattr(a, fld)
             if sig is not None:

@@ -105,6 +105,7 @@ class AgentService:
         net = [(d[0] - te[0], d[1] - te[1]) for te, d in zip(self.tau_e, dist)]
         self.sim = plant_mod.Simulator(self.sim_arm, dt, net)
         self.regressor = functools.partial(plant_mod.regressor, c.arm.g)
+        self._limits = (c.arm.q_min[0], c.arm.q_max[0], c.arm.q_min[1], c.arm.q_max[1], c.arm.qd_max[0], c.arm.qd_max[1])
         self.links = [Link(id=nb.id, weight=nb.weight, eps=tuple(nb.eps)) for nb in c.neighbours]
         self.leader_data = None
         if c.leader is not None:
@@ -270,6 +271,7 @@ class AgentService:
         if t is None:
             return
         links, inbox, dt, tau_e = self.links, self._inbox, self.sim.dt, self.tau_e
+        lo0, hi0, lo1, hi1, v0, v1 = self._limits
         monotonic = time.monotonic
         while t.s < t.samples:
             got = inbox.get((t.iteration, t.s))
@@ -294,19 +296,29 @@ class AgentService:
             t.s = s + 1
             self._progress = monotonic()
             x = q[0] + q[1] + qd[0] + qd[1] + tau[0] + tau[1]
-            if x - x != 0.0:  # inf - inf and nan - nan are nan: a non-finite state or torque
-                # The plant has diverged: the trial ends before this sample, for
-                # everyone (the coordinator stops the others); learning takes it
-                # as a shorter T_k.
+            finite = x - x == 0.0  # inf - inf and nan - nan are nan: a non-finite state or torque
+            if not (finite and lo0 <= q[0] <= hi0 and lo1 <= q[1] <= hi1 and -v0 <= qd[0] <= v0 and -v1 <= qd[1] <= v1):
+                # The plant has diverged, or left its joint limits (a safety stop):
+                # the trial ends before this sample, for everyone (the coordinator
+                # stops the others); learning takes it as a shorter T_k.
                 t.learner.discard(s)
                 for buf in tr.values():
                     del buf[-len(q):]
-                self._finish(f"diverged at sample {s}")
+                self._finish(f"diverged at sample {s}" if not finite else
+                             f"beyond joint limits at sample {s}: {self._breach(q, qd)}")
                 return
             t.q, t.qd = q, qd
             if t.s < t.samples:
                 self._publish_state()
         self._finish(COMPLETE)
+
+    def _breach(self, q: list[float], qd: list[float]) -> str:
+        arm = self.config.arm
+        for j in range(len(q)):
+            if not arm.q_min[j] <= q[j] <= arm.q_max[j]:
+                return f"q{j + 1} = {q[j]:.4g} rad outside [{arm.q_min[j]:.4g}, {arm.q_max[j]:.4g}]"
+        j = max(range(len(qd)), key=lambda j: abs(qd[j]) / arm.qd_max[j])
+        return f"|q{j + 1}'| = {abs(qd[j]):.4g} rad/s above {arm.qd_max[j]:.4g}"
 
     def _finish(self, status: str) -> None:
         t, c = self.trial, self.config

@@ -66,6 +66,10 @@ def test_file_loading(tmp_path):
     ('trial_length={kind="uniform", low=3.0, high=13.0}', "trial_length", "give high <= T"),
     ('trial_length={kind="poisson"}', "trial_length", "give kind ="),
     ("name=a/b", "name", "should match pattern"),
+    ("agents.0.arm.q_min=[4.0, -3.0]", "joint 1", "q_min = 4.0 is not below q_max"),
+    ("agents.0.arm.qd_max=[10.0]", "qd_max", "give 2"),
+    ("agents.1.arm.qd_max=[10.0, 0.0]", "qd_max", "give speed limits > 0"),
+    ("agents.1.arm.q_max=[0.1, 3.0]", "agents[1]: joint 1 starts at", "widen agents[1].arm.q_min/q_max/qd_max"),
 ])
 def test_bad_config_is_refused_naming_field_and_fix(override, field, fix):
     with pytest.raises(ConfigError) as info:

@@ -127,16 +127,36 @@ def test_a_restarted_agent_resumes_its_profiles_from_its_checkpoint(tmp_path):
     np.testing.assert_array_equal(a.profiles.alpha, read(tmp_path).trial(2)["agent2/alpha"])
 
 
-def test_a_diverging_plant_ends_the_trial_for_everyone_and_learning_goes_on():
-    # dt = 10 ms is too coarse for the paper's gains: the plant diverges within samples
-    rows = simulate(experiment=experiment("iterations=2", "dt=0.01"))
+LIFTED = [f"agents.{i}.arm.{f}={v}" for i in (0, 1) for f, v in
+          (("q_min", "[-1e300, -1e300]"), ("q_max", "[1e300, 1e300]"), ("qd_max", "[1e300, 1e300]"))]
+
+
+@pytest.mark.parametrize("limits, reason", [([], "beyond joint limits at sample"), (LIFTED, "diverged at sample")],
+                         ids=["joint limits", "no limits"])
+def test_a_diverging_plant_ends_the_trial_for_everyone_and_learning_goes_on(limits, reason):
+    # dt = 10 ms is too coarse for the paper's gains: the plant diverges within samples.
+    # The joint limits stop it first; without them it runs until a number is not finite.
+    rows = simulate(experiment=experiment("iterations=2", "dt=0.01", *limits))
     assert len(rows) == 4
     for k in (1, 2):
         st = {r["agent"]: r["status"] for r in rows if r["iteration"] == k}
-        assert any(s.startswith("diverged at sample") for s in st.values()), st
-        assert all(s.startswith(("diverged", "stopped: agent")) for s in st.values()), st
+        assert any(s.startswith(reason) for s in st.values()), st
+        assert all(s.startswith((reason, "stopped: agent")) for s in st.values()), st
     for r in rows:
         assert r["samples"] < 20 and np.isfinite(r["gamma_rms"]) and np.isfinite(r["tau_l2"])
+
+
+def test_a_joint_beyond_its_limit_ends_the_trial_for_everyone_at_that_sample():
+    # agent 2's second joint may not pass 0.78 rad (it starts at 0.74); the paper's reference takes it to about 0.82 rad
+    exp = experiment("iterations=2", "dt=0.002", "agents.1.arm.q_max=[3.0, 0.78]")
+    rows = simulate(experiment=exp)
+    for k in (1, 2):
+        st = {r["agent"]: (r["status"], r["samples"]) for r in rows if r["iteration"] == k}
+        status, samples = st[2]
+        assert status.startswith(f"beyond joint limits at sample {samples}: q2 = 0.78"), st
+        assert "rad outside [-3.142, 0.78]" in status, st
+        assert st[1][0] == f"stopped: agent 2 {status}" and st[1][1] in (samples, samples + 1), st
+        assert 0 < samples < exp.samples
 
 
 def test_a_plant_step_that_leaves_the_reals_counts_as_divergence():
