@@ -1,6 +1,6 @@
 """Lock-steps per second over Zenoh against in-process, and the Zenoh round trip.
 
-    .venv/bin/python benchmarks/zenoh_lockstep.py [--samples S] [--sizes 2 4 8 16] [--paper]
+    .venv/bin/python benchmarks/zenoh_lockstep.py [--samples S] [--sizes 2 4 8 16] [--paper] [--layouts mesh router lockdown]
 
 All in one run on this machine, so the figures compare as ratios:
   * ping-pong round trip between two processes over Zenoh (peer, TCP loopback,
@@ -23,12 +23,17 @@ import socket
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 from dilic.agents import config
 from dilic.agents.node import CoordinatorNode
 from dilic.agents.simulate import simulate
 from dilic.agents.zenoh_bus import ZenohBus, session_config
+
+
+ROOT = Path(__file__).parent.parent
 
 
 def free_port() -> int:
@@ -91,36 +96,82 @@ def team(N: int, samples: int, iterations: int = 2) -> config.Experiment:
                               'trial_length={kind="fixed"}', f"iterations={iterations}", f"name=bench{N}"])
 
 
-def over_zenoh(exp: config.Experiment) -> list[float]:
+def _wait_listening(port: int, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise RuntimeError(f"nothing listens on port {port} after {timeout} s")
+
+
+def _layout(exp: config.Experiment, layout: str, tmp: Path, helpers: list) -> tuple[object, list[list[str]]]:
+    """The coordinator's session config and each agent's session options for ``layout``:
+    mesh (peers), router (clients of `dilic router`), lockdown (clients of a
+    `dilic lockdown` router: mutual TLS and the team's access-control list)."""
+    dilic = [sys.executable, "-m", "dilic.cli.main"]
+    if layout == "mesh":
+        ep = f"tcp/127.0.0.1:{free_port()}"
+        return session_config(listen=[ep], mode="peer"), [
+            ["--mode", "peer", "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}"] for _ in exp.agents]
+    port = free_port()
+    if layout == "router":
+        ep = f"tcp/127.0.0.1:{port}"
+        helpers.append(subprocess.Popen([*dilic, "router", "--listen", ep], stdout=subprocess.DEVNULL))
+        _wait_listening(port)
+        return session_config(connect=[ep], mode="client"), [["--mode", "client", "--connect", ep] for _ in exp.agents]
+    if layout == "lockdown":
+        names = ["router", "coordinator", "operator"] + [f"agent-{a.id}" for a in exp.agents]
+        subprocess.run(["sh", str(ROOT / "deploy" / "secure" / "make-test-ca.sh"), str(tmp / "certs"), *names],
+                       check=True, capture_output=True)
+        (tmp / "exp.toml").write_text(exp.to_toml())
+        subprocess.run([*dilic, "lockdown", str(tmp / "exp.toml"), "--certs", str(tmp / "certs"), "--out",
+                        str(tmp / "lockdown"), "--endpoint", f"tls/localhost:{port}", "--listen",
+                        f"tls/127.0.0.1:{port}"], check=True, capture_output=True)
+        helpers.append(subprocess.Popen([*dilic, "router", "--zenoh-config", str(tmp / "lockdown" / "router.json5")],
+                                        stdout=subprocess.DEVNULL))
+        _wait_listening(port)
+        return session_config(zenoh_config=tmp / "lockdown" / "coordinator.json5"), [
+            ["--zenoh-config", str(tmp / "lockdown" / f"agent-{a.id}.json5")] for a in exp.agents]
+    raise ValueError(f"unknown layout {layout!r}: mesh, router or lockdown")
+
+
+def over_zenoh(exp: config.Experiment, layout: str = "mesh") -> list[float]:
     """Wall time of each trial, every agent its own process."""
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    bus = ZenohBus(session_config(listen=[ep], mode="peer"))
+    helpers: list[subprocess.Popen] = []
     procs = []
-    try:
-        node = CoordinatorNode(experiment=exp, bus=bus, out=None)
-        for a in exp.agents:
-            procs.append(subprocess.Popen(
-                [sys.executable, "-m", "dilic.cli.main", "agent", "--id", str(a.id), "--experiment", exp.name,
-                 "--mode", "peer", "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}"],
-                stdin=subprocess.DEVNULL))
-        marks = []
-        orig_start = node.co.start
+    with tempfile.TemporaryDirectory() as tmp:
+        conf, agent_opts = _layout(exp, layout, Path(tmp), helpers)
+        bus = ZenohBus(conf, open_timeout=10)
+        try:
+            node = CoordinatorNode(experiment=exp, bus=bus, out=None)
+            for a, opts in zip(exp.agents, agent_opts):
+                procs.append(subprocess.Popen(
+                    [sys.executable, "-m", "dilic.cli.main", "agent", "--id", str(a.id), "--experiment", exp.name,
+                     *opts, "--checkpoint", str(Path(tmp) / f"agent-{a.id}.npz")],
+                    stdin=subprocess.DEVNULL))
+            marks = []
+            orig_start = node.co.start
 
-        def start(k):
-            marks.append(time.perf_counter())
-            return orig_start(k)
+            def start(k):
+                marks.append(time.perf_counter())
+                return orig_start(k)
 
-        node.co.start = start
-        ends = []
-        node.run(join_timeout=120, on_trial=lambda r, rows: ends.append(time.perf_counter()))
-        return [e - s for s, e in zip(marks, ends)]
-    finally:
-        bus.close()
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+            node.co.start = start
+            ends = []
+            node.run(join_timeout=120, on_trial=lambda r, rows: ends.append(time.perf_counter()))
+            return [e - s for s, e in zip(marks, ends)]
+        finally:
+            bus.close()
+            for p in procs:
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+            for h in helpers:
+                h.terminate()
+                h.wait(10)
 
 
 def in_process(exp: config.Experiment) -> list[float]:
@@ -135,6 +186,8 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[2, 4, 8, 16])
     ap.add_argument("--delivery", nargs="+", default=["direct", "queue"], help="bus delivery modes to compare")
     ap.add_argument("--paper", action="store_true", help="also the paper's experiment, 50 iterations, both ways")
+    ap.add_argument("--layouts", nargs="+", default=[],
+                    help="also compare session layouts at N = 2 (direct delivery): mesh router lockdown")
     args = ap.parse_args()
     med, p99 = ping_pong()
     print(f"zenoh ping-pong round trip: median {med * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us (one way ~ {med * 5e5:.0f} us)")
@@ -151,6 +204,17 @@ def main() -> None:
             t_z = over_zenoh(exp)[-1]
             print(f"{N:>3} {delivery:>8} {S / t_in:>19.0f} {S / t_z:>14.0f} {t_z / t_in:>6.2f} {t_z / S * 1e6:>14.1f} "
                   f"{floor * 1e6:>9.1f} {t_z / S / floor:>8.2f}")
+    if args.layouts:
+        exp = team(2, args.samples)
+        t_in = in_process(exp)[-1]
+        S = exp.samples
+        os.environ["DILIC_DELIVERY"] = "direct"
+        print(f"N = 2 by session layout (in-process {t_in / S * 1e6:.1f} us per lock-step):")
+        base = None
+        for layout in args.layouts:
+            t_z = over_zenoh(exp, layout)[-1]
+            base = base or t_z
+            print(f"  {layout:>9}: {t_z / S * 1e6:7.1f} us per lock-step, {t_z / base:.2f}x the first layout")
     if args.paper:
         exp = config.Experiment()
         t0 = time.perf_counter()

@@ -75,6 +75,26 @@ def _graceful():
             signal.signal(s, h)
 
 
+ResumeOpt = Annotated[Optional[Path], typer.Option(
+    "--resume", help="Continue the run of this results folder after its last recorded trial "
+    "(the experiment and run id come from the folder).")]
+
+
+def _resume(folder: Path, **given):
+    """The writer of an interrupted run's folder; refuses options that would change its experiment."""
+    from dilic.agents.results import ResultsWriter
+
+    names = {"config": "CONFIG", "iterations": "--iterations", "dt": "--dt", "seed": "--seed", "out": "--out",
+             "set_": "--set", "exact_law": "--exact-law"}
+    extra = [names[k] for k, v in given.items() if v not in (None, False, [])]
+    if extra:
+        fail(f"--resume takes the experiment from {folder / 'config.toml'}; drop {', '.join(extra)}")
+    try:
+        return ResultsWriter.resume(folder)
+    except DilicError as err:
+        fail(str(err))
+
+
 def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None) -> None:
     from dilic.agents.node import CoordinatorNode
 
@@ -92,26 +112,15 @@ def coordinator(
     config: ConfigArg = None, iterations: IterationsOpt = None, dt: DtOpt = None, seed: SeedOpt = None,
     out: OutOpt = None, set_: SetOpt = None, exact_law: ExactOpt = False, listen: ListenOpt = None, connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None, join_timeout: JoinOpt = 120.0,
-    resume: Annotated[Optional[Path], typer.Option(
-        "--resume", help="Continue the run of this results folder after its last recorded trial "
-        "(the experiment and run id come from the folder).")] = None,
+    resume: ResumeOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """Serve the agents their configuration, run the trials, write the results folder."""
     _logging(verbose)
     writer = None
     if resume is not None:
-        given = [name for name, v in (("CONFIG", config), ("--iterations", iterations), ("--dt", dt), ("--seed", seed),
-                                      ("--out", out), ("--set", set_), ("--exact-law", exact_law or None))
-                 if v is not None]
-        if given:
-            fail(f"--resume takes the experiment from {resume / 'config.toml'}; drop {', '.join(given)}")
-        from dilic.agents.results import ResultsWriter
-
-        try:
-            writer = ResultsWriter.resume(resume)
-        except DilicError as err:
-            fail(str(err))
+        writer = _resume(resume, config=config, iterations=iterations, dt=dt, seed=seed, out=out, set_=set_,
+                         exact_law=exact_law)
         exp, out = writer.exp, resume
         console.print(f"coordinator of [bold]{exp.name}[/]: resuming {out} after trial {writer.recorded} "
                       f"of {exp.iterations}; waiting for agents {[a.id for a in exp.agents]}")
@@ -160,12 +169,19 @@ def free_port() -> int:
 def run(
     config: ConfigArg = None, iterations: IterationsOpt = None, dt: DtOpt = None, seed: SeedOpt = None,
     out: OutOpt = None, set_: SetOpt = None, exact_law: ExactOpt = False, join_timeout: JoinOpt = 60.0,
+    resume: ResumeOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
 ) -> None:
     """The coordinator here and one OS process per agent, over Zenoh on loopback."""
     _logging(verbose)
-    exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
-    out = out or default_out(exp.name)
+    writer = None
+    if resume is not None:  # the agents resume from the folder's checkpoints
+        writer = _resume(resume, config=config, iterations=iterations, dt=dt, seed=seed, out=out, set_=set_,
+                         exact_law=exact_law)
+        exp, out = writer.exp, resume
+    else:
+        exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
+        out = out or default_out(exp.name)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     console.print(f"experiment [bold]{exp.name}[/]: coordinator on {endpoint}, {len(exp.agents)} agent processes -> {out}")
@@ -181,7 +197,7 @@ def run(
                 if verbose:
                     cmd.append("--verbose")
                 procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL))
-            _run_coordinator(exp, out, bus, join_timeout)
+            _run_coordinator(exp, out, bus, join_timeout, resume=writer)
         except DilicError as err:
             fail(str(err), code=1)
         finally:

@@ -154,3 +154,19 @@ def test_resume_refuses_a_folder_that_is_not_a_run_and_extra_options(procs, tmp_
     p = procs.start("coordinator", "--resume", str(tmp_path), "--iterations", "5", name="extra")
     assert procs.wait(p, 30) == 2
     assert "drop --iterations" in procs.log(p)
+
+
+def test_dilic_run_killed_outright_resumes_from_its_folder_to_the_numbers_of_a_clean_run(procs, tmp_path):
+    # The coordinator and every agent die at once (a power cut): the folder and the
+    # agents' checkpoints in it are all that is left.
+    args = ["--iterations", "3", "--dt", "0.002"]
+    out = tmp_path / "run"
+    run = procs.start("run", *args, "--out", str(out), "--verbose", name="run")
+    wait_until(lambda: "trial 2: started" in procs.log(run), 120, "trial 2 to start")
+    time.sleep(0.3)
+    os.killpg(run.pid, signal.SIGKILL)
+    run.wait()
+    again = procs.start("run", "--resume", str(out), "--verbose", name="again")
+    assert procs.wait(again, 240) == 0, procs.log(again)
+    assert "trial 1: started" not in procs.log(again)
+    assert (out / "metrics.csv").read_text() == simulated_metrics(args, tmp_path / "sim")
