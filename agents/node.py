@@ -154,6 +154,7 @@ class CoordinatorNode:
         self._stops: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.statuses: dict[int, Status] = {}
         self.iteration = 0
+        self._ended = False  # the End was sent: agents leaving is expected
         name = experiment.name
         self.co.serve(busy=lambda i: i in self.alive)
         bus.serve(keys.stop_request(name), self._on_stop_request)
@@ -184,6 +185,9 @@ class CoordinatorNode:
             self.alive.add(i)
         else:
             self.alive.discard(i)
+            if self._ended:  # it left because the experiment is over
+                log.info("agent %d: left", i)
+                return
             log.warning("agent %d: gone (its process ended or its link was lost)", i)
             self.co.agent_lost(i, "lost: process ended or unreachable")
 
@@ -236,6 +240,7 @@ class CoordinatorNode:
                 if on_trial is not None:
                     on_trial(result, trial_rows)
         finally:
+            self._ended = True
             self.bus.publish(keys.end(self.exp.name), End(experiment=self.exp.name, reason="experiment over"))
             # agents leave when they hear it; their tokens going away confirms that
             self.bus.run_until(lambda: not self.alive, 3.0)

@@ -4,7 +4,8 @@ session opened (and why not), and how many samples it received per key.
 
     python tests/intruder.py CONFIG.json5 EXPERIMENT
 
-CONFIG is a client session configuration (the credentials to try).
+CONFIG is a client session configuration (the credentials to try). Once its
+subscriptions are declared it prints {"ready": true}.
 """
 
 import json
@@ -45,6 +46,7 @@ with session:
     alive = [keys.alive(exp), keys.coordinator_alive(exp)] + [keys.agent_alive(exp, i) for i in (1, 2, 3)]
     subs = [session.declare_subscriber(k, count) for k in data]
     subs += [session.liveliness().declare_subscriber(k, count, history=True) for k in alive]
+    print(json.dumps({"ready": True}), flush=True)
     # Messages that would change the team's numbers if they got through.
     forged = [(keys.trial_stop(exp), TrialStop(experiment=exp, iteration=k, reason="intruder")) for k in range(1, 6)]
     forged += [(keys.agent_state(exp, 1), AgentState(experiment=exp, iteration=k, sample=s, agent=1,

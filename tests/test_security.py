@@ -51,38 +51,46 @@ def client(conf_dir: Path, name: str, tmp_path: Path, edit) -> Path:
     return path
 
 
-def intruders(confs: list[Path]) -> list[subprocess.Popen]:
-    return [subprocess.Popen([sys.executable, str(Path(__file__).parent / "intruder.py"), str(c), "paper"],
-                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) for c in confs]
+def intruders(confs: list[Path], tmp_path: Path) -> list[tuple[subprocess.Popen, Path]]:
+    """Start the intruders; returns once each is ready (subscribed) or has failed to open."""
+    tries = []
+    for n, c in enumerate(confs):
+        out = tmp_path / f"tried-{n}.out"
+        with open(out, "w") as f:
+            p = subprocess.Popen([sys.executable, str(Path(__file__).parent / "intruder.py"), str(c), "paper"],
+                                 stdin=subprocess.PIPE, stdout=f, text=True)
+        tries.append((p, out))
+    for p, out in tries:
+        wait_until(lambda: out.read_text().endswith("\n") or p.poll() is not None, 60, f"intruder {out.name}")
+    return tries
 
 
-def outcome(p: subprocess.Popen) -> dict:
+def outcome(p: subprocess.Popen, out: Path) -> dict:
     try:
-        p.wait(timeout=30)  # its stdin is closed: it reports and exits
-        out = p.stdout.read()
+        p.stdin.close()  # it reports and exits
+        p.wait(timeout=30)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
-    return json.loads(out)
+    return json.loads(out.read_text().splitlines()[-1])
 
 
 def run_team(procs, tmp_path, conf_dir: Path, args: list[str], confs: list[Path]) -> list[dict]:
-    """The router, coordinator and agents of ``conf_dir``; the intruders try while the trials run."""
-    procs.start("router", "--zenoh-config", str(conf_dir / "router.json5"), name="router")
-    co = procs.start("coordinator", *args, "--zenoh-config", str(conf_dir / "coordinator.json5"),
-                     "--out", str(tmp_path / "run"), "--verbose", name="co")
-    for i in (1, 2):
-        procs.start("agent", "--id", str(i), "--zenoh-config", str(conf_dir / f"agent-{i}.json5"),
-                    "--checkpoint", str(tmp_path / f"agent-{i}.npz"), name=f"agent{i}")
-    wait_until(lambda: "trial 1: started" in procs.log(co), 120, "trial 1 to start")
-    tries = intruders(confs)
+    """The router, the intruders (trying from before the team joins until it is done),
+    then the coordinator and agents of ``conf_dir``."""
+    r = procs.start("router", "--zenoh-config", str(conf_dir / "router.json5"), name="router")
+    wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
+    tries = intruders(confs, tmp_path)
     try:
+        co = procs.start("coordinator", *args, "--zenoh-config", str(conf_dir / "coordinator.json5"),
+                         "--out", str(tmp_path / "run"), "--verbose", name="co")
+        for i in (1, 2):
+            procs.start("agent", "--id", str(i), "--zenoh-config", str(conf_dir / f"agent-{i}.json5"),
+                        "--checkpoint", str(tmp_path / f"agent-{i}.npz"), name=f"agent{i}")
         assert procs.wait(co, 240) == 0, procs.log(co)
     finally:
-        for p in tries:
-            p.stdin.close()
-    results = [outcome(p) for p in tries]
+        results = [outcome(p, out) for p, out in tries]
     assert (tmp_path / "run" / "metrics.csv").read_text() == simulated_metrics(args, tmp_path / "sim")
     return results
 
