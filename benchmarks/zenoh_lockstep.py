@@ -109,7 +109,8 @@ def _wait_listening(port: int, timeout: float = 30.0) -> None:
 def _layout(exp: config.Experiment, layout: str, tmp: Path, helpers: list) -> tuple[object, list[list[str]]]:
     """The coordinator's session config and each agent's session options for ``layout``:
     mesh (peers), router (clients of `dilic router`), lockdown (clients of a
-    `dilic lockdown` router: mutual TLS and the team's access-control list)."""
+    `dilic lockdown` router: mutual TLS and the team's access-control list), tls
+    (the same without the list)."""
     dilic = [sys.executable, "-m", "dilic.cli.main"]
     if layout == "mesh":
         ep = f"tcp/127.0.0.1:{free_port()}"
@@ -121,7 +122,7 @@ def _layout(exp: config.Experiment, layout: str, tmp: Path, helpers: list) -> tu
         helpers.append(subprocess.Popen([*dilic, "router", "--listen", ep], stdout=subprocess.DEVNULL))
         _wait_listening(port)
         return session_config(connect=[ep], mode="client"), [["--mode", "client", "--connect", ep] for _ in exp.agents]
-    if layout == "lockdown":
+    if layout in ("lockdown", "tls"):  # tls: the same without the access-control list
         names = ["router", "coordinator", "operator"] + [f"agent-{a.id}" for a in exp.agents]
         subprocess.run(["sh", str(ROOT / "deploy" / "secure" / "make-test-ca.sh"), str(tmp / "certs"), *names],
                        check=True, capture_output=True)
@@ -129,12 +130,16 @@ def _layout(exp: config.Experiment, layout: str, tmp: Path, helpers: list) -> tu
         subprocess.run([*dilic, "lockdown", str(tmp / "exp.toml"), "--certs", str(tmp / "certs"), "--out",
                         str(tmp / "lockdown"), "--endpoint", f"tls/localhost:{port}", "--listen",
                         f"tls/127.0.0.1:{port}"], check=True, capture_output=True)
-        helpers.append(subprocess.Popen([*dilic, "router", "--zenoh-config", str(tmp / "lockdown" / "router.json5")],
-                                        stdout=subprocess.DEVNULL))
+        router = tmp / "lockdown" / "router.json5"
+        if layout == "tls":
+            conf = json.loads(router.read_text())
+            conf["access_control"]["enabled"] = False
+            router.write_text(json.dumps(conf))
+        helpers.append(subprocess.Popen([*dilic, "router", "--zenoh-config", str(router)], stdout=subprocess.DEVNULL))
         _wait_listening(port)
         return session_config(zenoh_config=tmp / "lockdown" / "coordinator.json5"), [
             ["--zenoh-config", str(tmp / "lockdown" / f"agent-{a.id}.json5")] for a in exp.agents]
-    raise ValueError(f"unknown layout {layout!r}: mesh, router or lockdown")
+    raise ValueError(f"unknown layout {layout!r}: mesh, router, tls or lockdown")
 
 
 def over_zenoh(exp: config.Experiment, layout: str = "mesh") -> list[float]:
@@ -187,7 +192,7 @@ def main() -> None:
     ap.add_argument("--delivery", nargs="+", default=["direct", "queue"], help="bus delivery modes to compare")
     ap.add_argument("--paper", action="store_true", help="also the paper's experiment, 50 iterations, both ways")
     ap.add_argument("--layouts", nargs="+", default=[],
-                    help="also compare session layouts at N = 2 (direct delivery): mesh router lockdown")
+                    help="also compare session layouts at N = 2 (direct delivery): mesh router tls lockdown")
     args = ap.parse_args()
     med, p99 = ping_pong()
     print(f"zenoh ping-pong round trip: median {med * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us (one way ~ {med * 5e5:.0f} us)")
