@@ -32,7 +32,23 @@ def test_systemd_units_run_dilic():
     agent = (DEPLOY / "systemd" / "dilic-agent@.service").read_text()
     assert "dilic agent --id %i" in agent and "--checkpoint" in agent
     co = (DEPLOY / "systemd" / "dilic-coordinator.service").read_text()
-    assert "dilic coordinator" in co
+    assert "dilic coordinator" in co and 'coordinator --resume "$RUN"' in co and '--out "$RUN"' in co
+    router = (DEPLOY / "systemd" / "dilic-router.service").read_text()
+    assert "dilic router --zenoh-config /etc/dilic/router.json5" in router
+
+
+def test_the_coordinator_unit_starts_a_run_then_resumes_it(tmp_path):
+    """The unit's shell line, run with a stand-in for dilic: new folder -> a new run; a folder with a manifest -> --resume."""
+    unit = (DEPLOY / "systemd" / "dilic-coordinator.service").read_text()
+    line = unit.split("ExecStart=/bin/sh -c ", 1)[1].split("\nStateDirectory", 1)[0].replace("\\\n", "")
+    script = line.strip().strip("'").replace("/opt/dilic/.venv/bin/dilic", "echo")
+    run = tmp_path / "current"
+    first = subprocess.run(["sh", "-c", script], env={"RUN": str(run)}, capture_output=True, text=True, check=True)
+    assert first.stdout.startswith(f"coordinator /etc/dilic/experiment.toml --out {run}")
+    run.mkdir()
+    (run / "manifest.jsonl").write_text("{}\n")
+    again = subprocess.run(["sh", "-c", script], env={"RUN": str(run)}, capture_output=True, text=True, check=True)
+    assert again.stdout.startswith(f"coordinator --resume {run}")
 
 
 SECURE = DEPLOY / "secure"
