@@ -5,6 +5,7 @@ every eps_i0)."""
 from __future__ import annotations
 
 import hashlib
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -20,6 +21,8 @@ from .service import COMPLETE
 from .config import Experiment
 from .metrics import impedance_error, reference_table, trial_metrics
 from .trial_length import draw_length, samples_of
+
+log = logging.getLogger(__name__)
 
 
 def config_run_id(exp: Experiment) -> str:
@@ -178,6 +181,10 @@ class Coordinator:
                 self._reports[i] = self._lost_report(i, why)
         for i in self.ids:
             rep = self._reports[i]
+            if rep.base != start.iteration - 1:
+                log.warning("trial %d: agent %d learned from the profiles of trial %d, not %d "
+                            "(it had no checkpoint of this run after trial %d)",
+                            start.iteration, i, rep.base, start.iteration - 1, rep.base)
             gamma = impedance_error(rep.q, rep.qd, rep.tau_l, self._q0, self._q0d,
                                     self.exp.agent(i).offset, gains.lam)
             agents[i] = AgentResult(report=rep, gamma=gamma, metrics=trial_metrics(gamma, rep.tau, self.exp.dt))
@@ -194,7 +201,7 @@ class Coordinator:
         n, empty = self.exp.n, np.zeros((0, self.exp.n))
         return AgentReport(
             experiment=self.exp.name, iteration=self._running.iteration, agent=i,
-            samples=max(seen, default=0), status=why, heard=[],
+            samples=max(seen, default=0), status=why, heard=[], base=self._running.iteration - 1,
             q=empty, qd=empty, tau_l=empty, tau=empty, delta=empty,
             alpha=np.zeros(0), theta=np.zeros((0, 3)), sigma=np.zeros((0, n)), r=np.zeros((0, n)),
         )

@@ -126,6 +126,7 @@ class ResultsWriter:
             for name in ("q", "qd", "tau_l", "tau", "delta", "alpha", "theta", "sigma", "r"):
                 arrays[f"agent{i}/{name}"] = getattr(rep, name)
             arrays[f"agent{i}/gamma"] = a.gamma
+            arrays[f"agent{i}/base"] = np.array(rep.base)  # the trial whose profiles it started from
         rows = result.rows(dt)
         save_npz(trial_file(self.out, result.iteration), arrays)
         self.manifest.append({"record": "trial", "iteration": result.iteration, "rows": rows})

@@ -43,6 +43,7 @@ class _Trial:
     q: list[float]
     qd: list[float]
     tl: list[float]
+    base: int  # the trial whose profiles this one starts from
     s: int = 0  # the sample whose step comes next
     heard: dict[int, int] = field(default_factory=dict)  # last sample received from each neighbour
     # trajectory so far, flat float buffers (no per-sample objects for the GC to scan)
@@ -153,6 +154,9 @@ class AgentService:
         if msg.iteration <= self.last_iteration:
             self._drop("start of a finished trial")
             return
+        if msg.iteration > self.last_iteration + 1:
+            log.warning("agent %d: trial %d starts from the profiles of trial %d (no checkpoint of this run after it)",
+                        self.id, msg.iteration, self.last_iteration)
         self._unconfirmed = False
         self._before = self.profiles
         gains = split(msg.M_d, msg.C_d, msg.K_d)
@@ -169,7 +173,8 @@ class AgentService:
                                regressor=self.regressor, leader=leader)
         # Every trial starts from the aligned initial state (A3), tau_l(0) = 0.
         self.trial = _Trial(
-            iteration=msg.iteration, samples=min(msg.samples, c.samples), gains=gains, learner=learner,
+            iteration=msg.iteration, samples=min(msg.samples, c.samples), base=self.last_iteration,
+            gains=gains, learner=learner,
             q=list(c.initial_q), qd=list(c.initial_qd), tl=[0.0] * len(c.initial_q),
         )
         for stale in [k for k in self._inbox if k[0] < msg.iteration]:
@@ -335,7 +340,7 @@ class AgentService:
 
         self.bus.publish(keys.agent_report(self.experiment, self.id), AgentReport(
             experiment=self.experiment, iteration=t.iteration, agent=self.id,
-            samples=t.learner.executed, status=status, heard=sorted([j, s] for j, s in t.heard.items()),
+            samples=t.learner.executed, status=status, heard=sorted([j, s] for j, s in t.heard.items()), base=t.base,
             q=arr("q"), qd=arr("qd"), tau_l=arr("tau_l"), tau=arr("tau"), delta=arr("delta"),
             **self.profiles.arrays(),
         ))

@@ -155,6 +155,7 @@ class AgentReport:
     samples: Count  # S_k actually executed
     status: str  # "complete", or why the trial ended early
     heard: list[list[int]]  # [neighbour, last sample of its state received] (how far a lost one got)
+    base: Count  # the trial whose learned profiles this one started from: k - 1 unless they were lost
     q: Array  # (S_k, n) q(t_s) before each step [rad]
     qd: Array  # (S_k, n) [rad/s]
     tau_l: Array  # (S_k, n) filter state [N m]

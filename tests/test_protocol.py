@@ -23,6 +23,7 @@ def report(S_k=5, S=8):
     rng = np.random.default_rng(1)
     arr = lambda *shape: rng.normal(size=shape)  # noqa: E731
     return AgentReport(experiment="paper", iteration=2, agent=1, samples=S_k, status="complete", heard=[[2, S_k - 1]],
+                       base=1,
                        q=arr(S_k, 2), qd=arr(S_k, 2), tau_l=arr(S_k, 2), tau=arr(S_k, 2), delta=arr(S_k, 2),
                        alpha=arr(S), theta=arr(S, 3), sigma=arr(S, 2), r=arr(S, 2))
 

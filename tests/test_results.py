@@ -83,3 +83,22 @@ def test_an_unrecorded_trial_run_again_from_the_checkpoints_gives_the_same_numbe
     bus.poll()
     assert co.complete()
     assert co.result().rows(exp.dt) == recorded
+
+
+def test_an_agent_without_its_checkpoint_is_named_and_its_trial_records_what_it_learned_from(tmp_path, caplog):
+    # A resumed run whose agents lost their checkpoints: they start trial 2 from the
+    # initial profiles, and both the agent and the coordinator say so.
+    exp, out = _folder(tmp_path, iterations=2)
+    bus = InMemoryBus()
+    co = Coordinator(experiment=exp, bus=bus, run=config_run_id(exp))
+    co.serve()
+    for a in exp.agents:
+        AgentService(agent=a.id, experiment=exp.name, bus=bus, checkpoint=tmp_path / f"lost-{a.id}.npz").fetch_config(0.0)
+    co.start(2)
+    bus.poll()
+    with caplog.at_level("WARNING"):
+        result = co.result()
+    assert {i: a.report.base for i, a in result.agents.items()} == {1: 0, 2: 0}
+    assert "trial 2: agent 1 learned from the profiles of trial 0, not 1" in caplog.text
+    assert "agent 2: trial 2 starts from the profiles of trial 0" in caplog.text
+    assert read(out).trial(2)["agent1/base"] == 1  # the recorded run learned trial 2 from trial 1
