@@ -8,7 +8,8 @@ All in one run on this machine, so the figures compare as ratios:
   * for each team size N (ring, agent 1 the only leader, the paper's arms): one
     trial of S samples with every agent its own process over Zenoh, against the
     same trial in-process; lock-steps (samples) per second both ways;
-  * with --paper: the paper's experiment (50 iterations) wall time both ways.
+  * with --paper: the paper's experiment (50 iterations) wall time both ways,
+    twice each in the order in-process, Zenoh, Zenoh, in-process.
 The floor for one lock-step over Zenoh is half the round trip plus one agent's
 compute for a sample (the in-process time per agent-step).
 """
@@ -221,14 +222,17 @@ def main() -> None:
             base = base or t_z
             print(f"  {layout:>9}: {t_z / S * 1e6:7.1f} us per lock-step, {t_z / base:.2f}x the first layout")
     if args.paper:
+        # In the order in-process, Zenoh, Zenoh, in-process (ABBA): this machine's speed
+        # drifts by up to 2x over minutes, and the order cancels a steady drift.
         exp = config.Experiment()
-        t0 = time.perf_counter()
-        in_process(exp)
-        t_in = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        over_zenoh(exp)
-        t_z = time.perf_counter() - t0
-        print(f"paper experiment (50 iterations): in-process {t_in:.1f} s, over zenoh {t_z:.1f} s, ratio {t_z / t_in:.2f}")
+        times: dict[str, list[float]] = {"in-process": [], "zenoh": []}
+        for way in ("in-process", "zenoh", "zenoh", "in-process"):
+            t0 = time.perf_counter()
+            in_process(exp) if way == "in-process" else over_zenoh(exp)
+            times[way].append(time.perf_counter() - t0)
+        t_in, t_z = sum(times["in-process"]), sum(times["zenoh"])
+        print(f"paper experiment (50 iterations), ABBA: in-process {' + '.join(f'{t:.1f}' for t in times['in-process'])} s, "
+              f"over zenoh {' + '.join(f'{t:.1f}' for t in times['zenoh'])} s, ratio {t_z / t_in:.2f}")
 
 
 if __name__ == "__main__":
