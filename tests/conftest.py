@@ -14,14 +14,15 @@ def experiment(*overrides: str) -> config.Experiment:
     return config.load(None, list(overrides))
 
 
+def cli_overrides(cli_args: list[str]) -> list[str]:
+    """``--iterations 2 --set X=Y ...`` as overrides: ``["iterations=2", "X=Y", ...]``."""
+    it = iter(cli_args)
+    return [v if a == "--set" else f"{a.lstrip('-')}={v}" for a, v in zip(it, it)]
+
+
 def simulated_metrics(cli_args: list[str], out) -> str:
     """metrics.csv of ``dilic simulate CLI_ARGS`` (options --set/--iterations/--dt/--seed), run in-process."""
     from dilic.agents.simulate import simulate
 
-    overrides = []
-    it = iter(cli_args)
-    for a in it:
-        v = next(it)
-        overrides.append(v if a == "--set" else f"{a.lstrip('-')}={v}")
-    simulate(experiment=experiment(*overrides), out=out)
+    simulate(experiment=experiment(*cli_overrides(cli_args)), out=out)
     return (out / "metrics.csv").read_text()
