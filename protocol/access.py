@@ -9,7 +9,7 @@ is denied.
 
 Zenoh applies an access-control list only to what passes through the session
 that holds it: so every process is a client of one router-mode session (``dilic
-router``) that holds the list, with scouting off (ZENOH_NOTES trap 9). The
+router``) that holds the list, with scouting off (peers would talk directly). The
 subjects are the certificates' common names (mutual TLS) and/or user names
 (user/password): ``coordinator``, ``operator`` and ``agent-<id>``.
 
