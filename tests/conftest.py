@@ -26,3 +26,14 @@ def simulated_metrics(cli_args: list[str], out) -> str:
 
     simulate(experiment=experiment(*cli_overrides(cli_args)), out=out)
     return (out / "metrics.csv").read_text()
+
+
+def make_test_ca(folder, *names: str, hosts: str = "") -> None:
+    """deploy/secure/make-test-ca.sh FOLDER NAMES... (``hosts``: its DILIC_CERT_HOSTS)."""
+    import os
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).parent.parent / "deploy" / "secure" / "make-test-ca.sh"
+    subprocess.run(["sh", str(script), str(folder), *names], env={**os.environ, "DILIC_CERT_HOSTS": hosts},
+                   check=True, capture_output=True)

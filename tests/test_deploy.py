@@ -9,6 +9,8 @@ import pytest
 
 from dilic.agents.zenoh_bus import session_config
 
+from .conftest import make_test_ca
+
 DEPLOY = Path(__file__).parent.parent / "deploy"
 
 
@@ -68,8 +70,7 @@ def test_the_locked_down_examples_are_what_dilic_lockdown_writes(auth, tmp_path)
 
     from dilic.cli.main import app
 
-    subprocess.run(["sh", str(SECURE / "make-test-ca.sh"), str(tmp_path / "certs"), "router", "coordinator",
-                    "operator", "agent-1", "agent-2"], check=True, capture_output=True)
+    make_test_ca(tmp_path / "certs", "router", "coordinator", "operator", "agent-1", "agent-2")
     out = tmp_path / auth
     result = CliRunner().invoke(app, ["lockdown", "--out", str(out), "--auth", auth, "--certs", str(tmp_path / "certs"),
                                       "--certs-at", "/etc/dilic/certs", "--endpoint", "tls/hub.lab:7447"])

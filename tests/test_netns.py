@@ -3,14 +3,11 @@ over TCP between the namespaces, give the numbers of the in-process simulation."
 
 from __future__ import annotations
 
-import os
 import shutil
-import subprocess
-from pathlib import Path
 
 import pytest
 
-from .conftest import cli_overrides, experiment, simulated_metrics
+from .conftest import cli_overrides, experiment, make_test_ca, simulated_metrics
 from .netns import Hosts, why_not
 from .procs import Procs
 
@@ -55,9 +52,7 @@ def test_agents_on_separate_hosts(hosts, procs, tmp_path, mode):
     elif mode == "lockdown":
         router = hosts.addr["a3"]
         certs, conf = tmp_path / "certs", tmp_path / "lockdown"
-        subprocess.run(["sh", str(Path(__file__).parent.parent / "deploy" / "secure" / "make-test-ca.sh"), str(certs),
-                        "router", "coordinator", "operator", "agent-1", "agent-2"],
-                       env={**os.environ, "DILIC_CERT_HOSTS": router}, check=True, capture_output=True)
+        make_test_ca(certs, "router", "coordinator", "operator", "agent-1", "agent-2", hosts=router)
         (tmp_path / "exp.toml").write_text(experiment(*cli_overrides(args)).to_toml())
         p = procs.start("lockdown", str(tmp_path / "exp.toml"), "--certs", str(certs), "--out", str(conf),
                         "--endpoint", f"tls/{router}:7447", name="lockdown")

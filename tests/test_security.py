@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from .conftest import simulated_metrics
+from .conftest import make_test_ca, simulated_metrics
 from .procs import Procs, free_port, wait_until
 
 pytestmark = [
@@ -19,8 +19,6 @@ pytestmark = [
     pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed to make the test certificates"),
 ]
 
-ROOT = Path(__file__).parent.parent
-MAKE_CA = ROOT / "deploy" / "secure" / "make-test-ca.sh"
 TEAM = ["router", "coordinator", "operator", "agent-1", "agent-2"]
 
 
@@ -29,10 +27,6 @@ def procs(tmp_path):
     p = Procs(tmp_path)
     yield p
     p.close()
-
-
-def make_ca(folder: Path, *names: str) -> None:
-    subprocess.run(["sh", str(MAKE_CA), str(folder), *names], check=True, capture_output=True)
 
 
 def lockdown(procs, tmp_path, *args: str) -> Path:
@@ -97,8 +91,8 @@ def run_team(procs, tmp_path, conf_dir: Path, args: list[str], confs: list[Path]
 
 def test_mutual_tls_and_the_acl_keep_out_whoever_is_not_the_team(procs, tmp_path):
     certs, other = tmp_path / "certs", tmp_path / "other-ca"
-    make_ca(certs, *TEAM, "agent-3")  # agent-3: a certificate of this CA, but no member of the team
-    make_ca(other, "agent-1")  # someone else's CA, claiming to be agent 1
+    make_test_ca(certs, *TEAM, "agent-3")  # agent-3: a certificate of this CA, but no member of the team
+    make_test_ca(other, "agent-1")  # someone else's CA, claiming to be agent 1
     port = free_port()
     conf_dir = lockdown(procs, tmp_path, "--certs", str(certs), "--endpoint", f"tls/localhost:{port}",
                         "--listen", f"tls/127.0.0.1:{port}")
