@@ -333,10 +333,9 @@ class AgentService:
         if self.checkpoint is not None:
             save_checkpoint(self.checkpoint, Checkpoint(iteration=t.iteration, run=c.run, profiles=self.profiles,
                                                         before=self._before))
-        n = len(c.initial_q)
 
         def arr(name: str) -> np.ndarray:
-            return np.frombuffer(t.traj[name], dtype=np.float64).reshape(-1, n).copy()
+            return np.frombuffer(t.traj[name], dtype=np.float64).reshape(-1, self._n).copy()
 
         self.bus.publish(keys.agent_report(self.experiment, self.id), AgentReport(
             experiment=self.experiment, iteration=t.iteration, agent=self.id,
