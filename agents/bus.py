@@ -17,6 +17,7 @@ from contextlib import AbstractContextManager, nullcontext
 from dilic.protocol.messages import Message
 
 Handler = Callable[[str, Message], None]
+Responder = Callable[[str, "Message | None"], "Message | None"]
 
 
 def key_matches(pattern: str, key: str) -> bool:
@@ -43,12 +44,13 @@ class Bus(ABC):
         """Deliver pending messages, waiting up to ``timeout`` s for the first; True if any."""
 
     @abstractmethod
-    def serve(self, pattern: str, respond: Callable[[str], Message | None]) -> None:
-        """Answer requests on keys matching ``pattern`` with ``respond(key)`` (None: no answer)."""
+    def serve(self, pattern: str, respond: Responder) -> None:
+        """Answer requests on keys matching ``pattern`` with ``respond(key, payload)``
+        (``payload``: the message the request carried, or None; an answer of None: no answer)."""
 
     @abstractmethod
-    def request(self, key: str, timeout: float) -> Message | None:
-        """The answer to a request on ``key``, or None if none came within ``timeout`` s."""
+    def request(self, key: str, timeout: float, payload: Message | None = None) -> Message | None:
+        """The answer to a request on ``key`` (carrying ``payload``), or None if none came within ``timeout`` s."""
 
     @abstractmethod
     def declare_token(self, key: str) -> None:
@@ -95,7 +97,7 @@ class InMemoryBus(Bus):
         self._subs: list[tuple[str, Handler]] = []
         self._routes: dict[str, list[Handler]] = {}  # key -> handlers, filled on first use
         self._queue: deque[tuple[Callable, str, object]] = deque()
-        self._responders: list[tuple[str, Callable[[str], Message | None]]] = []
+        self._responders: list[tuple[str, Responder]] = []
         self._tokens: set[str] = set()
         self._watchers: list[tuple[str, Callable[[str, bool], None]]] = []
         self.log = log
@@ -123,13 +125,13 @@ class InMemoryBus(Bus):
             h(key, msg)
         return delivered
 
-    def serve(self, pattern: str, respond: Callable[[str], Message | None]) -> None:
+    def serve(self, pattern: str, respond: Responder) -> None:
         self._responders.append((pattern, respond))
 
-    def request(self, key: str, timeout: float = 0.0) -> Message | None:
+    def request(self, key: str, timeout: float = 0.0, payload: Message | None = None) -> Message | None:
         for pattern, respond in self._responders:
             if key_matches(pattern, key):
-                msg = respond(key)
+                msg = respond(key, payload)
                 if msg is not None:
                     if self.log is not None:
                         self.log.append((key, msg))

@@ -13,11 +13,11 @@ import numpy as np
 
 from dilic.protocol import keys
 from dilic.protocol.messages import (
-    AgentConfig, AgentReport, End, LeaderSlice, Message, NeighbourSlice, TrialStart, TrialStop,
+    AgentConfig, AgentReport, End, Halted, LeaderSlice, Message, NeighbourSlice, TrialEnd, TrialStart, TrialStop,
 )
 
+from . import ends
 from .bus import Bus
-from .service import COMPLETE
 from .config import Experiment
 from .metrics import impedance_error, reference_table, trial_metrics
 from .trial_length import draw_length, samples_of
@@ -75,12 +75,14 @@ class TrialResult:
     samples: int  # S_k drawn
     trial_length: float  # T_k drawn [s]
     agents: dict[int, AgentResult]
+    executed: int  # S_k of the team: the last sample every agent completed, plus one
+    status: str  # "complete", or why the trial ended early (dilic.agents.ends)
 
     def rows(self, dt: float) -> list[dict]:
         """The metrics.csv rows of this trial, one per agent (columns: metrics.COLUMNS)."""
         return [
-            {"iteration": self.iteration, "agent": i, "samples": a.report.samples,
-             "trial_length": a.report.samples * dt, **a.metrics, "status": a.report.status}
+            {"iteration": self.iteration, "agent": i, "samples": self.executed,
+             "trial_length": self.executed * dt, **a.metrics, "status": self.status}
             for i, a in sorted(self.agents.items())
         ]
 
@@ -93,11 +95,16 @@ class Coordinator:
         self.ids = [a.id for a in experiment.agents]
         self._q0, self._q0d = reference_table(experiment.reference, experiment.samples, experiment.dt)
         self._reports: dict[int, AgentReport] = {}
+        self._halts: dict[int, Halted] = {}
         self._lost: dict[int, str] = {}  # agents gone during the running trial, and why
+        self._causes: list[tuple[int, int, str]] = []  # (samples, agent or 0, status) of early ends
+        self._target: int | None = None  # the sample the team was last told to halt at
         self._stopped = False
+        self._end: TrialEnd | None = None
         self._running: TrialStart | None = None
         self._length = 0.0
         self.configured: set[int] = set()  # agents that asked for their slice
+        bus.subscribe(keys.agents_halted(experiment.name), self._on_halted)
         bus.subscribe(keys.agent_reports(experiment.name), self._on_report)
 
     def serve(self, busy: Callable[[int], bool] = lambda i: False) -> None:
@@ -105,7 +112,7 @@ class Coordinator:
         ``busy(id)`` holds (a process with that id is alive) is told to go away."""
         slices = {i: agent_slice(self.exp, i, run=self.run) for i in self.ids}
 
-        def respond(key: str) -> Message | None:
+        def respond(key: str, payload: Message | None) -> Message | None:
             i = keys.agent_id(key)
             if i in slices and busy(i):
                 return End(experiment=self.exp.name, reason=(
@@ -130,55 +137,107 @@ class Coordinator:
         M_d, C_d, K_d = e.impedance.at(k)
         msg = TrialStart(experiment=e.name, iteration=k, samples=S_k, M_d=M_d, C_d=C_d, K_d=K_d,
                          P=e.gains.P_at(k, e.n))
-        self._reports = {}
-        self._lost = {}
-        self._stopped = False
+        self._reports, self._halts, self._lost, self._causes = {}, {}, {}, []
+        self._target, self._stopped, self._end = None, False, None
         self._running = msg
         self.bus.publish(keys.trial_start(e.name), msg)
         return msg
+
+    @property
+    def halt_at(self) -> int | None:
+        """The sample the running trial was told to end at, if a stop named one."""
+        return self._target if self._target is not None and self._target >= 0 else None
 
     @property
     def stopping(self) -> bool:
         """The running trial was ended early (a stop was sent)."""
         return self._stopped
 
-    def stop(self, reason: str) -> None:
-        if self._running is not None:
-            self._stopped = True
-            self.bus.publish(keys.trial_stop(self.exp.name),
-                             TrialStop(experiment=self.exp.name, iteration=self._running.iteration, reason=reason))
+    def stop(self, reason: str, at_sample: int | None = None) -> None:
+        """End the running trial early: at once, or after ``at_sample`` samples
+        (``dilic stop --at-sample``; deterministic, the same in every transport)."""
+        run = self._running
+        if run is None or self._end is not None or (at_sample is not None and at_sample >= run.samples):
+            return  # no trial, or it ends before that sample anyway
+        self._causes.append((-1 if at_sample is None else at_sample, 0, ends.status(ends.STOPPED, reason)))
+        self._halt_at(at_sample)
+
+    def _halt_at(self, at_sample: int | None) -> None:
+        if at_sample is not None and self._target is not None and at_sample >= self._target:
+            return
+        self._stopped = True
+        self._target = at_sample if at_sample is not None else -1
+        run = self._running
+        self.bus.publish(keys.trial_stop(self.exp.name), TrialStop(
+            experiment=self.exp.name, iteration=run.iteration, at_sample=at_sample,
+            reason=min(self._causes)[2] if self._causes else "stopped"))
+
+    def _on_halted(self, key: str, msg: Message) -> None:
+        run = self._running
+        if not (isinstance(msg, Halted) and run is not None and msg.experiment == self.exp.name
+                and msg.iteration == run.iteration and msg.agent == keys.agent_id(key) and msg.agent in self.ids):
+            return
+        self._halts[msg.agent] = msg
+        if msg.cause and self._end is None:
+            # one agent could not go on: the trial ends there for the whole team
+            self._causes.append((msg.samples, msg.agent, msg.cause))
+            self._halt_at(msg.samples)
+        self._maybe_end()
 
     def _on_report(self, key: str, msg: Message) -> None:
-        if (isinstance(msg, AgentReport) and self._running is not None and msg.experiment == self.exp.name
-                and msg.iteration == self._running.iteration and msg.agent == keys.agent_id(key)
+        if (isinstance(msg, AgentReport) and self._end is not None and msg.experiment == self.exp.name
+                and msg.iteration == self._end.iteration and msg.agent == keys.agent_id(key)
                 and msg.agent in self.ids and msg.q.shape[1:] == (self.exp.n,)):
             self._reports[msg.agent] = msg
-            if msg.status != COMPLETE and self.missing():
-                # one agent could not go on: the trial ends early for the whole team
-                self.stop(f"agent {msg.agent} {msg.status}")
 
     def agent_lost(self, i: int, why: str) -> None:
         """Agent i's process is gone: the running trial ends for everyone, and its
         report is not awaited (its row says how far its neighbours saw it get)."""
-        if self._running is not None and i in self.ids and i not in self._reports:
+        if self._running is not None and i in self.ids and i not in self._reports and i not in self._lost:
             self._lost[i] = why
-            self.stop(f"agent {i} {why}")
+            if self._end is None:
+                self._causes.append((self._progress(i), i, ends.status(ends.LOST, f"agent {i}, {why}")))
+                self._halt_at(None)
+                self._maybe_end()
+
+    def _progress(self, i: int) -> int:
+        # How far a lost agent got: its own word if it halted, else the last of its
+        # states that a neighbour received (it had stepped that many samples).
+        if i in self._halts:
+            return self._halts[i].samples
+        return max((s for h in self._halts.values() for j, s in h.heard if j == i), default=0)
+
+    def _maybe_end(self) -> None:
+        """Once every agent has halted (or is gone), the team's trial ends on the last
+        sample all of them completed; the agents keep their learning up to there."""
+        run = self._running
+        if self._end is not None or any(i not in self._halts and i not in self._lost for i in self.ids):
+            return
+        samples = min(self._halts[i].samples if i not in self._lost else self._progress(i) for i in self.ids)
+        if self._target is not None and self._target >= 0:  # agents ahead of a stop's sample halt past it
+            samples = min(samples, self._target)
+        causes = sorted((s if s >= 0 else samples, a, text) for s, a, text in self._causes)
+        status = causes[0][2] if causes else ends.COMPLETE
+        if status == ends.COMPLETE and samples < run.samples:  # cannot happen: someone halted early for a reason
+            status = ends.status(ends.ERROR, f"the team halted at sample {samples} of {run.samples} without a cause")
+        self._end = TrialEnd(experiment=self.exp.name, iteration=run.iteration, samples=samples, status=status)
+        self.bus.publish(keys.trial_end(self.exp.name), self._end)
 
     def missing(self) -> list[int]:
         """Agents whose report of the running trial is still awaited."""
         return [i for i in self.ids if i not in self._reports and i not in self._lost]
 
     def complete(self) -> bool:
-        return self._running is not None and not self.missing()
+        return self._running is not None and self._end is not None and not self.missing()
 
     def result(self) -> TrialResult:
         """Metrics of the running trial from every report (call when :meth:`complete`)."""
-        start = self._running
+        start, end = self._running, self._end
         gains = self.exp.gains_at(start.iteration)
         agents = {}
-        for i, why in self._lost.items():
+        for i in self._lost:
             if i not in self._reports:  # its report may still have come in
-                self._reports[i] = self._lost_report(i, why)
+                self._reports[i] = self._lost_report(i)
         for i in self.ids:
             rep = self._reports[i]
             if rep.base != start.iteration - 1:
@@ -190,18 +249,16 @@ class Coordinator:
             agents[i] = AgentResult(report=rep, gamma=gamma, metrics=trial_metrics(gamma, rep.tau, self.exp.dt))
         self._running = None
         self._lost = {}
-        return TrialResult(iteration=start.iteration, samples=start.samples,
-                           trial_length=self._length, agents=agents)
+        return TrialResult(iteration=start.iteration, samples=start.samples, trial_length=self._length,
+                           agents=agents, executed=end.samples, status=end.status)
 
-    def _lost_report(self, i: int, why: str) -> AgentReport:
-        # How far it got: the last of its states that a neighbour received (it had
-        # stepped that many samples). Its trajectory and this trial's learning died
-        # with it; it resumes from its checkpoint of the trial before.
-        seen = [s for rep in self._reports.values() for j, s in rep.heard if j == i]
+    def _lost_report(self, i: int) -> AgentReport:
+        # Its trajectory and this trial's learning died with it; it resumes from its
+        # checkpoint of the trial before.
         n, empty = self.exp.n, np.zeros((0, self.exp.n))
         return AgentReport(
             experiment=self.exp.name, iteration=self._running.iteration, agent=i,
-            samples=max(seen, default=0), status=why, heard=[], base=self._running.iteration - 1,
+            samples=0, status=self._end.status, base=self._running.iteration - 1,
             q=empty, qd=empty, tau_l=empty, tau=empty, delta=empty,
             alpha=np.zeros(0), theta=np.zeros((0, 3)), sigma=np.zeros((0, n)), r=np.zeros((0, n)),
         )

@@ -46,8 +46,8 @@ class Handshake:
         self._key = keys.agent_hello(svc.experiment, svc.id)
         self._next = 0.0
         self._joined_after = svc.last_iteration  # a restarted agent resumes after its checkpoint's trial
-        for link in svc.links:
-            bus.subscribe(keys.agent_hello(svc.experiment, link.id), self._on_hello)
+        for j in svc.tables.neighbours:
+            bus.subscribe(keys.agent_hello(svc.experiment, j), self._on_hello)
 
     @property
     def complete(self) -> bool:
@@ -99,13 +99,13 @@ def run_agent(
                 f"agent {agent}: no coordinator of experiment '{experiment}' answered within {join_timeout:g} s; "
                 "start `dilic coordinator` and check the endpoints (--connect/--listen) and the experiment name"
             )
-    log.info("agent %d: configured (%d neighbours%s)", agent, len(svc.links), ", leader" if svc.leader_data else "")
+    log.info("agent %d: configured (%d neighbours%s)", agent, len(svc.neighbour_ids), ", leader" if svc.leader else "")
     with bus.lock:
         shake = Handshake(svc, bus)
     status_key = keys.agent_status(experiment, agent)
     next_status = 0.0
-    for link in svc.links:
-        bus.watch_tokens(keys.agent_alive(experiment, link.id),
+    for j in svc.tables.neighbours:
+        bus.watch_tokens(keys.agent_alive(experiment, j),
                          lambda key, alive: None if alive else svc.peer_lost(keys.agent_id(key)))
     bus.watch_tokens(keys.coordinator_alive(experiment), lambda key, alive: None if alive else svc.coordinator_lost())
     while not stop.is_set() and not shake.complete:
@@ -151,7 +151,7 @@ class CoordinatorNode:
         self.first = self.writer.recorded + 1 if self.writer is not None else 1
         self.co = Coordinator(experiment=experiment, bus=bus, run=self.run_id)
         self.alive: set[int] = set()
-        self._stops: queue.SimpleQueue[str] = queue.SimpleQueue()
+        self._stops: queue.SimpleQueue[tuple[str, int | None]] = queue.SimpleQueue()  # (reason, at_sample)
         self.statuses: dict[int, Status] = {}
         self.iteration = 0
         self._ended = False  # the End was sent: agents leaving is expected
@@ -163,16 +163,17 @@ class CoordinatorNode:
         bus.watch_tokens(keys.agent_alive(name, "*"), self._on_token)
         bus.declare_token(keys.coordinator_alive(name))
 
-    def _on_stop_request(self, key: str) -> Message:
+    def _on_stop_request(self, key: str, payload: Message | None) -> Message:
         # runs on a transport thread: hand over to the main loop
-        self._stops.put("stop requested")
-        return StopRequest(experiment=self.exp.name, reason="accepted")
+        at = payload.at_sample if isinstance(payload, StopRequest) else None
+        self._stops.put(("stop requested" if at is None else f"stop requested at sample {at}", at))
+        return StopRequest(experiment=self.exp.name, reason="accepted", at_sample=at)
 
     def _on_status(self, key: str, msg: Message) -> None:
         if isinstance(msg, Status) and msg.agent == keys.agent_id(key) and msg.agent in self.co.ids:
             self.statuses[msg.agent] = msg
 
-    def _team_status(self, key: str) -> Message:
+    def _team_status(self, key: str, payload: Message | None) -> Message:
         # runs on a transport thread: reads a snapshot only
         return TeamStatus(experiment=self.exp.name, iteration=self.iteration, iterations=self.exp.iterations,
                           alive=sorted(self.alive), agents=[self.statuses[i] for i in sorted(dict(self.statuses))])
@@ -189,7 +190,7 @@ class CoordinatorNode:
                 log.info("agent %d: left", i)
                 return
             log.warning("agent %d: gone (its process ended or its link was lost)", i)
-            self.co.agent_lost(i, "lost: process ended or unreachable")
+            self.co.agent_lost(i, "process ended or unreachable")
 
     def wait_for_agents(self, timeout: float) -> None:
         ids = set(self.co.ids)
@@ -223,11 +224,11 @@ class CoordinatorNode:
                 while not self.co.complete():
                     self.bus.poll(0.05)
                     while not self._stops.empty():
-                        reason = self._stops.get()
-                        if stopped is None:
-                            log.info("trial %d: %s", k, reason)
-                            with self.bus.lock:
-                                self.co.stop(reason)
+                        reason, at = self._stops.get()
+                        log.info("trial %d: %s", k, reason)
+                        with self.bus.lock:
+                            self.co.stop(reason, at_sample=at)
+                        if stopped is None and self.co.stopping:
                             stopped = time.monotonic()
                     if stopped is None and self.co.stopping:
                         stopped = time.monotonic()

@@ -7,11 +7,8 @@ as it holds its neighbours' states of that same sample; no global barrier.
 
 from __future__ import annotations
 
-import functools
 import logging
-import math
 import time
-from array import array
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,35 +16,38 @@ from pathlib import Path
 import numpy as np
 
 from dilic.protocol import keys
-from dilic.protocol.messages import AgentConfig, AgentReport, AgentState, End, Message, Status, TrialStart, TrialStop
+from dilic.protocol.messages import (
+    AgentConfig, AgentReport, AgentState, End, Halted, Message, Status, TrialEnd, TrialStart, TrialStop,
+)
 
-from . import plant as plant_mod
-from .impedance import ImpedanceGains, split
-from .law import LawParams, LeaderTerm, Link, Profiles, TrialLearner, filter_step, load_q_filter
+from . import ends, kernels, tables
 from .bus import Bus
 from .errors import DilicError
+from .impedance import split
+from .law import Profiles, end_trial, load_q_filter, q_filter
 from .storage import Checkpoint, load_checkpoint, save_checkpoint
 
 log = logging.getLogger(__name__)
 
-COMPLETE = "complete"
-TRAJECTORY = ("q", "qd", "tau_l", "tau", "delta")
+N_PARAMS = 3  # p of the paper's arm
 
 
 @dataclass
 class _Trial:
     iteration: int
     samples: int  # S_k requested
-    gains: ImpedanceGains
-    learner: TrialLearner
-    q: list[float]
-    qd: list[float]
-    tl: list[float]
+    gains: np.ndarray  # (4, n) Lambda, Gamma, K_F, P
+    ref: np.ndarray  # (S, 3, n) a leader's reference table of this iteration
+    prev: Profiles  # the profiles it starts from
+    prof: Profiles  # this iteration's, written sample by sample
+    X: np.ndarray  # (1 + m, 3, n) own state, then the neighbours', at sample s
+    traj: np.ndarray  # (S_k, 5, n) q, q', tau_l, tau, delta per sample
     base: int  # the trial whose profiles this one starts from
-    s: int = 0  # the sample whose step comes next
+    stop_at: int  # halt once this many samples are done (S_k, or lower when stopped)
+    s: int = 0  # the sample whose step comes next (= samples completed)
+    written: int = 0  # samples whose profiles the law wrote (one more than s after a breach)
+    halted: bool = False  # stopped stepping; waits for the TrialEnd
     heard: dict[int, int] = field(default_factory=dict)  # last sample received from each neighbour
-    # trajectory so far, flat float buffers (no per-sample objects for the GC to scan)
-    traj: dict[str, array] = field(default_factory=lambda: {k: array("d") for k in TRAJECTORY})
 
 
 class AgentService:
@@ -97,26 +97,12 @@ class AgentService:
                 raise DilicError(f"agent {self.id}: a second, different configuration; restart the agent")
             return
         self.config = c = msg
-        S, dt = c.samples, c.dt
-        self.sim_arm = c.arm.plant()
-        # Known signals on the half-sample grid t_h = h dt / 2, h = 0..2S (RK4 stages).
-        times = [(h // 2) * dt + (0.5 * dt if h % 2 else 0.0) for h in range(2 * S + 1)]
-        self.tau_e = c.interaction_force.table(times)  # measured, the controller reads it
-        dist = c.disturbance.table(times)  # the plant's only
-        net = [(d[0] - te[0], d[1] - te[1]) for te, d in zip(self.tau_e, dist)]
-        self.sim = plant_mod.Simulator(self.sim_arm, dt, net)
-        self.regressor = functools.partial(plant_mod.regressor, c.arm.g)
-        self._limits = (c.arm.q_min[0], c.arm.q_max[0], c.arm.q_min[1], c.arm.q_max[1], c.arm.qd_max[0], c.arm.qd_max[1])
-        self.links = [Link(id=nb.id, weight=nb.weight, eps=tuple(nb.eps)) for nb in c.neighbours]
-        self.leader_data = None
-        if c.leader is not None:
-            ts = [s * dt for s in range(S)]
-            ref = c.leader.reference
-            self.leader_data = (c.leader.weight, tuple(c.leader.eps), ref.table(ts, 0), ref.table(ts, 1), ref.table(ts, 2))
+        S = c.samples
+        self.tables = tb = tables.build(c)
         if c.q_filter.f_q > 0:
             load_q_filter()
-        n, p = plant_mod.N_JOINTS, plant_mod.N_PARAMS
-        self.profiles = Profiles.initial(S, n, p)
+        n = tb.n
+        self.profiles = Profiles.initial(S, n, N_PARAMS)
         if self.checkpoint is not None:
             saved = load_checkpoint(self.checkpoint)
             if saved is not None:
@@ -126,14 +112,22 @@ class AgentService:
                     log.info("agent %d: resumed its profiles after trial %d from %s", self.id, saved.iteration, self.checkpoint)
                 else:
                     log.info("agent %d: %s is of another run; starting with fresh profiles", self.id, self.checkpoint)
-        self._n = len(c.initial_q)
-        self.neighbour_ids = {link.id for link in self.links}
-        self._state_keys = {keys.agent_state(self.experiment, link.id): link.id for link in self.links}
+        self._nbr = np.arange(1, 1 + len(tb.neighbours), dtype=np.int64)  # rows of X
+        self._row = {j: 1 + k for k, j in enumerate(tb.neighbours)}
+        self._out = np.zeros((3, n))
+        self._n = n
+        self.neighbour_ids = set(tb.neighbours)
+        self._state_keys = {keys.agent_state(self.experiment, j): j for j in tb.neighbours}
         for key in self._state_keys:
             self.bus.subscribe(key, self._on_state)
         self.bus.subscribe(keys.trial_start(self.experiment), self._on_start)
         self.bus.subscribe(keys.trial_stop(self.experiment), self._on_stop)
+        self.bus.subscribe(keys.trial_end(self.experiment), self._on_trial_end)
         self.bus.subscribe(keys.end(self.experiment), self._on_end)
+
+    @property
+    def leader(self) -> bool:
+        return self.tables.leader
 
     # trials
 
@@ -145,7 +139,7 @@ class AgentService:
         if self.trial is not None:
             if msg.iteration == self.trial.iteration:
                 return  # a repeat of the running trial's start
-            self._finish(f"superseded by trial {msg.iteration}")
+            self._finish(None, ends.status(ends.STOPPED, f"superseded by trial {msg.iteration}"))
         if msg.iteration == self.last_iteration and self._unconfirmed and self._before is not None:
             # a resumed coordinator that never recorded this trial runs it again
             log.warning("agent %d: trial %d runs again (the coordinator did not record it); "
@@ -160,22 +154,14 @@ class AgentService:
         self._unconfirmed = False
         self._before = self.profiles
         gains = split(msg.M_d, msg.C_d, msg.K_d)
-        params = LawParams(
-            P=tuple(msg.P), eta_alpha=c.eta_alpha, eta_theta=c.eta_theta, eta_sigma=c.eta_sigma,
-            eta_r=c.eta_r, alpha_min=c.bounds.alpha_min, alpha_max=c.bounds.alpha_max,
-            theta_bound=c.bounds.theta, sigma_bound=c.bounds.sigma, r_bound=c.bounds.r,
-        )
-        leader = None
-        if self.leader_data is not None:
-            w, eps, q0, q0d, q0dd = self.leader_data
-            leader = LeaderTerm(weight=w, eps=eps, q0=q0, q0d=q0d, q0dd=q0dd)
-        learner = TrialLearner(params=params, gains=gains, P=msg.P, prev=self.profiles,
-                               regressor=self.regressor, leader=leader)
-        # Every trial starts from the aligned initial state (A3), tau_l(0) = 0.
+        S_k = min(msg.samples, c.samples)
+        tb = self.tables
+        X = np.zeros((1 + len(tb.neighbours), 3, tb.n))
+        X[0] = tb.x0  # every trial starts from the aligned initial state (A3), tau_l(0) = 0
         self.trial = _Trial(
-            iteration=msg.iteration, samples=min(msg.samples, c.samples), base=self.last_iteration,
-            gains=gains, learner=learner,
-            q=list(c.initial_q), qd=list(c.initial_qd), tl=[0.0] * len(c.initial_q),
+            iteration=msg.iteration, samples=S_k, base=self.last_iteration,
+            gains=tables.gains_array(gains, msg.P), ref=tb.ref(gains),
+            prev=self.profiles, prof=self.profiles.copy(), X=X, traj=np.zeros((S_k, 5, tb.n)), stop_at=S_k,
         )
         for stale in [k for k in self._inbox if k[0] < msg.iteration]:
             del self._inbox[stale]
@@ -187,8 +173,18 @@ class AgentService:
         if not isinstance(msg, TrialStop) or msg.experiment != self.experiment:
             self._drop("not a trial stop of this experiment")
             return
-        if self.trial is not None and msg.iteration == self.trial.iteration:
-            self._finish(f"stopped: {msg.reason}")
+        t = self.trial
+        if t is not None and msg.iteration == t.iteration and not t.halted:
+            t.stop_at = min(t.stop_at, t.s if msg.at_sample is None else msg.at_sample)
+            self._advance()
+
+    def _on_trial_end(self, key: str, msg: Message) -> None:
+        if not isinstance(msg, TrialEnd) or msg.experiment != self.experiment:
+            self._drop("not a trial end of this experiment")
+            return
+        t = self.trial
+        if t is not None and msg.iteration == t.iteration:
+            self._finish(msg.samples, msg.status)
 
     def _on_state(self, key: str, msg: Message) -> None:
         if not isinstance(msg, AgentState):
@@ -208,11 +204,17 @@ class AgentService:
             return
         # Lock-step bounds what a neighbour can send: it needs our state s to step s,
         # so it is at most one sample ahead of us, and in a trial we have not started
-        # yet it can only be at sample 0. Anything else is not from a neighbour.
+        # yet it can only be at sample 0. Anything else is not from a neighbour. An
+        # agent between trials may have resumed an older checkpoint: the next trial
+        # can be any later one (its start may come after a neighbour's first state).
         if t is not None and msg.iteration == t.iteration:
             ok = t.s <= msg.sample <= t.s + 1
+        elif t is None:
+            ok = msg.iteration > self.last_iteration and msg.sample == 0
+            if ok and len(self._inbox) >= 4:  # keep the few latest; junk cannot pile up
+                del self._inbox[min(self._inbox)]
         else:
-            ok = msg.iteration == running + (t is not None) and msg.sample == 0
+            ok = msg.iteration == running + 1 and msg.sample == 0
         if not ok:
             self._drop("state out of lock-step (a past or future sample or trial)")
             return
@@ -230,7 +232,7 @@ class AgentService:
             self._drop("not an end of this experiment")
             return
         if self.trial is not None:
-            self._finish("stopped: experiment ended")
+            self._finish(None, ends.status(ends.STOPPED, "experiment ended"))
         self.ended = True
 
     # supervision, called by a networked agent's loop (never in the in-process simulation)
@@ -238,22 +240,24 @@ class AgentService:
     def check_watchdog(self, now: float, timeout: float) -> None:
         """End the running trial if no sample could be stepped for ``timeout`` s."""
         t = self.trial
-        if t is not None and now - self._progress > timeout:
+        if t is not None and not t.halted and now - self._progress > timeout:
             got = self._inbox.get((t.iteration, t.s), {})
-            missing = [link.id for link in self.links if link.id not in got]
-            self._finish(f"timeout: no state from agent {', '.join(map(str, missing))} for {timeout:g} s")
+            missing = [j for j in self.tables.neighbours if j not in got]
+            self._halt(ends.status(ends.TIMEOUT, f"agent {self.id} had no state from agent "
+                                   f"{', '.join(map(str, missing))} for {timeout:g} s at sample {t.s}"))
 
     def peer_lost(self, agent: int) -> None:
-        """A neighbour's process is gone: the running trial ends here."""
-        if self.trial is not None and agent in self.neighbour_ids:
-            self._finish(f"peer lost: agent {agent}")
+        """A neighbour's process is gone: the running trial stops here."""
+        t = self.trial
+        if t is not None and not t.halted and agent in self.neighbour_ids:
+            self._halt(ends.status(ends.LOST, f"agent {agent}, seen gone by agent {self.id} at sample {t.s}"))
 
     def coordinator_lost(self) -> None:
         """The coordinator's process is gone: end the running trial here, keep the
         profiles (checkpointed) and wait for a coordinator to come back."""
         if self.trial is not None:
             log.warning("agent %d: the coordinator is gone; trial %d ends here", self.id, self.trial.iteration)
-            self._finish("stopped: coordinator lost")
+            self._finish(None, ends.status(ends.STOPPED, "coordinator lost"))
         self._unconfirmed = True
 
     def status(self) -> Status:
@@ -265,83 +269,74 @@ class AgentService:
 
     def _publish_state(self) -> None:
         t = self.trial
+        q, qd, tl = t.X[0].tolist()
         self.bus.publish(self._state_key, AgentState(
-            experiment=self.experiment, iteration=t.iteration, sample=t.s, agent=self.id,
-            q=t.q, qd=t.qd, tau_l=t.tl
+            experiment=self.experiment, iteration=t.iteration, sample=t.s, agent=self.id, q=q, qd=qd, tau_l=tl,
         ))
 
     def _advance(self) -> None:
-        """Step every sample whose neighbour states are all here."""
+        """Step every sample whose neighbour states are all here, up to the trial's end."""
         t = self.trial
-        if t is None:
+        if t is None or t.halted:
             return
-        links, inbox, dt, tau_e = self.links, self._inbox, self.sim.dt, self.tau_e
-        lo0, hi0, lo1, hi1, v0, v1 = self._limits
-        monotonic = time.monotonic
-        while t.s < t.samples:
+        tb, inbox, row, out = self.tables, self._inbox, self._row, self._out
+        m = len(tb.neighbours)
+        X, prof, step, breach = t.X, t.prof, kernels.two_link_sample, kernels.breach
+        while t.s < t.stop_at:
             got = inbox.get((t.iteration, t.s))
-            if len(links) and (got is None or len(got) < len(links)):
+            if m and (got is None or len(got) < m):
                 return
             s = t.s
-            states = [(m.q, m.qd, m.tau_l) for m in (got[link.id] for link in links)] if links else []
-            own = (t.q, t.qd, t.tl)
-            tau, delta = t.learner.control(s, own, links, states, tau_e[2 * s])
-            tr = t.traj
-            tr["q"].extend(t.q)
-            tr["qd"].extend(t.qd)
-            tr["tau_l"].extend(t.tl)
-            tr["tau"].extend(tau)
-            tr["delta"].extend(delta)
-            try:
-                q, qd = self.sim.step(s, t.q, t.qd, tau)
-            except (ValueError, OverflowError, ZeroDivisionError):  # an RK4 stage left the reals
-                q = qd = [math.nan, math.nan]
-            t.tl = filter_step(t.tl, tau_e[2 * s], tau_e[2 * s + 1], tau_e[2 * s + 2], t.gains, dt)
+            if m:
+                for j, msg in got.items():
+                    X[row[j]] = (msg.q, msg.qd, msg.tau_l)
+            step(s, X, 0, self._nbr, tb.w, tb.eps, tb.lead, t.ref, tb.tab, t.gains, tb.rates, tb.arm, tb.dt,
+                 prof.alpha, prof.theta, prof.sigma, prof.r, t.traj, out)
             inbox.pop((t.iteration, s), None)
-            t.s = s + 1
-            self._progress = monotonic()
-            x = q[0] + q[1] + qd[0] + qd[1] + tau[0] + tau[1]
-            finite = x - x == 0.0  # inf - inf and nan - nan are nan: a non-finite state or torque
-            if not (finite and lo0 <= q[0] <= hi0 and lo1 <= q[1] <= hi1 and -v0 <= qd[0] <= v0 and -v1 <= qd[1] <= v1):
+            t.written = s + 1
+            self._progress = time.monotonic()
+            code = breach(out[0], out[1], t.traj[s, 3], tb.q_min, tb.q_max, tb.qd_max)
+            if code:
                 # The plant has diverged, or left its joint limits (a safety stop):
-                # the trial ends before this sample, for everyone (the coordinator
-                # stops the others); learning takes it as a shorter T_k.
-                t.learner.discard(s)
-                for buf in tr.values():
-                    del buf[-len(q):]
-                self._finish(f"diverged at sample {s}" if not finite else
-                             f"beyond joint limits at sample {s}: {self._breach(q, qd)}")
+                # this agent completed s samples; the team's trial ends there or
+                # before (the coordinator stops the others), and learning takes it
+                # as a shorter T_k.
+                self._halt(ends.breach(self.id, code, s, self.config.arm, out[0], out[1]))
                 return
-            t.q, t.qd = q, qd
-            if t.s < t.samples:
+            X[0] = out
+            t.s = s + 1
+            if t.s < t.stop_at:
                 self._publish_state()
-        self._finish(COMPLETE)
+        self._halt("")
 
-    def _breach(self, q: list[float], qd: list[float]) -> str:
-        arm = self.config.arm
-        for j in range(len(q)):
-            if not arm.q_min[j] <= q[j] <= arm.q_max[j]:
-                return f"q{j + 1} = {q[j]:.4g} rad outside [{arm.q_min[j]:.4g}, {arm.q_max[j]:.4g}]"
-        j = max(range(len(qd)), key=lambda j: abs(qd[j]) / arm.qd_max[j])
-        return f"|q{j + 1}'| = {abs(qd[j]):.4g} rad/s above {arm.qd_max[j]:.4g}"
+    def _halt(self, cause: str) -> None:
+        """Stop stepping (``cause``: why this agent cannot go on, "" if it reached the
+        trial's end or was stopped) and tell the coordinator how far it got."""
+        t = self.trial
+        t.halted = True
+        self.bus.publish(keys.agent_halted(self.experiment, self.id), Halted(
+            experiment=self.experiment, iteration=t.iteration, agent=self.id, samples=t.s, cause=cause,
+            heard=sorted([j, s] for j, s in t.heard.items()),
+        ))
 
-    def _finish(self, status: str) -> None:
+    def _finish(self, samples: int | None, status: str) -> None:
+        """End the trial after ``samples`` samples (the team's; None: as far as this
+        agent got, when there is no team to agree with), learn, checkpoint, report."""
         t, c = self.trial, self.config
         self.trial = None
-        self.profiles = t.learner.finish(q_filter_hz=c.q_filter.f_q, dt=c.dt)
+        keep = t.s if samples is None else min(samples, t.s)
+        end_trial(t.prof, t.prev, samples=keep, written=t.written)
+        q_filter(t.prof, keep, c.q_filter.f_q, c.dt)
+        self.profiles = t.prof
         self.last_iteration = t.iteration
         if self.checkpoint is not None:
             save_checkpoint(self.checkpoint, Checkpoint(iteration=t.iteration, run=c.run, profiles=self.profiles,
                                                         before=self._before))
-
-        def arr(name: str) -> np.ndarray:
-            return np.frombuffer(t.traj[name], dtype=np.float64).reshape(-1, self._n).copy()
-
+        traj = t.traj[:keep]
         self.bus.publish(keys.agent_report(self.experiment, self.id), AgentReport(
-            experiment=self.experiment, iteration=t.iteration, agent=self.id,
-            samples=t.learner.executed, status=status, heard=sorted([j, s] for j, s in t.heard.items()), base=t.base,
-            q=arr("q"), qd=arr("qd"), tau_l=arr("tau_l"), tau=arr("tau"), delta=arr("delta"),
-            **self.profiles.arrays(),
+            experiment=self.experiment, iteration=t.iteration, agent=self.id, samples=keep, status=status, base=t.base,
+            q=traj[:, 0].copy(), qd=traj[:, 1].copy(), tau_l=traj[:, 2].copy(), tau=traj[:, 3].copy(),
+            delta=traj[:, 4].copy(), **self.profiles.arrays(),
         ))
 
     def _drop(self, reason: str, quiet: bool = False) -> None:

@@ -12,28 +12,45 @@ from .coordinator import Coordinator, TrialResult, config_run_id
 from .errors import DilicError
 from .results import ResultsWriter, checkpoint_file
 from .service import AgentService
+from .team import TeamEngine
+
+
+ENGINES = ("team", "services")
 
 
 def simulate(
     *, experiment: Experiment, out: Path | None = None,
     on_trial: Callable[[TrialResult, list[dict]], None] | None = None,
-    bus: InMemoryBus | None = None,
+    bus: InMemoryBus | None = None, engine: str = "team",
+    stop_at: Callable[[int], int | None] | None = None, keep_trials: int = 1,
 ) -> list[dict]:
     """Run every iteration of ``experiment``; returns the metrics rows.
 
     With ``out``, writes the results folder (without plots: see
     :func:`dilic.agents.plots.render`). ``on_trial(result, rows)`` is called after
     each trial. ``bus`` lets a caller watch the messages (``InMemoryBus(log=[])``).
+    ``engine``: ``team``, every agent in one compiled loop, or ``services``, one
+    agent service each on the in-memory bus (the code of a distributed run); both
+    write the same bytes. ``stop_at(k)``: a sample at which to stop trial k (the
+    test form of ``dilic stop --at-sample``), or None. ``keep_trials``: see
+    :class:`ResultsWriter`.
     """
+    if engine not in ENGINES:
+        raise DilicError(f"engine {engine!r}: give one of {', '.join(ENGINES)}")
     bus = bus if bus is not None else InMemoryBus()
     run = config_run_id(experiment)
-    writer = ResultsWriter(out, experiment, run) if out is not None else None
+    writer = ResultsWriter(out, experiment, run, keep_trials=keep_trials) if out is not None else None
     coordinator = Coordinator(experiment=experiment, bus=bus, run=run)
     coordinator.serve()
-    for a in experiment.agents:
-        agent = AgentService(agent=a.id, experiment=experiment.name, bus=bus,
-                             checkpoint=checkpoint_file(out, a.id) if out is not None else None)
-        agent.fetch_config(timeout=0.0)
+    team = None
+    if engine == "team":
+        team = TeamEngine(coordinator=coordinator, bus=bus, checkpoints={
+            a.id: checkpoint_file(out, a.id) for a in experiment.agents} if out is not None else None)
+    else:
+        for a in experiment.agents:
+            agent = AgentService(agent=a.id, experiment=experiment.name, bus=bus,
+                                 checkpoint=checkpoint_file(out, a.id) if out is not None else None)
+            agent.fetch_config(timeout=0.0)
     # The tables built at configuration live for the whole run: keep them out of
     # the garbage collector's scans.
     gc.collect()
@@ -41,7 +58,12 @@ def simulate(
     rows: list[dict] = []
     try:
         for k in range(1, experiment.iterations + 1):
-            coordinator.start(k)
+            start = coordinator.start(k)
+            at = stop_at(k) if stop_at is not None else None
+            if at is not None:
+                coordinator.stop(f"stop requested at sample {at}", at_sample=at)
+            if team is not None:
+                team.run_trial(start)
             bus.poll()
             if not coordinator.complete():
                 raise DilicError(f"trial {k}: no report from agents {coordinator.missing()}")

@@ -175,11 +175,17 @@ class ZenohBus(Bus):
 
     # request/reply and presence
 
-    def serve(self, pattern: str, respond: Callable[[str], Message | None]) -> None:
-        """Answer queries on ``pattern`` with ``respond(key)`` (None: no reply)."""
+    def serve(self, pattern: str, respond: Callable[[str, Message | None], Message | None]) -> None:
+        """Answer queries on ``pattern`` with ``respond(key, payload)`` (None: no reply);
+        a payload that does not decode is counted and the query left unanswered."""
         def on_query(query: zenoh.Query) -> None:
             try:
-                msg = respond(str(query.key_expr))
+                key, payload = str(query.key_expr), None
+                if query.payload is not None:
+                    payload = self._decode(key, query.payload.to_bytes())
+                    if payload is None:
+                        return
+                msg = respond(key, payload)
                 if msg is not None:
                     query.reply(query.key_expr, encode(msg))
             except Exception:
@@ -187,9 +193,10 @@ class ZenohBus(Bus):
 
         self._declared.append(self.session.declare_queryable(pattern, on_query))
 
-    def request(self, key: str, timeout: float) -> Message | None:
-        """The first valid reply to a query on ``key``, or None within ``timeout`` s."""
-        for reply in self.session.get(key, timeout=timeout):
+    def request(self, key: str, timeout: float, payload: Message | None = None) -> Message | None:
+        """The first valid reply to a query on ``key`` (carrying ``payload``), or None within ``timeout`` s."""
+        extra = {} if payload is None else {"payload": encode(payload)}
+        for reply in self.session.get(key, timeout=timeout, **extra):
             if reply.ok is not None:
                 msg = self._decode(key, reply.ok.payload.to_bytes())
                 if msg is not None:

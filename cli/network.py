@@ -20,6 +20,7 @@ from rich.table import Table
 from dilic.agents import results as results_mod
 from dilic.agents.errors import DilicError
 from dilic.protocol import keys
+from dilic.protocol.messages import StopRequest
 
 from .common import (
     ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, default_out, fail, finish_run,
@@ -220,12 +221,12 @@ def _cleanup(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
             p.wait()
 
 
-def _ask_coordinator(bus, key: str, experiment: str, timeout: float):
+def _ask_coordinator(bus, key: str, experiment: str, timeout: float, payload=None):
     """The coordinator's answer to a query on ``key``, asked again until ``timeout``
     (a session just opened may not reach it at once); exits when none comes."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        answer = bus.request(key, timeout=min(1.0, deadline - time.monotonic()))
+        answer = bus.request(key, timeout=min(1.0, deadline - time.monotonic()), payload=payload)
         if answer is not None:
             return answer
     fail(f"no coordinator of experiment '{experiment}' answered within {timeout:g} s", code=1)
@@ -236,11 +237,16 @@ def stop(
     experiment: ExperimentOpt = "paper", listen: ListenOpt = None, connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None,
     timeout: Annotated[float, typer.Option(help="Seconds to wait for the coordinator's answer.")] = 5.0,
+    at_sample: Annotated[Optional[int], typer.Option(
+        "--at-sample", min=0, help="End the running trial after this many samples instead of now: the team "
+                                   "ends on exactly that sample, in every transport.")] = None,
 ) -> None:
     """Emergency stop: end the running trial now (learning takes it as a shorter trial)."""
     with _bus(zenoh_config, listen, connect, mode, open_timeout=timeout) as bus:
-        _ask_coordinator(bus, keys.stop_request(experiment), experiment, timeout)
-        console.print(f"stop requested: the coordinator of '{experiment}' ends the running trial")
+        _ask_coordinator(bus, keys.stop_request(experiment), experiment, timeout,
+                         payload=StopRequest(experiment=experiment, reason="stop requested", at_sample=at_sample))
+        when = "now" if at_sample is None else f"after sample {at_sample}"
+        console.print(f"stop requested: the coordinator of '{experiment}' ends the running trial {when}")
 
 
 @app.command()

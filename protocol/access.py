@@ -49,8 +49,8 @@ def team_roles(experiment: str, neighbours: Mapping[int, Iterable[int]]) -> list
     x = experiment
     roles = [Role(
         name="coordinator",
-        writes=[keys.trial_start(x), keys.trial_stop(x), keys.end(x)],
-        reads=[keys.agent_reports(x), keys.agent_statuses(x)],
+        writes=[keys.trial_start(x), keys.trial_stop(x), keys.trial_end(x), keys.end(x)],
+        reads=[keys.agents_halted(x), keys.agent_reports(x), keys.agent_statuses(x)],
         serves=[keys.agent_config(x, "*"), keys.stop_request(x), keys.team_status(x)],
         tokens=[keys.coordinator_alive(x)],
         watches=[keys.agent_alive(x, "*")],
@@ -59,9 +59,10 @@ def team_roles(experiment: str, neighbours: Mapping[int, Iterable[int]]) -> list
         nbs = sorted(nbs)
         roles.append(Role(
             name=agent_name(i),
-            writes=[keys.agent_state(x, i), keys.agent_hello(x, i), keys.agent_report(x, i), keys.agent_status(x, i)],
+            writes=[keys.agent_state(x, i), keys.agent_hello(x, i), keys.agent_halted(x, i), keys.agent_report(x, i),
+                    keys.agent_status(x, i)],
             reads=[k for j in nbs for k in (keys.agent_state(x, j), keys.agent_hello(x, j))]
-            + [keys.trial_start(x), keys.trial_stop(x), keys.end(x)],
+            + [keys.trial_start(x), keys.trial_stop(x), keys.trial_end(x), keys.end(x)],
             asks=[keys.agent_config(x, i)],
             tokens=[keys.agent_alive(x, i)],
             watches=[keys.agent_alive(x, j) for j in nbs] + [keys.coordinator_alive(x)],

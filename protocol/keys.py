@@ -29,6 +29,18 @@ def trial_stop(experiment: str) -> str:
     return f"dilic/{experiment}/trial/stop"
 
 
+def trial_end(experiment: str) -> str:
+    return f"dilic/{experiment}/trial/end"
+
+
+def agent_halted(experiment: str, agent: int) -> str:
+    return f"dilic/{experiment}/agent/{agent}/halted"
+
+
+def agents_halted(experiment: str) -> str:
+    return f"dilic/{experiment}/agent/*/halted"
+
+
 def agent_hello(experiment: str, agent: int) -> str:
     return f"dilic/{experiment}/agent/{agent}/hello"
 

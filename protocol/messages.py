@@ -18,7 +18,7 @@ from pydantic import BeforeValidator, ConfigDict, Field, TypeAdapter
 from dilic.agents.config import Arm, Bounds, QFilter
 from dilic.agents.signals import Signal
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: a trial ends in two steps (Halted, then TrialEnd), one length for the team
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -116,7 +116,8 @@ class TrialStart:
 
 @_message
 class TrialStop:
-    """End the running trial early."""
+    """Stop stepping the running trial: at once, or once ``at_sample`` samples are done
+    (an agent behind goes on up to there, so that the team can end on one sample)."""
 
     __pydantic_config__ = _CONFIG
     v: int = PROTOCOL_VERSION
@@ -124,6 +125,36 @@ class TrialStop:
     experiment: str
     iteration: Id
     reason: str  # why, e.g. "stop requested"
+    at_sample: Count | None = None  # samples to complete before halting; None: halt now
+
+
+@_message
+class Halted:
+    """An agent stopped stepping a trial and waits for its :class:`TrialEnd`."""
+
+    __pydantic_config__ = _CONFIG
+    v: int = PROTOCOL_VERSION
+    kind: Literal["halted"] = "halted"
+    experiment: str
+    iteration: Id
+    agent: Id
+    samples: Count  # samples it completed (profiles learned, states published)
+    cause: str  # why it could not go on ("safety stop: agent 2, ..."); "" if it reached its end or was stopped
+    heard: list[list[int]]  # [neighbour, last sample of its state received] (how far a lost one got)
+
+
+@_message
+class TrialEnd:
+    """The team's trial ends after ``samples`` samples, the last that every agent completed:
+    each agent keeps its learning up to there and reports."""
+
+    __pydantic_config__ = _CONFIG
+    v: int = PROTOCOL_VERSION
+    kind: Literal["trial_end"] = "trial_end"
+    experiment: str
+    iteration: Id
+    samples: Count  # S_k of the team
+    status: str  # "complete", or the cause and the agent where it started
 
 
 @_message
@@ -152,9 +183,8 @@ class AgentReport:
     experiment: str
     iteration: Id
     agent: Id
-    samples: Count  # S_k actually executed
-    status: str  # "complete", or why the trial ended early
-    heard: list[list[int]]  # [neighbour, last sample of its state received] (how far a lost one got)
+    samples: Count  # S_k of the team (the TrialEnd's)
+    status: str  # "complete", or why the trial ended early (the TrialEnd's)
     base: Count  # the trial whose learned profiles this one started from: k - 1 unless they were lost
     q: Array  # (S_k, n) q(t_s) before each step [rad]
     qd: Array  # (S_k, n) [rad/s]
@@ -189,6 +219,7 @@ class StopRequest:
     kind: Literal["stop_request"] = "stop_request"
     experiment: str
     reason: str
+    at_sample: Count | None = None  # end the trial after this many samples; None: at once
 
 
 @_message
@@ -231,12 +262,12 @@ class TeamStatus:
     agents: list[Status]  # the latest status each agent sent
 
 
-Message = (AgentConfig | TrialStart | TrialStop | AgentState | AgentReport | Hello | StopRequest | End | Status
-           | TeamStatus)
+Message = (AgentConfig | TrialStart | TrialStop | Halted | TrialEnd | AgentState | AgentReport | Hello | StopRequest
+           | End | Status | TeamStatus)
 KINDS: dict[str, type] = {
     cls.__dataclass_fields__["kind"].default: cls
-    for cls in (AgentConfig, TrialStart, TrialStop, AgentState, AgentReport, Hello, StopRequest, End, Status,
-                TeamStatus)
+    for cls in (AgentConfig, TrialStart, TrialStop, Halted, TrialEnd, AgentState, AgentReport, Hello, StopRequest,
+                End, Status, TeamStatus)
 }
 _ADAPTERS = {kind: TypeAdapter(cls) for kind, cls in KINDS.items()}
 

@@ -98,5 +98,5 @@ def test_the_acl_lets_each_agent_write_only_its_own_keys_and_read_its_neighbours
     acl = access_control("x", list(roles.values()), "mtls")
     assert acl["default_permission"] == "deny"
     puts = {r["id"]: r["key_exprs"] for r in acl["rules"] if r["messages"] == ["put"] and r["flows"] == ["ingress"]}
-    assert puts["agent-3 writes"] == [f"dilic/x/agent/3/{k}" for k in ("state", "hello", "report", "status")]
+    assert puts["agent-3 writes"] == [f"dilic/x/agent/3/{k}" for k in ("state", "hello", "halted", "report", "status")]
     assert {s["id"]: s["cert_common_names"] for s in acl["subjects"]}["agent-3"] == ["agent-3"]

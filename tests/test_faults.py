@@ -11,7 +11,10 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from dilic.agents.results import read
 
 from .conftest import simulated_metrics
 from .procs import Procs, free_port, wait_until
@@ -83,9 +86,16 @@ def test_a_killed_agent_ends_the_trial_early_and_rejoins_from_its_checkpoint(pro
     got = rows(out)
     assert [(r["iteration"], r["agent"]) for r in got] == [(str(k), str(i)) for k in range(1, 5) for i in (1, 2)]
     cut = {r["agent"]: r for r in got if r["iteration"] == "2"}
-    assert cut["2"]["status"] == "lost: process ended or unreachable", cut
-    assert cut["1"]["status"] in ("peer lost: agent 2", "stopped: agent 2 lost: process ended or unreachable"), cut
-    assert 0 < int(cut["2"]["samples"]) <= int(cut["1"]["samples"]) < 12000
+    # one end for the team, at the last sample both completed, named after the lost agent
+    assert cut["1"]["status"] == cut["2"]["status"], cut
+    assert cut["2"]["status"].startswith(("lost: agent 2, process ended or unreachable", "lost: agent 2, seen gone")), cut
+    assert cut["1"]["samples"] == cut["2"]["samples"] and 0 < int(cut["2"]["samples"]) < 12000, cut
+    # agent 1 kept its learning up to there only: beyond it, its profiles are those of trial 1
+    S_k = int(cut["1"]["samples"])
+    t1, t2 = read(out).trial(1), read(out).trial(2)
+    for name in ("alpha", "theta", "sigma", "r"):
+        np.testing.assert_array_equal(t2[f"agent1/{name}"][S_k:], t1[f"agent1/{name}"][S_k:])
+    assert t2["agent1/q"].shape == (S_k, 2)
     assert all(r["status"] == "complete" and r["samples"] == "12000" for r in got if r["iteration"] != "2")
     # noticed at once, and the restarted agent went on from its own checkpoint of trial 1
     (line,) = [ln for ln in procs.log(co).splitlines() if "every agent ended within" in ln]

@@ -3,12 +3,31 @@
 import numpy as np
 import pytest
 
-from dilic.agents import law
+from dilic.agents import kernels, law
 from dilic.agents.errors import ConfigError
 from dilic.agents.graph import make_graph
 from dilic.agents.impedance import split
-from dilic.agents.law import LawParams, LeaderTerm, Link, Profiles, TrialLearner
-from dilic.agents.plant import regressor
+from dilic.agents.law import Profiles
+from dilic.agents.tables import gains_array
+
+RATES = dict(eta_alpha=0.1, eta_theta=0.1, eta_sigma=0.1, eta_r=10.0)
+BOUNDS = (0.1, 20.0, 20.0, 20.0, 50.0)
+
+
+def law_step(s, X, w, eps, prof, *, lead=None, ref=None, gains=None, rates=RATES, te=(0.0, 0.0)):
+    """The compiled law (steps 2-9) at sample s for agent row 0 of X (1 + m, 3, 2)
+    with neighbours in rows 1..m; returns (tau, delta)."""
+    gains = gains if gains is not None else gains_array(split([1.0, 1.0], [15.5, 15.5], [7.5, 7.5]), [10.0, 10.0])
+    Psi = np.zeros((2, 3))
+    kernels.two_link_regressor(9.81, X[0, 0], X[0, 1], Psi)
+    tau, delta = np.zeros(2), np.zeros(2)
+    r = np.array([rates["eta_alpha"], rates["eta_theta"], rates["eta_sigma"], rates["eta_r"], *BOUNDS])
+    kernels.law_sample(s, X, 0, np.arange(1, len(X), dtype=np.int64), np.asarray(w, dtype=float),
+                       np.asarray(eps, dtype=float).reshape(-1, 2),
+                       np.zeros(3) if lead is None else np.asarray(lead, dtype=float),
+                       np.zeros((0, 3, 2)) if ref is None else ref, Psi, np.asarray(te, dtype=float), gains, r,
+                       prof.alpha, prof.theta, prof.sigma, prof.r, tau, delta)
+    return tau, delta
 
 
 def random_graph(rng, N):
@@ -31,11 +50,15 @@ def test_delta_is_omega_kron_identity_times_gamma(N, rng):
                                 + np.array(st[i][2]) for i in g.ids])
         want = np.kron(g.omega(), np.eye(2)) @ gamma
         got = []
+        gains = np.array([lam, [0.4, 0.4], [1.0, 1.0], [10.0, 10.0]])
         for i in g.ids:
-            links = [Link(id=j, weight=w, eps=tuple(eps[i] - eps[j])) for j, w in g.neighbours(i)]
-            leader = (LeaderTerm(weight=1.0, eps=tuple(eps[i]), q0=[list(q0)], q0d=[list(q0d)], q0dd=[[0.0, 0.0]])
-                      if i in g.leaders else None)
-            got += law.neighbourhood_error(lam, st[i], links, [st[j] for j, _ in g.neighbours(i)], leader, 0)
+            nbs = g.neighbours(i)
+            X = np.array([st[i]] + [st[j] for j, _ in nbs])
+            lead = [1.0, *eps[i]] if i in g.leaders else None
+            ref = np.array([[q0, q0d, [0.0, 0.0]]]) if i in g.leaders else None
+            _, delta = law_step(0, X, [w for _, w in nbs], [eps[i] - eps[j] for j, _ in nbs],
+                                Profiles.initial(1, 2, 3), lead=lead, ref=ref, gains=gains)
+            got += list(delta)
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
 
 
@@ -62,23 +85,14 @@ def test_complex_roots_are_refused():
         split([1.0, 1.0], [1.0, 15.4], [6.0, 6.0])
 
 
-def learner(prev, *, leader=False, **kw):
-    params = LawParams(P=(10.0, 10.0), **kw)
-    gains = split([1.0, 1.0], [15.5, 15.5], [7.5, 7.5])
-    lt = None
-    if leader:
-        S = len(prev.alpha)
-        lt = LeaderTerm(weight=1.0, eps=(0.1, 0.1), q0=[[0.2, 0.3]] * S, q0d=[[0.1, -0.1]] * S, q0dd=[[0.0, 0.0]] * S)
-    return TrialLearner(params=params, gains=gains, P=(10.0, 10.0), prev=prev,
-                        regressor=lambda q, qd: regressor(9.81, q, qd), leader=lt)
-
-
-def run_samples(tl, S_k, rng):
-    links = [Link(id=2, weight=1.0, eps=(-0.1, -0.1))]
+def run_samples(prof, S_k, rng, *, leader=False, rates=RATES):
+    """The law over samples 0..S_k-1 with random states of the agent and one neighbour."""
+    S = len(prof.alpha)
+    ref = np.tile(np.array([[0.2, 0.3], [0.1, -0.1], [0.0, 0.0]]), (S, 1, 1)) if leader else None
     for s in range(S_k):
-        own = (list(rng.uniform(-1, 1, 2)), list(rng.uniform(-1, 1, 2)), list(rng.uniform(-1, 1, 2)))
-        nb = [(list(rng.uniform(-1, 1, 2)), list(rng.uniform(-1, 1, 2)), list(rng.uniform(-1, 1, 2)))]
-        tl.control(s, own, links, nb, list(rng.uniform(-3, 3, 2)))
+        X = rng.uniform(-1, 1, (2, 3, 2))
+        law_step(s, X, [1.0], [[-0.1, -0.1]], prof, lead=[1.0, 0.1, 0.1] if leader else None, ref=ref,
+                 rates=rates, te=rng.uniform(-3, 3, 2))
 
 
 def random_profiles(rng, S):
@@ -88,28 +102,30 @@ def random_profiles(rng, S):
 
 @pytest.mark.parametrize("f_q", [0.0, 10.0])
 def test_profiles_beyond_the_trial_are_carried_over_unchanged(f_q, rng):
-    S, S_k = 400, 150
+    S, S_k, S_team = 400, 150, 120  # this agent computed 150 samples, the team's trial kept 120
     prev = random_profiles(rng, S)
-    tl = learner(prev)
-    run_samples(tl, S_k, rng)
-    out = tl.finish(q_filter_hz=f_q, dt=0.001)
+    out = prev.copy()
+    run_samples(out, S_k, rng)
+    law.end_trial(out, prev, samples=S_team, written=S_k)
+    law.q_filter(out, S_team, f_q, 0.001)
     for name, arr in out.arrays().items():
-        np.testing.assert_array_equal(arr[S_k:], prev.arrays()[name][S_k:], err_msg=name)
-        assert not np.array_equal(arr[:S_k], prev.arrays()[name][:S_k]), name
+        np.testing.assert_array_equal(arr[S_team:], prev.arrays()[name][S_team:], err_msg=name)
+        assert not np.array_equal(arr[:S_team], prev.arrays()[name][:S_team]), name
 
 
 def test_q_filter_off_keeps_the_learned_values_exactly(rng):
     S = 200
     prev = random_profiles(rng, S)
-    raw, filt = learner(prev.copy()), learner(prev.copy())
+    raw, filt = prev.copy(), prev.copy()
     seed = int(rng.integers(1 << 30))
     run_samples(raw, S, np.random.default_rng(seed))
     run_samples(filt, S, np.random.default_rng(seed))
-    a, b = raw.finish(q_filter_hz=0.0, dt=0.001), filt.finish(q_filter_hz=10.0, dt=0.001)
+    learned = raw.alpha.copy()
+    law.q_filter(raw, S, 0.0, 0.001)
+    law.q_filter(filt, S, 10.0, 0.001)
     # same raw learning; the filter changes it, f_q = 0 does not
-    raw_alpha = np.frombuffer(raw._alpha)
-    np.testing.assert_array_equal(a.alpha, raw_alpha)
-    assert not np.allclose(b.alpha, raw_alpha)
+    np.testing.assert_array_equal(raw.alpha, learned)
+    assert not np.allclose(filt.alpha, learned)
 
 
 def test_q_filter_is_the_zero_phase_butterworth(rng):
@@ -130,9 +146,8 @@ def test_q_filter_is_the_zero_phase_butterworth(rng):
 
 def test_large_rates_drive_every_profile_into_its_bounds(rng):
     S = 100
-    tl = learner(Profiles.initial(S, 2, 3), eta_alpha=1e6, eta_theta=1e6, eta_sigma=1e6, eta_r=1e6)
-    run_samples(tl, S, rng)
-    out = tl.finish(q_filter_hz=0.0, dt=0.001)
+    out = Profiles.initial(S, 2, 3)
+    run_samples(out, S, rng, rates=dict(eta_alpha=1e6, eta_theta=1e6, eta_sigma=1e6, eta_r=1e6))
     assert out.alpha.min() >= 0.1 and out.alpha.max() <= 20.0
     assert set(np.unique(out.alpha)) <= {0.1, 20.0}
     for arr, b in ((out.theta, 20.0), (out.sigma, 20.0), (out.r, 50.0)):
@@ -143,7 +158,7 @@ def test_large_rates_drive_every_profile_into_its_bounds(rng):
 def test_a_leader_neither_updates_nor_uses_r(rng):
     S = 50
     prev = random_profiles(rng, S)
-    tl = learner(prev, leader=True)
-    run_samples(tl, S, rng)
-    out = tl.finish(q_filter_hz=0.0, dt=0.001)
+    out = prev.copy()
+    run_samples(out, S, rng, leader=True)
     np.testing.assert_array_equal(out.r, prev.r)
+    assert not np.array_equal(out.sigma, prev.sigma)

@@ -74,8 +74,9 @@ def test_a_partition_longer_than_the_watchdog_ends_the_trial_early_and_nothing_h
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert len(rows) == 6
     cut = [r for r in rows if r["iteration"] == "2"]
-    assert any(r["status"].startswith("timeout: no state from agent") for r in cut), cut
-    assert all(r["status"] != "complete" and int(r["samples"]) < 2000 for r in cut), cut
+    assert len({(r["status"], r["samples"]) for r in cut}) == 1, cut  # one end for the team
+    assert cut[0]["status"].startswith("timeout: agent ") and "had no state from agent" in cut[0]["status"], cut
+    assert int(cut[0]["samples"]) < 2000, cut
     assert all(r["status"] == "complete" for r in rows if r["iteration"] == "3"), rows
 
 
@@ -92,6 +93,7 @@ def test_a_partition_longer_than_the_lease_ends_the_trial_and_the_team_reforms(p
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert len(rows) == 6
     cut = {r["agent"]: r for r in rows if r["iteration"] == "2"}
-    assert cut["1"]["status"].startswith(("timeout: no state from agent 2", "peer lost: agent 2")), cut
-    assert cut["2"]["status"].startswith("lost:") and int(cut["2"]["samples"]) < 2000, cut
+    assert cut["1"]["status"] == cut["2"]["status"] and cut["1"]["samples"] == cut["2"]["samples"], cut
+    assert cut["1"]["status"].startswith(("timeout: agent 1 had no state from agent 2", "lost: agent 2")), cut
+    assert int(cut["2"]["samples"]) < 2000, cut
     assert all(r["status"] == "complete" for r in rows if r["iteration"] == "3"), rows

@@ -12,18 +12,18 @@ from dilic.agents.errors import ProtocolError
 from dilic.protocol import keys
 from dilic.protocol.codec import decode, encode
 from dilic.protocol.messages import (
-    AgentReport, AgentState, End, Hello, Status, StopRequest, TeamStatus, TrialStart, TrialStop, validate,
+    PROTOCOL_VERSION, AgentReport, AgentState, End, Halted, Hello, Status, StopRequest, TeamStatus, TrialEnd,
+    TrialStart, TrialStop, validate,
 )
 
-STATE = dict(v=1, kind="state", experiment="paper", iteration=3, sample=17, agent=2,
+STATE = dict(v=PROTOCOL_VERSION, kind="state", experiment="paper", iteration=3, sample=17, agent=2,
              q=[0.1, 0.2], qd=[-0.3, 0.4], tau_l=[0.0, 1.5])
 
 
 def report(S_k=5, S=8):
     rng = np.random.default_rng(1)
     arr = lambda *shape: rng.normal(size=shape)  # noqa: E731
-    return AgentReport(experiment="paper", iteration=2, agent=1, samples=S_k, status="complete", heard=[[2, S_k - 1]],
-                       base=1,
+    return AgentReport(experiment="paper", iteration=2, agent=1, samples=S_k, status="complete", base=1,
                        q=arr(S_k, 2), qd=arr(S_k, 2), tau_l=arr(S_k, 2), tau=arr(S_k, 2), delta=arr(S_k, 2),
                        alpha=arr(S), theta=arr(S, 3), sigma=arr(S, 2), r=arr(S, 2))
 
@@ -32,6 +32,9 @@ MESSAGES = [
     AgentState(**{k: v for k, v in STATE.items() if k not in ("v", "kind")}),
     TrialStart(experiment="paper", iteration=1, samples=100, M_d=[1.0, 1.0], C_d=[15.5, 15.5], K_d=[7.5, 7.5], P=[10.0, 10.0]),
     TrialStop(experiment="paper", iteration=4, reason="stop requested"),
+    TrialStop(experiment="paper", iteration=4, reason="stopped: stop requested", at_sample=1200),
+    Halted(experiment="paper", iteration=4, agent=2, samples=1199, cause="safety stop: agent 2, ...", heard=[[1, 1199]]),
+    TrialEnd(experiment="paper", iteration=4, samples=1199, status="safety stop: agent 2, ..."),
     Hello(experiment="paper", agent=2, heard=[1]),
     StopRequest(experiment="paper", reason="accepted"),
     End(experiment="paper", reason="experiment over"),
@@ -64,7 +67,7 @@ def pack(**changes):
     (b"", "empty payload"),
     (b"\xc1\xc1\xc1", "not msgpack"),
     (msgpack.packb([1, 2, 3]), "expected a map"),
-    (pack(v=2), "protocol version 2, expected 1"),
+    (pack(v=PROTOCOL_VERSION + 1), f"protocol version {PROTOCOL_VERSION + 1}, expected {PROTOCOL_VERSION}"),
     (pack(v=...), "protocol version None"),
     (pack(kind="teleport"), "unknown kind 'teleport'"),
     (pack(q=[0.1]), "lengths 1, 2, 2"),

@@ -35,7 +35,7 @@ def _numbers(obj):
 def test_a_follower_never_receives_the_reference_or_its_offset():
     exp = experiment("iterations=2", "dt=0.002", "agents.1.offset=[0.237, 0.419]")
     log = []
-    simulate(experiment=exp, bus=InMemoryBus(log=log))
+    simulate(experiment=exp, bus=InMemoryBus(log=log), engine="services")
     delivered_to_2 = [m for key, m in log
                       if key.startswith("dilic/paper/agent/2/config") or key.startswith("dilic/paper/trial")
                       or key == "dilic/paper/agent/1/state"]
@@ -54,7 +54,7 @@ def test_a_follower_never_receives_the_reference_or_its_offset():
 def test_neighbours_exchange_states_of_every_sample_only_through_the_bus():
     exp = experiment("iterations=1", "dt=0.002", 'trial_length={kind="fixed", length=0.4}')
     log = []
-    simulate(experiment=exp, bus=InMemoryBus(log=log))
+    simulate(experiment=exp, bus=InMemoryBus(log=log), engine="services")
     for i in (1, 2):
         states = [m for k, m in log if k == f"dilic/paper/agent/{i}/state"]
         assert [m.sample for m in states] == list(range(200))
@@ -131,59 +131,50 @@ LIFTED = [f"agents.{i}.arm.{f}={v}" for i in (0, 1) for f, v in
           (("q_min", "[-1e300, -1e300]"), ("q_max", "[1e300, 1e300]"), ("qd_max", "[1e300, 1e300]"))]
 
 
-@pytest.mark.parametrize("limits, reason", [([], "beyond joint limits at sample"), (LIFTED, "diverged at sample")],
+@pytest.mark.parametrize("engine", ["team", "services"])
+@pytest.mark.parametrize("limits, reason", [([], "safety stop: agent "), (LIFTED, "diverged: agent ")],
                          ids=["joint limits", "no limits"])
-def test_a_diverging_plant_ends_the_trial_for_everyone_and_learning_goes_on(limits, reason):
+def test_a_diverging_plant_ends_the_trial_for_everyone_and_learning_goes_on(limits, reason, engine):
     # dt = 10 ms is too coarse for the paper's gains: the plant diverges within samples.
     # The joint limits stop it first; without them it runs until a number is not finite.
-    rows = simulate(experiment=experiment("iterations=2", "dt=0.01", *limits))
+    rows = simulate(experiment=experiment("iterations=2", "dt=0.01", *limits), engine=engine)
     assert len(rows) == 4
     for k in (1, 2):
-        st = {r["agent"]: r["status"] for r in rows if r["iteration"] == k}
-        assert any(s.startswith(reason) for s in st.values()), st
-        assert all(s.startswith((reason, "stopped: agent")) for s in st.values()), st
+        trial = [r for r in rows if r["iteration"] == k]
+        assert len({(r["status"], r["samples"]) for r in trial}) == 1, trial  # one end for the team
+        assert trial[0]["status"].startswith(reason), trial
+        assert trial[0]["status"].endswith(f"at sample {trial[0]['samples']}"), trial
     for r in rows:
         assert r["samples"] < 20 and np.isfinite(r["gamma_rms"]) and np.isfinite(r["tau_l2"])
 
 
-def test_a_joint_beyond_its_limit_ends_the_trial_for_everyone_at_that_sample():
+@pytest.mark.parametrize("engine", ["team", "services"])
+def test_a_joint_beyond_its_limit_ends_the_trial_for_everyone_at_that_sample(engine):
     # agent 2's second joint may not pass 0.78 rad (it starts at 0.74); the paper's reference takes it to about 0.82 rad
     exp = experiment("iterations=2", "dt=0.002", "agents.1.arm.q_max=[3.0, 0.78]")
-    rows = simulate(experiment=exp)
+    rows = simulate(experiment=exp, engine=engine)
     for k in (1, 2):
         st = {r["agent"]: (r["status"], r["samples"]) for r in rows if r["iteration"] == k}
         status, samples = st[2]
-        assert status.startswith(f"beyond joint limits at sample {samples}: q2 = 0.78"), st
-        assert "rad outside [-3.142, 0.78]" in status, st
-        assert st[1][0] == f"stopped: agent 2 {status}" and st[1][1] in (samples, samples + 1), st
+        assert status.startswith("safety stop: agent 2, q2 = 0.78"), st
+        assert status.endswith(f"rad outside [-3.142, 0.78] at sample {samples}"), st
+        assert st[1] == st[2], st
         assert 0 < samples < exp.samples
 
 
-def test_a_plant_step_that_leaves_the_reals_counts_as_divergence():
-    from dilic.agents import plant
-    from dilic.agents.coordinator import Coordinator
-    from dilic.agents.service import AgentService
+def test_a_state_that_leaves_the_reals_counts_as_divergence():
+    from dilic.agents import kernels
 
-    # a state this large overflows inside an RK4 stage: math.cos(inf) raises ValueError
-    sim = plant.Simulator(plant.TwoLink(), 0.001, [(0.0, 0.0)] * 3)
-    with pytest.raises((ValueError, OverflowError)):
-        sim.step(0, [0.1, 0.2], [1e200, 1e200], [0.0, 0.0])
-
-    exp = experiment("iterations=1", "dt=0.002", "T=2.0", 'trial_length={kind="fixed"}')
-    bus = InMemoryBus()
-    co = Coordinator(experiment=exp, bus=bus)
-    co.serve()
-    agents = {i: AgentService(agent=i, experiment="paper", bus=bus) for i in (1, 2)}
-    for a in agents.values():
-        assert a.fetch_config(timeout=0.0)
-    real = agents[2].sim.step
-    agents[2].sim.step = lambda s, q, qd, tau: real(s, q, [1e200, 1e200] if s == 50 else qd, tau)
-    co.start(1)
-    bus.poll()
-    assert co.complete()
-    rows = co.result().rows(exp.dt)
-    assert rows[1]["status"] == "diverged at sample 50" and rows[1]["samples"] == 50
-    assert rows[0]["status"] == "stopped: agent 2 diverged at sample 50" and rows[0]["samples"] in (50, 51)
+    # a state this large overflows inside an RK4 stage: the compiled step gives inf or nan, it does not raise
+    q, qd = np.zeros(2), np.zeros(2)
+    kernels.two_link_rk4(np.array([0.75, 0.5, 1.0, 14.7, 4.9, 9.81]), 0.001, 0, np.array([0.1, 0.2]),
+                         np.array([1e200, 1e200]), np.zeros(2), np.zeros((3, 2, 2)), q, qd)
+    assert not np.isfinite(np.concatenate([q, qd])).all()
+    lim = np.full(2, 1e300)
+    assert kernels.breach(q, qd, np.zeros(2), -lim, lim, lim) == 1
+    assert kernels.breach(np.zeros(2), np.zeros(2), np.array([np.inf, 0.0]), -lim, lim, lim) == 1
+    assert kernels.breach(np.zeros(2), np.array([0.0, 2e300]), np.zeros(2), -lim, lim, lim) == 2
+    assert kernels.breach(np.zeros(2), np.zeros(2), np.zeros(2), -lim, lim, lim) == 0
 
 
 def test_a_checkpoint_of_another_run_is_not_resumed(tmp_path):

@@ -1,0 +1,232 @@
+"""The law, the paper's 2-link plant and the tau_l filter, compiled once (numba).
+
+One implementation of the per-sample arithmetic (ALGORITHM.md section 6), with
+two drivers: the agent service calls :func:`two_link_sample` once per sample of
+a distributed run, and the team engine (``dilic.agents.team``) calls the same
+function in a compiled loop over samples and agents. Same code, same operation
+order, no fastmath: the two drivers give the same bits, and so do plain Python
+floats evaluating the same expressions (``tests/test_kernels.py``).
+
+The law is written for any n joints and p regressor parameters; only
+:func:`two_link_regressor` and :func:`two_link_rk4` know the paper's arm.
+
+Array layouts (float64 unless said):
+
+    X      (M, 3, n)  states (q, q', tau_l) of an agent and its neighbours at t_s;
+                      ``me`` is the agent's own row, ``nbr`` (m,) int64 its
+                      neighbours' rows, in the order of ``w`` and ``eps``
+    w      (m,)       a_ij;  eps (m, n) eps_ij [rad]
+    lead   (1 + n,)   [l_i, eps_i0...]; l_i = 0 for a follower
+    ref    (S, 3, n)  a leader's q_0(t_s), q_0'(t_s), r_i(t_s); (0, 3, n) for a follower
+    tab    (2S+1, 2, n) per half-sample t_h = h dt / 2: the measured tau_e and the
+                      plant's net external torque d - tau_e
+    gains  (4, n)     Lambda, Gamma, K_F, P (diagonals)
+    rates  (9,)       eta_alpha, eta_theta, eta_sigma, eta_r, alpha_min, alpha_max,
+                      theta bound, sigma bound, r bound
+    arm    (6,)       two-link constants a, b, m l^2, (m lc + m l) g, m lc g, g
+    alpha (S,), theta (S, p), sigma (S, n), r (S, n): this iteration's profiles,
+                      holding the previous iteration's values where not yet written
+    traj   (S_k, 5, n) per executed sample: q, q', tau_l at t_s, tau, delta
+    out    (3, n)     the next q, q', tau_l
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# IEEE arithmetic in the written order (no fastmath), a division by zero gives
+# inf or nan like numpy instead of raising, and the machine code is cached on disk.
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
+
+
+@njit(**_JIT)
+def _clip(x: float, lo: float, hi: float) -> float:
+    # The saturation P(.): a NaN goes to lo (as the written-out law always did).
+    return x if lo <= x <= hi else (hi if x > hi else lo)
+
+
+@njit(**_JIT)
+def law_sample(s, X, me, nbr, w, eps, lead, ref, Psi, te, gains, rates, alpha, theta, sigma, r, tau, delta):
+    """Steps 2-9 of section 6 at sample s for any n, p: writes tau (n,) N m and
+    delta (n,) rad/s, and this iteration's profiles at s.
+
+    ``Psi`` (n, p) is the regressor at the agent's own (q, q'); ``te`` (n,) the
+    measured tau_e(t_s).
+    """
+    n, p = Psi.shape
+    lam, gam, kf, P = gains[0], gains[1], gains[2], gains[3]
+    e_a, e_th, e_sg, e_r = rates[0], rates[1], rates[2], rates[3]
+    a_lo, a_hi, b_th, b_sg, b_r = rates[4], rates[5], rates[6], rates[7], rates[8]
+    q, qd, tl = X[me, 0], X[me, 1], X[me, 2]
+    leader = lead[0] != 0.0
+    # delta_i, eq. 15
+    for j in range(n):
+        d = 0.0
+        for k in range(nbr.shape[0]):
+            y = X[nbr[k]]
+            d += w[k] * ((tl[j] - y[2, j]) + (qd[j] - y[1, j]) + lam[j] * (q[j] - y[0, j] - eps[k, j]))
+        if leader:
+            d += lead[0] * (tl[j] + (qd[j] - ref[s, 1, j]) + lam[j] * (q[j] - ref[s, 0, j] - lead[1 + j]))
+        delta[j] = d
+    # 3. theta = sat(theta_prev - eta_theta Psi^T delta)
+    for c in range(p):
+        acc = Psi[0, c] * delta[0]
+        for i in range(1, n):
+            acc += Psi[i, c] * delta[i]
+        theta[s, c] = _clip(theta[s, c] - e_th * acc, -b_th, b_th)
+    # 4.-5. sigma = sat(sigma_prev - eta_sigma delta); rho = r_i(t) or the learned r
+    for j in range(n):
+        sigma[s, j] = _clip(sigma[s, j] - e_sg * delta[j], -b_sg, b_sg)
+        if not leader:
+            r[s, j] = _clip(r[s, j] - e_r * delta[j], -b_r, b_r)
+    # 6. taubar = P delta + Lambda q' + tau_l' - Psi theta - sigma - rho, with
+    #    tau_l' = K_F tau_e - Gamma tau_l (tau holds taubar until step 9)
+    dtb = 0.0
+    for j in range(n):
+        pt = Psi[j, 0] * theta[s, 0]
+        for c in range(1, p):
+            pt += Psi[j, c] * theta[s, c]
+        rho = ref[s, 2, j] if leader else r[s, j]
+        b = P[j] * delta[j] + lam[j] * qd[j] + (kf[j] * te[j] - gam[j] * tl[j]) - pt - sigma[s, j] - rho
+        tau[j] = b
+        dtb = delta[j] * b if j == 0 else dtb + delta[j] * b
+    # 7.-8. alpha = clip(alpha_prev + eta_alpha delta^T taubar)
+    a = _clip(alpha[s] + e_a * dtb, a_lo, a_hi)
+    alpha[s] = a
+    # 9. tau = tau_e - alpha taubar
+    for j in range(n):
+        tau[j] = te[j] - a * tau[j]
+
+
+@njit(**_JIT)
+def two_link_regressor(g, q, qd, Psi):
+    """Psi(q, q') (2, 3) of the paper's arm, with C q' + G = Psi theta (property P2)."""
+    s2 = math.sin(q[1])
+    gc12 = g * math.cos(q[0] + q[1])
+    Psi[0, 0] = -s2 * (2.0 * qd[0] * qd[1] + qd[1] * qd[1])
+    Psi[0, 1] = g * math.cos(q[0])
+    Psi[0, 2] = gc12
+    Psi[1, 0] = s2 * qd[0] * qd[0]
+    Psi[1, 1] = 0.0
+    Psi[1, 2] = gc12
+
+
+@njit(**_JIT)
+def _accel(arm, q1, q2, v1, v2, u1, u2):
+    # q'' = M^-1 (u - C q' - G) for the net torque u, the 2x2 solve written out
+    a, b = arm[0], arm[1]
+    c2 = math.cos(q2)
+    h = b * math.sin(q2)
+    gc12 = arm[4] * math.cos(q1 + q2)
+    m11 = a + arm[2] + 2.0 * b * c2
+    m12 = a + b * c2
+    r1 = u1 - (-h * v2 * v1 - h * (v1 + v2) * v2 + arm[3] * math.cos(q1) + gc12)
+    r2 = u2 - (h * v1 * v1 + gc12)
+    det = m11 * a - m12 * m12
+    return (a * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+
+
+@njit(**_JIT)
+def two_link_rk4(arm, dt, s, q, qd, tau, tab, qn, qdn):
+    """(q, q') at t_{s+1} into qn, qdn from (q, q') at t_s, tau held over the step
+    (section 6, step 10), with the net external torque of ``tab`` at t, t + dt/2, t + dt."""
+    h = 0.5 * dt
+    n0, nh, n1 = tab[2 * s, 1], tab[2 * s + 1, 1], tab[2 * s + 2, 1]
+    t1, t2 = tau[0], tau[1]
+    q1, q2, v1, v2 = q[0], q[1], qd[0], qd[1]
+    a1, a2 = _accel(arm, q1, q2, v1, v2, t1 + n0[0], t2 + n0[1])
+    b1, b2 = _accel(arm, q1 + h * v1, q2 + h * v2, v1 + h * a1, v2 + h * a2, t1 + nh[0], t2 + nh[1])
+    c1, c2 = _accel(arm, q1 + h * (v1 + h * a1), q2 + h * (v2 + h * a2), v1 + h * b1, v2 + h * b2,
+                    t1 + nh[0], t2 + nh[1])
+    d1, d2 = _accel(arm, q1 + dt * (v1 + h * b1), q2 + dt * (v2 + h * b2), v1 + dt * c1, v2 + dt * c2,
+                    t1 + n1[0], t2 + n1[1])
+    # position stages: k1 = v, k2 = v + h a, k3 = v + h b, k4 = v + dt c
+    k = dt / 6.0
+    qn[0] = q1 + k * (v1 + 2.0 * (v1 + h * a1) + 2.0 * (v1 + h * b1) + (v1 + dt * c1))
+    qn[1] = q2 + k * (v2 + 2.0 * (v2 + h * a2) + 2.0 * (v2 + h * b2) + (v2 + dt * c2))
+    qdn[0] = v1 + k * (a1 + 2.0 * b1 + 2.0 * c1 + d1)
+    qdn[1] = v2 + k * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
+
+
+@njit(**_JIT)
+def filter_rk4(gains, dt, s, tl, tab, tln):
+    """One RK4 step of tau_l' = K_F tau_e - Gamma tau_l (eq. 11) into tln, with tau_e
+    at t, t + dt/2, t + dt. Separate from the plant (it does not depend on q): the
+    same arithmetic as a joint RK4 step of (q, q', tau_l)."""
+    h, wk = 0.5 * dt, dt / 6.0
+    gam, kf = gains[1], gains[2]
+    for j in range(tl.shape[0]):
+        f, g, x = kf[j], gam[j], tl[j]
+        a, b, c = f * tab[2 * s, 0, j], f * tab[2 * s + 1, 0, j], f * tab[2 * s + 2, 0, j]
+        k1 = a - g * x
+        k2 = b - g * (x + h * k1)
+        k3 = b - g * (x + h * k2)
+        k4 = c - g * (x + dt * k3)
+        tln[j] = x + wk * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+@njit(**_JIT)
+def two_link_sample(s, X, me, nbr, w, eps, lead, ref, tab, gains, rates, arm, dt, alpha, theta, sigma, r, traj, out):
+    """One whole sample of one agent with the paper's arm: the law (steps 2-9), the
+    plant's RK4 step and the filter's (step 10). Writes traj[s] (5, n) = q, q',
+    tau_l at t_s, tau, delta, and the next q, q', tau_l into ``out`` (3, n)."""
+    q, qd, row = X[me, 0], X[me, 1], traj[s]
+    for j in range(q.shape[0]):
+        row[0, j], row[1, j], row[2, j] = q[j], qd[j], X[me, 2, j]
+    Psi = np.empty((2, 3))
+    two_link_regressor(arm[5], q, qd, Psi)
+    law_sample(s, X, me, nbr, w, eps, lead, ref, Psi, tab[2 * s, 0], gains, rates,
+               alpha, theta, sigma, r, row[3], row[4])
+    two_link_rk4(arm, dt, s, q, qd, row[3], tab, out[0], out[1])
+    filter_rk4(gains, dt, s, X[me, 2], tab, out[2])
+
+
+@njit(**_JIT)
+def breach(q, qd, tau, q_min, q_max, qd_max):
+    """0 if the next state is finite and inside the joint limits, 1 if it (or the
+    torque) is not finite (diverged), 2 if it is beyond a limit (a safety stop)."""
+    n = q.shape[0]
+    x = q[0]
+    for j in range(1, n):
+        x += q[j]
+    for j in range(n):
+        x += qd[j]
+    for j in range(n):
+        x += tau[j]
+    if not x - x == 0.0:  # inf - inf and nan - nan are nan
+        return 1
+    for j in range(n):
+        if not (q_min[j] <= q[j] <= q_max[j] and -qd_max[j] <= qd[j] <= qd_max[j]):
+            return 2
+    return 0
+
+
+@njit(**_JIT)
+def team_trial(samples, X, Xn, ptr, nbr, w, eps, lead, ref, tab, gains, rates, arm, dt, alpha, theta, sigma, r, traj,
+               q_min, q_max, qd_max, codes):
+    """A whole trial of a team of 2-link agents in lock-step: every agent's sample s
+    from the states at t_s, then every agent advances (section 6, step 1).
+
+    Per agent i (first axis of each array): neighbours ``nbr[ptr[i]:ptr[i + 1]]``
+    (rows of X) with ``w`` and ``eps`` alike, and its tables as in
+    :func:`two_link_sample`. Stops after the first sample at which any agent
+    breaches (``codes[i]`` as :func:`breach`; ``Xn`` then holds the next states);
+    returns the samples every agent completed.
+    """
+    N = X.shape[0]
+    for s in range(samples):
+        for i in range(N):
+            a, b = ptr[i], ptr[i + 1]
+            two_link_sample(s, X, i, nbr[a:b], w[a:b], eps[a:b], lead[i], ref[i], tab[i], gains, rates[i], arm[i], dt,
+                            alpha[i], theta[i], sigma[i], r[i], traj[i], Xn[i])
+        stop = False
+        for i in range(N):
+            codes[i] = breach(Xn[i, 0], Xn[i, 1], traj[i, s, 3], q_min[i], q_max[i], qd_max[i])
+            stop = stop or codes[i] != 0
+        if stop:
+            return s
+        X[:] = Xn
+    return samples

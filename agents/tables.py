@@ -1,0 +1,81 @@
+"""The arrays an agent's compiled kernels read (``dilic.agents.kernels``), built once
+from its configuration slice. The agent service and the team engine build them
+with this one function, so both drive the kernels with the same numbers."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dilic.protocol.messages import AgentConfig
+
+from .impedance import ImpedanceGains
+
+
+@dataclass(frozen=True)
+class AgentTables:
+    """One agent's constants for a whole run (shapes: see ``kernels``)."""
+
+    n: int  # joints
+    samples: int  # S of the nominal trial
+    dt: float  # [s]
+    neighbours: tuple[int, ...]  # ids j, in the order of w and eps (the slice's)
+    w: np.ndarray  # (m,) a_ij
+    eps: np.ndarray  # (m, n) eps_ij [rad]
+    lead: np.ndarray  # (1 + n,) [l_i, eps_i0]; zeros for a follower
+    reference: tuple[np.ndarray, np.ndarray, np.ndarray] | None  # a leader's q_0, q_0', q_0'' at t_s, each (S, n)
+    tab: np.ndarray  # (2S + 1, 2, n) tau_e and d - tau_e at t_h = h dt / 2 [N m]
+    arm: np.ndarray  # (6,) two-link constants
+    rates: np.ndarray  # (9,) learning rates and bounds
+    q_min: np.ndarray  # (n,) joint limits [rad]
+    q_max: np.ndarray
+    qd_max: np.ndarray  # (n,) [rad/s]
+    x0: np.ndarray  # (3, n) the aligned initial state q(0), q'(0), tau_l(0) = 0 (A3)
+
+    @property
+    def leader(self) -> bool:
+        return self.reference is not None
+
+    def ref(self, gains: ImpedanceGains) -> np.ndarray:
+        """A leader's (S, 3, n) q_0, q_0' and r_i = q_0'' + Lambda q_0' (eps constant,
+        Lambda' = 0) for this iteration's Lambda; (0, 3, n) for a follower."""
+        if self.reference is None:
+            return np.zeros((0, 3, self.n))
+        q0, q0d, q0dd = self.reference
+        return np.ascontiguousarray(np.stack([q0, q0d, q0dd + np.asarray(gains.lam) * q0d], axis=1))
+
+
+def gains_array(gains: ImpedanceGains, P: list[float]) -> np.ndarray:
+    """(4, n) Lambda, Gamma, K_F, P of one iteration."""
+    return np.array([gains.lam, gains.gam, gains.kf, P], dtype=np.float64)
+
+
+def build(c: AgentConfig) -> AgentTables:
+    S, dt, n = c.samples, c.dt, len(c.initial_q)
+    # Known signals on the half-sample grid t_h = h dt / 2, h = 0..2S (RK4 stages).
+    times = [(h // 2) * dt + (0.5 * dt if h % 2 else 0.0) for h in range(2 * S + 1)]
+    tau_e = np.array(c.interaction_force.table(times), dtype=np.float64).reshape(2 * S + 1, n)
+    dist = np.array(c.disturbance.table(times), dtype=np.float64).reshape(2 * S + 1, n)  # the plant's only
+    tab = np.ascontiguousarray(np.stack([tau_e, dist - tau_e], axis=1))
+    a = c.arm
+    arm = np.array([a.m * a.lc * a.lc + a.I, a.m * a.l * a.lc, a.m * a.l * a.l, (a.m * a.lc + a.m * a.l) * a.g,
+                    a.m * a.lc * a.g, a.g])
+    reference, lead = None, np.zeros(1 + n)
+    if c.leader is not None:
+        ts = [s * dt for s in range(S)]
+        ref = c.leader.reference
+        reference = tuple(np.array(ref.table(ts, d), dtype=np.float64).reshape(S, n) for d in (0, 1, 2))
+        lead = np.array([c.leader.weight, *c.leader.eps])
+    b = c.bounds
+    return AgentTables(
+        n=n, samples=S, dt=dt, neighbours=tuple(nb.id for nb in c.neighbours),
+        w=np.array([nb.weight for nb in c.neighbours], dtype=np.float64),
+        eps=np.array([nb.eps for nb in c.neighbours], dtype=np.float64).reshape(len(c.neighbours), n),
+        lead=lead, reference=reference, tab=tab, arm=arm,
+        rates=np.array([c.eta_alpha, c.eta_theta, c.eta_sigma, c.eta_r, b.alpha_min, b.alpha_max, b.theta, b.sigma, b.r],
+                       dtype=np.float64),
+        q_min=np.array(a.q_min, dtype=np.float64), q_max=np.array(a.q_max, dtype=np.float64),
+        qd_max=np.array(a.qd_max, dtype=np.float64),
+        x0=np.array([c.initial_q, c.initial_qd, [0.0] * n], dtype=np.float64),
+    )

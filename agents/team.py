@@ -1,0 +1,128 @@
+"""The team engine: every agent of an in-process run in one compiled loop.
+
+It drives the same compiled per-sample kernel as the agent service
+(``kernels.two_link_sample``), built from the same configuration slices and
+tables, and speaks to the same :class:`Coordinator` with the same messages
+(Halted, then AgentReport), so the results folder is byte for byte the one the
+agent services write, while a sample of the whole team costs one compiled call
+instead of a message per agent. Only for the arms whose model is compiled (the
+paper's 2-link arm).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dilic.protocol import keys
+from dilic.protocol.messages import AgentConfig, AgentReport, Halted, Message, TrialEnd, TrialStart
+
+from . import ends, kernels, tables
+from .bus import InMemoryBus
+from .coordinator import Coordinator
+from .impedance import split
+from .law import Profiles, end_trial, load_q_filter, q_filter
+from .service import N_PARAMS
+from .storage import Checkpoint, load_checkpoint, save_checkpoint
+
+
+@dataclass
+class _Member:
+    config: AgentConfig
+    tables: tables.AgentTables
+    checkpoint: Path | None
+    profiles: Profiles
+    before: Profiles | None = None
+    last_iteration: int = 0
+
+
+class TeamEngine:
+    """Every agent of the experiment served by ``coordinator`` (on ``bus``), stepped together."""
+
+    def __init__(self, *, coordinator: Coordinator, bus: InMemoryBus, checkpoints: dict[int, Path] | None = None) -> None:
+        self.co, self.bus = coordinator, bus
+        exp = coordinator.exp
+        self.members: list[_Member] = []
+        for a in exp.agents:
+            c = bus.request(keys.agent_config(exp.name, a.id))
+            tb = tables.build(c)
+            cp = (checkpoints or {}).get(a.id)
+            m = _Member(config=c, tables=tb, checkpoint=cp, profiles=Profiles.initial(c.samples, tb.n, N_PARAMS))
+            saved = load_checkpoint(cp) if cp is not None else None
+            if saved is not None and saved.run == c.run and saved.profiles.alpha.shape == (c.samples,):
+                m.profiles, m.before, m.last_iteration = saved.profiles, saved.before, saved.iteration
+            self.members.append(m)
+        if any(m.config.q_filter.f_q > 0 for m in self.members):
+            load_q_filter()
+        row = {m.config.agent: i for i, m in enumerate(self.members)}
+        tbs = [m.tables for m in self.members]
+        self._ptr = np.cumsum([0] + [len(tb.neighbours) for tb in tbs]).astype(np.int64)
+        self._nbr = np.array([row[j] for tb in tbs for j in tb.neighbours], dtype=np.int64)
+        n = tbs[0].n
+        self._w = np.concatenate([tb.w for tb in tbs])
+        self._eps = np.concatenate([tb.eps for tb in tbs]).reshape(-1, n)
+        stack = lambda name: np.ascontiguousarray(np.stack([getattr(tb, name) for tb in tbs]))  # noqa: E731
+        self._lead, self._tab, self._rates, self._arm = stack("lead"), stack("tab"), stack("rates"), stack("arm")
+        self._q_min, self._q_max, self._qd_max, self._x0 = stack("q_min"), stack("q_max"), stack("qd_max"), stack("x0")
+        self._end: TrialEnd | None = None
+        bus.subscribe(keys.trial_end(exp.name), self._on_end)
+
+    def _on_end(self, key: str, msg: Message) -> None:
+        self._end = msg
+
+    def run_trial(self, start: TrialStart) -> None:
+        """Trial ``start.iteration``: step the team, then halt, learn and report as each agent service would."""
+        ms, tbs, N = self.members, [m.tables for m in self.members], len(self.members)
+        S, n = tbs[0].samples, tbs[0].n
+        S_k = min(start.samples, S)
+        if self.co.halt_at is not None:  # a stop for a given sample, sent before the trial ran
+            S_k = min(S_k, self.co.halt_at)
+        for m in ms:
+            if start.iteration == m.last_iteration and m.before is not None:  # a resumed run redoes this trial
+                m.profiles, m.last_iteration = m.before, start.iteration - 1
+        prev, base = [m.profiles for m in ms], [m.last_iteration for m in ms]
+        for m in ms:
+            m.before = m.profiles
+        gains = split(start.M_d, start.C_d, start.K_d)
+        g = tables.gains_array(gains, start.P)
+        ref = np.zeros((N, S, 3, n))
+        for i, tb in enumerate(tbs):
+            if tb.leader:
+                ref[i] = tb.ref(gains)
+        prof = {name: np.ascontiguousarray(np.stack([getattr(p, name) for p in prev]))
+                for name in ("alpha", "theta", "sigma", "r")}
+        traj = np.zeros((N, S_k, 5, n))
+        codes = np.zeros(N, dtype=np.int64)
+        X, Xn = self._x0.copy(), np.zeros_like(self._x0)
+        done = kernels.team_trial(S_k, X, Xn, self._ptr, self._nbr, self._w, self._eps, self._lead, ref, self._tab, g,
+                                  self._rates, self._arm, tbs[0].dt, prof["alpha"], prof["theta"], prof["sigma"],
+                                  prof["r"], traj, self._q_min, self._q_max, self._qd_max, codes)
+        written = done + 1 if done < S_k else S_k
+        name = self.co.exp.name
+        for i, m in enumerate(ms):
+            cause = ""
+            if codes[i]:
+                cause = ends.breach(m.config.agent, int(codes[i]), done, m.config.arm, Xn[i, 0], Xn[i, 1])
+            self.bus.publish(keys.agent_halted(name, m.config.agent), Halted(
+                experiment=name, iteration=start.iteration, agent=m.config.agent, samples=done, cause=cause, heard=[]))
+        self._end = None
+        self.bus.poll()
+        end = self._end
+        for i, m in enumerate(ms):
+            c = m.config
+            p = Profiles(**{k: v[i].copy() for k, v in prof.items()})
+            end_trial(p, prev[i], samples=end.samples, written=written)
+            q_filter(p, end.samples, c.q_filter.f_q, c.dt)
+            m.profiles, m.last_iteration = p, start.iteration
+            if m.checkpoint is not None:
+                save_checkpoint(m.checkpoint, Checkpoint(iteration=start.iteration, run=c.run, profiles=p,
+                                                         before=m.before))
+            tr = traj[i, :end.samples]
+            self.bus.publish(keys.agent_report(name, c.agent), AgentReport(
+                experiment=name, iteration=start.iteration, agent=c.agent, samples=end.samples, status=end.status,
+                base=base[i], q=tr[:, 0].copy(), qd=tr[:, 1].copy(), tau_l=tr[:, 2].copy(),
+                tau=tr[:, 3].copy(), delta=tr[:, 4].copy(), **p.arrays(),
+            ))
+        self.bus.poll()

@@ -1,0 +1,68 @@
+"""The two in-process engines (the compiled team loop and the agent services on an
+in-memory bus) write the same bytes, early ends included; a trial has one length."""
+
+import numpy as np
+import pytest
+
+from dilic.agents import ends
+from dilic.agents.results import read
+from dilic.agents.simulate import simulate
+
+from .conftest import experiment
+
+MIXED = ("agents=[{id=1, offset=[0.1, 0.1], arm={m=1.4, I=0.4}}, {id=2, offset=[0.2, 0.2]},"
+         " {id=3, offset=[0.0, 0.3], arm={m=0.7, l=0.9, lc=0.45}}, {id=4, offset=[0.3, 0.0]}]")
+TEAMS = {
+    "paper": ["iterations=3", "dt=0.002", "seed=7"],
+    # a ring of mixed arms at dt = 2 ms: every trial ends on a safety stop (issue 12's case)
+    "ring4-breaching": ["iterations=3", "dt=0.002", "seed=3", MIXED, "edges=[[1, 2], [2, 3], [3, 4], [4, 1]]",
+                        "leaders=[2]"],
+    "line5": ["iterations=2", "dt=0.002", "T=4.0", 'trial_length={kind="uniform", low=2.0, high=4.0}',
+              "agents=[{id=1, offset=[0.1, 0.1]}, {id=2, offset=[0.2, 0.2]}, {id=3, offset=[0.0, 0.3]},"
+              " {id=4, offset=[0.3, 0.0]}, {id=5, offset=[0.1, 0.2]}]",
+              "edges=[[1, 2], [2, 3], [3, 4], [4, 5]]", "leaders=[3]"],
+}
+
+
+def files(folder):
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("team", TEAMS)
+def test_team_and_services_engines_write_the_same_bytes(team, tmp_path):
+    exp = experiment(*TEAMS[team])
+    simulate(experiment=exp, out=tmp_path / "team", engine="team")
+    simulate(experiment=exp, out=tmp_path / "services", engine="services")
+    a, b = files(tmp_path / "team"), files(tmp_path / "services")
+    assert a.keys() == b.keys()
+    assert {"metrics.csv", "trials/trial-0001.npz", "checkpoints/agent-2.npz"} <= a.keys()
+    for name in a:
+        assert a[name] == b[name], name
+
+
+def test_a_breach_gives_the_team_one_length_and_names_where_it_started(tmp_path):
+    exp = experiment(*TEAMS["ring4-breaching"])
+    simulate(experiment=exp, out=tmp_path)
+    res = read(tmp_path)
+    prev = None
+    for k in res.iterations:
+        rows = [r for r in res.rows if r["iteration"] == k]
+        assert len({r["samples"] for r in rows}) == 1 and len({r["status"] for r in rows}) == 1, rows
+        status, S_k = rows[0]["status"], rows[0]["samples"]
+        assert ends.kind_of(status) == ends.SAFETY and status.endswith(f"at sample {S_k}"), status
+        trial = res.trial(k)
+        for i in (1, 2, 3, 4):
+            assert trial[f"agent{i}/q"].shape == (S_k, 2)
+            if prev is not None:  # beyond S_k, each agent's profiles are those it started the trial from
+                for name in ("alpha", "theta", "sigma", "r"):
+                    np.testing.assert_array_equal(trial[f"agent{i}/{name}"][S_k:], prev[f"agent{i}/{name}"][S_k:])
+        prev = trial
+
+
+@pytest.mark.parametrize("engine", ["team", "services"])
+def test_a_stop_at_a_given_sample_ends_the_trial_there(engine, tmp_path):
+    exp = experiment("iterations=3", "dt=0.002", 'trial_length={kind="fixed"}')
+    rows = simulate(experiment=exp, engine=engine, stop_at=lambda k: 700 if k == 2 else None)
+    by_k = {k: {(r["samples"], r["status"]) for r in rows if r["iteration"] == k} for k in (1, 2, 3)}
+    assert by_k[1] == by_k[3] == {(exp.samples, "complete")}
+    assert by_k[2] == {(700, "stopped: stop requested at sample 700")}
