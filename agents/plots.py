@@ -4,6 +4,9 @@
     gamma_agent<I>        |gamma_i(t)| at iterations 1, 3, 5, 10 and the last (figs. 4-5)
     torque_agent<I>       |tau_i(t)| at the last iteration (figs. 6-7)
     trial_lengths         T_k per iteration (fig. 8)
+
+Trials that ended early are marked, by cause, on the per-iteration figures; the
+time-series figures use the trials whose files were kept (``--keep-trials``).
 """
 
 from __future__ import annotations
@@ -17,8 +20,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .results import Results  # noqa: E402
+from . import ends  # noqa: E402
+from .results import Results, early_ends, trial_file  # noqa: E402
 from .storage import atomic_write_bytes  # noqa: E402
+
+# how an early end is drawn, by cause
+EARLY_STYLE = {ends.SAFETY: ("x", "tab:red"), ends.DIVERGED: ("X", "darkred"), ends.STOPPED: ("|", "tab:gray"),
+               ends.LOST: ("v", "tab:purple"), ends.TIMEOUT: ("1", "tab:brown"), ends.ERROR: ("*", "k")}
 
 SNAPSHOTS = (1, 3, 5, 10)
 
@@ -47,18 +55,23 @@ def render(results: Results) -> list[Path]:
         return written
     last = its[-1]
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    early = early_ends(results.rows).statuses
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
     for i in results.agents:
         k, v = results.series(i, "gamma_mean")
         ax.semilogy(k, v, marker="o", ms=3, label=f"agent {i}")
+    _mark_early(ax, results, early, "gamma_mean")
     ax.set(xlabel="iteration k", ylabel="mean |gamma_i| over the trial", title="Average impedance error")
+    ax.xaxis.get_major_locator().set_params(integer=True)
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
     written += _save(fig, out, "error_per_iteration")
 
-    snapshots = [k for k in SNAPSHOTS if k in its and k != last] + [last]
+    kept = [k for k in its if trial_file(results.out, k).exists()]
+    last = kept[-1] if kept else last
+    snapshots = [k for k in SNAPSHOTS if k in kept and k != last] + ([last] if kept else [])
     trials = {k: results.trial(k) for k in snapshots}
-    for i in results.agents:
+    for i in results.agents if kept else []:
         fig, ax = plt.subplots(figsize=(6.4, 4.0))
         for k in snapshots:
             g = trials[k][f"agent{i}/gamma"]
@@ -76,11 +89,27 @@ def render(results: Results) -> list[Path]:
         ax.legend()
         written += _save(fig, out, f"torque_agent{i}")
 
-    fig, ax = plt.subplots(figsize=(6.4, 3.2))
+    fig, ax = plt.subplots(figsize=(6.4, 3.4), layout="constrained")
     k, T_k = results.series(results.agents[0], "trial_length")
-    ax.bar(k, T_k, width=0.8)
+    colours = [EARLY_STYLE.get(ends.kind_of(early[it]), ("", "k"))[1] if it in early else "tab:blue" for it in k]
+    ax.bar(k, T_k, width=0.8, color=colours)
+    for kind in sorted({ends.kind_of(t) for t in early.values()}):
+        ax.bar([], [], color=EARLY_STYLE.get(kind, ("", "k"))[1], label=f"ended early: {kind}")
     ax.axhline(results.experiment.T, color="k", lw=0.8, ls="--", label="T")
     ax.set(xlabel="iteration k", ylabel="T_k [s]", title="Trial lengths")
-    ax.legend()
+    ax.xaxis.get_major_locator().set_params(integer=True)
+    ax.legend(fontsize=8)
     written += _save(fig, out, "trial_lengths")
     return written
+
+
+def _mark_early(ax, results: Results, early: dict[int, str], column: str) -> None:
+    """A marker per early-ended trial, at its worst agent's value, one legend entry per cause."""
+    seen: set[str] = set()
+    for k, text in sorted(early.items()):
+        kind = ends.kind_of(text)
+        marker, colour = EARLY_STYLE.get(kind, ("o", "k"))
+        y = max(r[column] for r in results.rows if r["iteration"] == k)
+        ax.plot([k], [y], marker, color=colour, ms=9, mew=2, ls="none",
+                label=f"ended early: {kind}" if kind not in seen else None)
+        seen.add(kind)

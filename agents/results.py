@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import ends
 from .config import Experiment, parse
 from .errors import ConfigError
 from .coordinator import TrialResult
@@ -56,8 +57,12 @@ def _sha256(text: str) -> str:
 class ResultsWriter:
     """Writes a results folder as the trials come in; :meth:`resume` reopens one."""
 
-    def __init__(self, out: Path, experiment: Experiment, run: str = "", *, _resumed: list[dict] | None = None) -> None:
+    def __init__(self, out: Path, experiment: Experiment, run: str = "", *, keep_trials: int = 1,
+                 _resumed: list[dict] | None = None) -> None:
+        """``keep_trials``: write the time series (trials/) of every keep_trials-th trial,
+        the first and the last among them (1: all, 0: none); metrics are kept for every trial."""
         self.out, self.exp, self.run = Path(out), experiment, run
+        self.keep_trials = keep_trials
         self.manifest = Manifest(self.out / "manifest.jsonl")
         self.rows: list[dict] = []
         if _resumed is not None:
@@ -128,7 +133,9 @@ class ResultsWriter:
             arrays[f"agent{i}/gamma"] = a.gamma
             arrays[f"agent{i}/base"] = np.array(rep.base)  # the trial whose profiles it started from
         rows = result.rows(dt)
-        save_npz(trial_file(self.out, result.iteration), arrays)
+        k, every = result.iteration, self.keep_trials
+        if every > 0 and ((k - 1) % every == 0 or k == self.exp.iterations):
+            save_npz(trial_file(self.out, k), arrays)
         self.manifest.append({"record": "trial", "iteration": result.iteration, "rows": rows})
         self.rows.extend(rows)
         atomic_write_text(self.out / "metrics.csv", metrics_csv(self.rows))
@@ -190,19 +197,68 @@ def read(out: str | Path) -> Results:
 
 @dataclass
 class AgentSummary:
+    """One agent's learning over the complete trials of a run (an early-ended trial's
+    error is over a shorter time and would read as learning)."""
+
     agent: int
+    first: int | None  # the first complete iteration (None: no complete trial)
+    last: int | None  # the last complete iteration
     first_rms: float
     last_rms: float
     ratio: float  # last / first
-    below_5pc: int | None  # first iteration with rms < 5 % of iteration 1's
+    below_5pc: int | None  # first complete iteration with rms < 5 % of the first's
+
+
+@dataclass
+class EarlyEnds:
+    """The trials of a run that ended before their drawn length, by cause."""
+
+    trials: int  # iterations in the run
+    statuses: dict[int, str]  # iteration -> its status, for those that did not complete
+
+    @property
+    def by_kind(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for text in self.statuses.values():
+            k = ends.kind_of(text)
+            out[k] = out.get(k, 0) + 1
+        return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+    @property
+    def failures(self) -> int:
+        """Trials ended by the law and the plant: a safety stop or a divergence."""
+        return sum(1 for t in self.statuses.values() if ends.kind_of(t) in ends.FAILURES)
+
+    @property
+    def failing(self) -> bool:
+        """More than 10 % of the trials ended on a safety stop or a divergence: not learning."""
+        return self.failures > 0.1 * self.trials
+
+    def first_failure(self) -> tuple[int, str] | None:
+        return next(((k, t) for k, t in sorted(self.statuses.items()) if ends.kind_of(t) in ends.FAILURES), None)
+
+
+def early_ends(rows: list[dict]) -> EarlyEnds:
+    statuses: dict[int, str] = {}
+    for r in sorted(rows, key=lambda r: (r["iteration"], r["agent"])):
+        if r["status"] != ends.COMPLETE and r["iteration"] not in statuses:
+            statuses[r["iteration"]] = r["status"]
+    return EarlyEnds(trials=len({r["iteration"] for r in rows}), statuses=statuses)
 
 
 def summarise(rows: list[dict]) -> list[AgentSummary]:
+    """Per agent, first and last rms gamma and the ratios, over complete trials only."""
+    early = early_ends(rows).statuses
     out = []
     for i in sorted({r["agent"] for r in rows}):
-        rs = sorted((r for r in rows if r["agent"] == i), key=lambda r: r["iteration"])
+        rs = sorted((r for r in rows if r["agent"] == i and r["iteration"] not in early), key=lambda r: r["iteration"])
+        if not rs:
+            nan = float("nan")
+            out.append(AgentSummary(agent=i, first=None, last=None, first_rms=nan, last_rms=nan, ratio=nan,
+                                    below_5pc=None))
+            continue
         first, last = rs[0]["gamma_rms"], rs[-1]["gamma_rms"]
         below = next((r["iteration"] for r in rs if r["gamma_rms"] < 0.05 * first), None)
-        out.append(AgentSummary(agent=i, first_rms=first, last_rms=last,
-                                ratio=last / first if first else float("nan"), below_5pc=below))
+        out.append(AgentSummary(agent=i, first=rs[0]["iteration"], last=rs[-1]["iteration"], first_rms=first,
+                                last_rms=last, ratio=last / first if first else float("nan"), below_5pc=below))
     return out

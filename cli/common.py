@@ -14,6 +14,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from dilic.agents import config as config_mod
+from dilic.agents import ends
 from dilic.agents.config import Experiment
 from dilic.agents.errors import DilicError
 from dilic.agents import results as results_mod
@@ -61,17 +62,60 @@ def default_out(name: str) -> Path:
     return out
 
 
-def summary_table(summaries: list[AgentSummary], first: int, last: int) -> Table:
-    table = Table(title="Impedance error gamma_rms per agent")
+FAILING_EXIT = 3  # the exit status of a run whose trials mostly ended on safety stops or divergence
+
+
+def summary_table(summaries: list[AgentSummary], complete: int, total: int) -> Table:
+    table = Table(title=f"Impedance error gamma_rms per agent, over the {complete} complete trials of {total}")
     table.add_column("agent", justify="right")
-    table.add_column(f"rms k={first}", justify="right")
-    table.add_column(f"rms k={last}", justify="right")
+    table.add_column("first complete", justify="right")
+    table.add_column("last complete", justify="right")
     table.add_column("last / first", justify="right")
     table.add_column("< 5 % from k", justify="right")
     for s in summaries:
-        table.add_row(str(s.agent), f"{s.first_rms:.4g}", f"{s.last_rms:.4g}", f"{100 * s.ratio:.3g} %",
-                      str(s.below_5pc) if s.below_5pc is not None else "never")
+        if s.first is None:
+            table.add_row(str(s.agent), "-", "-", "-", "no complete trial")
+            continue
+        table.add_row(str(s.agent), f"{s.first_rms:.4g} (k={s.first})", f"{s.last_rms:.4g} (k={s.last})",
+                      f"{100 * s.ratio:.3g} %", str(s.below_5pc) if s.below_5pc is not None else "never")
     return table
+
+
+def show_early_ends(early: results_mod.EarlyEnds) -> None:
+    """What went wrong, before anything else; a failing run is named as such."""
+    if not early.statuses:
+        console.print(f"every one of the {early.trials} trials ran its full drawn length")
+        return
+    kinds = ", ".join(f"{k} {n}" for k, n in early.by_kind.items())
+    style = "bold red" if early.failing else "yellow"
+    console.print(f"[{style}]early ends: {len(early.statuses)} of {early.trials} trials[/] ({kinds})", highlight=False)
+    if early.failing:
+        k, text = early.first_failure()
+        err_console.print(
+            f"[bold red]warning:[/] {early.failures} of {early.trials} trials ({100 * early.failures / early.trials:.0f} %) "
+            f"ended on a safety stop or a divergence, the first at k = {k}: {text}. The law is not learning on this "
+            "team and sample time: see docs/learning.md (a smaller dt, or the gains).", highlight=False)
+
+
+def show_summary(res: results_mod.Results) -> results_mod.EarlyEnds:
+    early = results_mod.early_ends(res.rows)
+    show_early_ends(early)
+    console.print(summary_table(results_mod.summarise(res.rows), early.trials - len(early.statuses), early.trials))
+    return early
+
+
+def finish_run(out: Path, plots: bool = True) -> None:
+    """After a run: what ended early, the figures, the summary table, where the results
+    are; exits with FAILING_EXIT if too many trials ended on safety stops or divergence."""
+    res = results_mod.read(out)
+    if plots:
+        from dilic.agents.plots import render  # matplotlib loads only when drawing
+
+        render(res)
+    early = show_summary(res)
+    console.print(f"results in {out}")
+    if early.failing:
+        raise typer.Exit(FAILING_EXIT)
 
 
 @contextmanager
@@ -82,24 +126,15 @@ def trial_progress(total: int, waiting: str = "", done: int = 0) -> Iterator:
                   TextColumn("{task.fields[error]}"), TimeElapsedColumn(), console=console) as progress:
         task = progress.add_task("iterations", total=total, completed=done, error=waiting)
 
+        early: dict[str, int] = {}
+
         def on_trial(result, rows) -> None:
             err = "  ".join(f"{r['agent']}: {r['gamma_rms']:.3g}" for r in rows)
-            progress.update(task, advance=1, error=f"rms gamma {err}")
+            if result.status != "complete":
+                kind = ends.kind_of(result.status)
+                early[kind] = early.get(kind, 0) + 1
+            bad = ("  [red]early ends: " + ", ".join(f"{k} {n}" for k, n in early.items()) + "[/]") if early else ""
+            progress.update(task, advance=1, error=f"rms gamma {err}{bad}")
 
         yield on_trial
 
-
-def show_summary(res: results_mod.Results) -> None:
-    its = res.iterations
-    console.print(summary_table(results_mod.summarise(res.rows), its[0], its[-1]))
-
-
-def finish_run(out: Path, plots: bool = True) -> None:
-    """After a run: the figures, the summary table, where the results are."""
-    res = results_mod.read(out)
-    if plots:
-        from dilic.agents.plots import render  # matplotlib loads only when drawing
-
-        render(res)
-    show_summary(res)
-    console.print(f"results in {out}")

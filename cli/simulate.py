@@ -9,10 +9,10 @@ import typer
 
 from dilic.agents import results as results_mod
 from dilic.agents.errors import DilicError
-from dilic.agents.simulate import simulate as run_simulation
+from dilic.agents.simulate import ENGINES, simulate as run_simulation
 
 from .common import (
-    ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, default_out, fail,
+    FAILING_EXIT, ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, default_out, fail,
     finish_run, load_experiment, show_summary, trial_progress,
 )
 
@@ -24,15 +24,23 @@ def simulate(
     config: ConfigArg = None, iterations: IterationsOpt = None, dt: DtOpt = None, seed: SeedOpt = None,
     out: OutOpt = None, set_: SetOpt = None, exact_law: ExactOpt = False,
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True,
+    engine: Annotated[str, typer.Option(
+        help="team: every agent in one compiled loop (fast); services: one agent service each on an "
+             "in-memory bus (the code of a distributed run). Both write the same bytes.")] = "team",
+    keep_trials: Annotated[int, typer.Option(
+        min=0, help="Keep the time series (trials/*.npz) of every N-th trial, the first and the last among "
+                    "them; 0: none. Metrics are kept for every trial.")] = 1,
 ) -> None:
-    """Run the experiment with every agent in this process (in-memory bus)."""
+    """Run the experiment with every agent in this process."""
+    if engine not in ENGINES:
+        fail(f"--engine {engine}: give one of {', '.join(ENGINES)}")
     exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     out = out or default_out(exp.name)
     console.print(f"experiment [bold]{exp.name}[/]: {len(exp.agents)} agents, {exp.iterations} iterations, "
                   f"dt = {exp.dt} s, T = {exp.T} s -> {out}")
     try:
         with trial_progress(exp.iterations) as on_trial:
-            run_simulation(experiment=exp, out=out, on_trial=on_trial)
+            run_simulation(experiment=exp, out=out, on_trial=on_trial, engine=engine, keep_trials=keep_trials)
     except DilicError as err:  # the bar is gone before the reason is printed
         fail(str(err))
     finish_run(out, plots)
@@ -54,4 +62,5 @@ def report(
         from dilic.agents.plots import render
 
         render(res)
-    show_summary(res)
+    if show_summary(res).failing:
+        raise typer.Exit(FAILING_EXIT)

@@ -40,7 +40,39 @@ def test_simulate_writes_the_results_folder_and_report_reads_it(tmp_path):
     res = runner.invoke(app, ["report", str(out)])
     assert res.exit_code == 0, res.output
     assert (out / "plots" / "gamma_agent1.png").is_file()
-    assert "rms k=1" in res.output and "rms k=2" in res.output
+    assert "(k=1)" in res.output and "(k=2)" in res.output
+    assert "every one of the 2 trials ran its full drawn length" in res.output
+
+
+RING = ["--set", "agents=[{id=1, offset=[0.1, 0.1], arm={m=1.4, I=0.4}}, {id=2, offset=[0.2, 0.2]},"
+        " {id=3, offset=[0.0, 0.3], arm={m=0.7, l=0.9, lc=0.45}}, {id=4, offset=[0.3, 0.0]}]",
+        "--set", "edges=[[1, 2], [2, 3], [3, 4], [4, 1]]", "--set", "leaders=[2]"]
+
+
+def test_a_run_that_ends_on_safety_stops_says_so_first_and_exits_non_zero(tmp_path):
+    # a ring of mixed arms at dt = 2 ms with the exact law: every trial ends on a safety stop
+    out = tmp_path / "run"
+    res = runner.invoke(app, ["simulate", "--iterations", "3", "--dt", "0.002", "--seed", "3", "--exact-law", *RING,
+                              "--no-plots", "--out", str(out)])
+    assert res.exit_code == 3, res.output
+    assert "early ends: 3 of 3 trials (safety stop 3)" in res.output
+    assert "ended on a safety stop or a divergence, the first at k = 1: safety stop: agent" in res.output
+    assert res.output.index("early ends") < res.output.index("Impedance error")
+    assert "over the 0 complete trials of 3" in res.output and "no complete trial" in res.output
+    res = runner.invoke(app, ["report", str(out), "--no-plots"])
+    assert res.exit_code == 3 and "early ends: 3 of 3 trials" in res.output
+
+
+def test_learning_ratios_use_complete_trials_only():
+    from dilic.agents.results import early_ends, summarise
+
+    row = lambda k, rms, status="complete": dict(iteration=k, agent=1, gamma_rms=rms, status=status)  # noqa: E731
+    rows = [row(1, 1.0), row(2, 0.01, "stopped: stop requested"), row(3, 0.5), row(4, 0.001, "safety stop: agent 1"),
+            row(5, 0.2)]
+    (s,) = summarise(rows)
+    assert (s.first, s.last, s.ratio, s.below_5pc) == (1, 5, 0.2, None)
+    early = early_ends(rows)
+    assert early.by_kind == {"stopped": 1, "safety stop": 1} and early.failures == 1 and early.failing
 
 
 def test_simulate_default_folder_is_under_runs(tmp_path, monkeypatch):

@@ -1,0 +1,355 @@
+"""A sweep: a grid of experiments, each run by `dilic simulate` in a process of its
+own, one results folder per point under one sweep folder.
+
+    <sweep>/sweep.json          the points (name, config file, overrides), written first
+    <sweep>/<point>/            that point's results folder (metrics.csv, ...)
+    <sweep>/<point>/sweep-status.json   how the point ended: done, failing (its trials
+                                ended on safety stops or divergence), failed or killed
+    <sweep>/summary.csv         one row per point (columns: SUMMARY_COLUMNS)
+    <sweep>/comparison.png      the worst agent's rms gamma per iteration, per point
+
+A point that fails or is killed is recorded with its reason and the others go
+on; resuming runs only the points not yet done.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import json
+import math
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from . import config as config_mod
+from . import ends
+from .errors import ConfigError, DilicError
+from .results import early_ends, read
+from .storage import atomic_write_text
+
+FAILING_EXIT = 3  # dilic simulate's exit status when too many trials ended on safety stops or divergence
+SWEEP_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Point:
+    name: str  # its folder under the sweep folder
+    config: str | None  # experiment TOML file (absolute), None: the paper's
+    overrides: tuple[str, ...]  # FIELD=VALUE, applied after the file
+
+
+def split_values(text: str) -> list[str]:
+    """``V1,V2,...`` split on the commas outside brackets and quotes (a value may be a TOML array)."""
+    out, depth, quote, cur = [], 0, "", ""
+    for ch in text:
+        if quote:
+            quote = "" if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            out.append(cur.strip())
+            cur = ""
+            continue
+        cur += ch
+    out.append(cur.strip())
+    return out
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``0-3`` or ``0,2,5`` (or both: ``0-2,7``)."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
+        if not m:
+            raise ConfigError(f"--seeds {text!r}: give seeds as 0-3 or 0,2,5")
+        lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
+        if hi < lo:
+            raise ConfigError(f"--seeds {text!r}: {lo}-{hi} is an empty range")
+        seeds.extend(range(lo, hi + 1))
+    return seeds
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.=+-]+", "_", text).strip("_")[:60]
+
+
+def grid(*, configs: list[Path], sets: list[str], seeds: list[int] | None = None,
+         extra: list[str] = ()) -> list[Point]:
+    """Every combination of config file (none: the paper's), ``--set FIELD=V1,V2`` values
+    and seed; ``extra`` overrides apply to every point. Refuses a bad grid (a
+    malformed item, a field given twice, a value no experiment accepts), naming it,
+    before anything runs."""
+    axes: list[list[tuple[str, str]]] = []
+    fields: set[str] = set()
+    for item in sets:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected FIELD=V1,V2,..., e.g. --set dt=0.001,0.002")
+        field, values = item.split("=", 1)
+        field = field.strip()
+        if field in fields:
+            raise ConfigError(f"--set {field}: given twice; give all its values in one --set {field}=V1,V2")
+        fields.add(field)
+        vals = [v for v in split_values(values)]
+        if not all(vals):
+            raise ConfigError(f"--set {item!r}: an empty value; give FIELD=V1,V2 with no empty entry")
+        axes.append([(field, v) for v in vals])
+    if seeds:
+        if "seed" in fields:
+            raise ConfigError("--seeds and --set seed=... both given; give one")
+        axes.append([("seed", str(s)) for s in seeds])
+    files: list[Path | None] = list(configs) or [None]
+    points: list[Point] = []
+    for f in files:
+        for combo in itertools.product(*axes):
+            overrides = tuple(extra) + tuple(f"{k}={v}" for k, v in combo)
+            name = "-".join([f.stem if f is not None else "paper"] + [_slug(f"{k}={v}") for k, v in combo])
+            points.append(Point(name=name, config=str(Path(f).resolve()) if f is not None else None,
+                                overrides=overrides))
+    names = [p.name for p in points]
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise ConfigError(f"two points would share the folder {dup!r}; give the config files distinct names")
+    for p in points:
+        try:
+            config_mod.load(p.config, list(p.overrides))
+        except DilicError as err:
+            raise ConfigError(f"point {p.name}: {err}") from None
+    return points
+
+
+def load_points(out: Path) -> list[Point]:
+    """The points of the sweep folder ``out`` (its sweep.json)."""
+    try:
+        data = json.loads((Path(out) / "sweep.json").read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{out}: no sweep.json; is it a folder written by dilic sweep?") from None
+    return [Point(name=d["name"], config=d["config"], overrides=tuple(d["overrides"])) for d in data["points"]]
+
+
+@dataclass
+class Outcome:
+    name: str
+    status: str  # done, failing, failed, killed
+    reason: str  # why it failed or was killed ("" when done)
+    seconds: float
+
+
+def _status_file(folder: Path) -> Path:
+    return folder / "sweep-status.json"
+
+
+def _outcome(folder: Path) -> Outcome | None:
+    try:
+        return Outcome(**json.loads(_status_file(folder).read_text()))
+    except (FileNotFoundError, ValueError, TypeError):
+        return None
+
+
+def _command(p: Point, folder: Path, keep_trials: int) -> list[str]:
+    cmd = [sys.executable, "-m", "dilic.cli.main", "simulate"]
+    if p.config is not None:
+        cmd.append(p.config)
+    for o in p.overrides:
+        cmd += ["--set", o]
+    return cmd + ["--out", str(folder), "--no-plots", "--keep-trials", str(keep_trials)]
+
+
+def _trials_done(folder: Path) -> int:
+    try:
+        with open(folder / "manifest.jsonl", "rb") as f:
+            return sum(1 for line in f if b'"record":"trial"' in line)
+    except FileNotFoundError:
+        return 0
+
+
+def warm_cache() -> None:
+    """Compile the kernels once here, so that parallel points load them from the disk cache."""
+    from .simulate import simulate
+
+    simulate(experiment=config_mod.load(None, ["iterations=1", "T=0.01", 'trial_length={kind="fixed"}']))
+
+
+def run_sweep(*, points: list[Point], out: Path, jobs: int, keep_trials: int = 0,
+              on_progress: Callable[[int, int, list[Outcome]], None] | None = None) -> list[Outcome]:
+    """Run every point not yet done (``jobs`` at a time); returns every point's outcome.
+    ``on_progress(trials done, trials in all, outcomes so far)`` is called about twice a second."""
+    out = Path(out)
+    index = out / "sweep.json"
+    if index.exists():
+        saved = [Point(name=d["name"], config=d["config"], overrides=tuple(d["overrides"]))
+                 for d in json.loads(index.read_text())["points"]]
+        if saved != points:
+            raise ConfigError(f"{out} holds another sweep; choose another --out, or continue it with --resume")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(index, json.dumps({"version": SWEEP_VERSION, "points": [
+            {"name": p.name, "config": p.config, "overrides": list(p.overrides)} for p in points]}, indent=1))
+    totals = {p.name: config_mod.load(p.config, list(p.overrides)).iterations for p in points}
+    outcomes: dict[str, Outcome] = {}
+    todo: list[Point] = []
+    for p in points:
+        o = _outcome(out / p.name)
+        if o is not None and o.status in ("done", "failing"):
+            outcomes[p.name] = o
+        else:
+            shutil.rmtree(out / p.name, ignore_errors=True)  # a point cut short runs again from the start
+            todo.append(p)
+    if todo:
+        warm_cache()
+    running: dict[str, tuple[subprocess.Popen, float, Path]] = {}
+    try:
+        while todo or running:
+            while todo and len(running) < jobs:
+                p = todo.pop(0)
+                folder = out / p.name
+                log = open(out / f".{p.name}.log", "wb")
+                proc = subprocess.Popen(_command(p, folder, keep_trials), stdout=log, stderr=subprocess.STDOUT,
+                                        env={**os.environ, "COLUMNS": "200"})
+                log.close()
+                running[p.name] = (proc, time.monotonic(), folder)
+            time.sleep(0.5)
+            for name, (proc, t0, folder) in list(running.items()):
+                code = proc.poll()
+                if code is None:
+                    continue
+                del running[name]
+                outcomes[name] = o = _finish(out, name, folder, code, time.monotonic() - t0)
+                if o.status in ("done", "failing"):
+                    atomic_write_text(_status_file(folder), json.dumps(asdict(o)))
+            if on_progress is not None:
+                done = sum(totals[n] if n in outcomes else _trials_done(out / n) for n in totals)
+                on_progress(done, sum(totals.values()), [outcomes[p.name] for p in points if p.name in outcomes])
+    finally:
+        for proc, _, _ in running.values():  # Ctrl-C: end the points still running
+            proc.send_signal(signal.SIGTERM)
+        for proc, _, _ in running.values():
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    return [outcomes[p.name] for p in points]
+
+
+def _finish(out: Path, name: str, folder: Path, code: int, seconds: float) -> Outcome:
+    log = out / f".{name}.log"
+    text = log.read_text(errors="replace") if log.exists() else ""
+    if code == 0:
+        log.unlink(missing_ok=True)
+        return Outcome(name=name, status="done", reason="", seconds=seconds)
+    if code == FAILING_EXIT:
+        log.unlink(missing_ok=True)
+        early = early_ends(read(folder).rows)
+        k, first = early.first_failure()
+        return Outcome(name=name, status="failing", seconds=seconds,
+                       reason=f"{early.failures} of {early.trials} trials ended on a safety stop or divergence "
+                              f"(first at k = {k}: {first})")
+    if code < 0:
+        return Outcome(name=name, status="killed", reason=f"killed by signal {signal.Signals(-code).name}",
+                       seconds=seconds)
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    why = next((ln for ln in reversed(lines) if "error" in ln.lower()), lines[-1] if lines else f"exit status {code}")
+    return Outcome(name=name, status="failed", reason=f"{why} (exit status {code}; log: {log})", seconds=seconds)
+
+
+# the summary
+
+SUMMARY_COLUMNS = (
+    "point", "status", "iterations", "early_ends", "failures", "early_by_kind",
+    "rms10_worst", "max50_worst", "rms100_worst", "rms_last_worst", "worst_agent", "reason",
+)
+
+
+def _ratio(rows: list[dict], agent: int, k: int, column: str) -> float:
+    first = next((r[column] for r in rows if r["agent"] == agent and r["iteration"] == 1), math.nan)
+    at = next((r[column] for r in rows if r["agent"] == agent and r["iteration"] == k), math.nan)
+    return at / first if first else math.nan
+
+
+def summarise(out: Path, outcomes: list[Outcome]) -> list[dict]:
+    """One row per point: its outcome, its early ends by cause, and its worst agent's
+    ratios to iteration 1: rms gamma at k = 10 and 100 (and the last), max |gamma| at k = 50."""
+    rows = []
+    for o in outcomes:
+        row: dict = {c: "" for c in SUMMARY_COLUMNS}
+        row.update(point=o.name, status=o.status, reason=o.reason)
+        try:
+            res = read(Path(out) / o.name)
+        except (FileNotFoundError, ValueError):
+            rows.append(row)
+            continue
+        early = early_ends(res.rows)
+        last = max(res.iterations)
+        worst = {}
+        for i in res.agents:
+            worst[i] = (_ratio(res.rows, i, 100, "gamma_rms"), _ratio(res.rows, i, 50, "gamma_max"),
+                        _ratio(res.rows, i, 10, "gamma_rms"), _ratio(res.rows, i, last, "gamma_rms"))
+        key = lambda i: tuple(-x if x == x else -math.inf for x in worst[i])  # noqa: E731 (NaN sorts last)
+        w = min(worst, key=key)
+        row.update(iterations=len(res.iterations), early_ends=len(early.statuses), failures=early.failures,
+                   early_by_kind=" ".join(f"{k.replace(' ', '_')}={n}" for k, n in early.by_kind.items()),
+                   rms10_worst=max(v[2] for v in worst.values()), max50_worst=max(v[1] for v in worst.values()),
+                   rms100_worst=max(v[0] for v in worst.values()), rms_last_worst=max(v[3] for v in worst.values()),
+                   worst_agent=w)
+        rows.append(row)
+    return rows
+
+
+def summary_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(SUMMARY_COLUMNS)
+    for r in rows:
+        w.writerow([repr(r[c]) if isinstance(r[c], float) else str(r[c]) for c in SUMMARY_COLUMNS])
+    return buf.getvalue()
+
+
+def comparison_plot(out: Path, outcomes: list[Outcome], path: Path) -> None:
+    """The worst agent's rms gamma relative to iteration 1, per iteration, one line per point;
+    early-ended trials marked by cause."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 5.5), layout="constrained")
+    marks = {ends.SAFETY: "x", ends.DIVERGED: "X", ends.STOPPED: "|", ends.LOST: "v", ends.TIMEOUT: "1",
+             ends.ERROR: "*"}
+    seen: set[str] = set()
+    for o in outcomes:
+        try:
+            res = read(Path(out) / o.name)
+        except (FileNotFoundError, ValueError):
+            continue
+        its = res.iterations
+        curve = []
+        for k in its:
+            rs = [r for r in res.rows if r["iteration"] == k]
+            curve.append(max(_ratio(res.rows, r["agent"], k, "gamma_rms") for r in rs))
+        (line,) = ax.semilogy(its, curve, lw=1, label=o.name if len(outcomes) <= 12 else None)
+        for k, text in early_ends(res.rows).statuses.items():
+            kind = ends.kind_of(text)
+            ax.plot([k], [curve[its.index(k)]], marks.get(kind, "o"), color=line.get_color(), ms=5,
+                    label=kind if kind not in seen else None)
+            seen.add(kind)
+    ax.set_xlabel("iteration k")
+    ax.set_ylabel("worst agent's rms gamma(k) / rms gamma(1)")
+    ax.xaxis.get_major_locator().set_params(integer=True)
+    ax.grid(True, which="both", alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, ncol=2)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
