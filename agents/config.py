@@ -109,15 +109,40 @@ class Gains(Strict):
     eta_theta: float = Field(default=0.1, ge=0)  # rate of theta_hat
     eta_sigma: float = Field(default=0.1, ge=0)  # rate of sigma_hat
     eta_r: float = Field(default=10.0, ge=0)  # rate of r_hat (followers)
+    # The law uses delta_i / (d_i + l_i), d_i + l_i being the sum of agent i's own
+    # weights: its feedback and learning then act on about gamma_i however many
+    # neighbours it has. false: the paper's law.
+    normalise: bool = False
+    # P and the learning rates are given for this sample time [s]; at a longer dt they
+    # are scaled by dt_ref / dt (the gains per sample stay what they were tuned to).
+    # Omitted: as given at any dt.
+    dt_ref: float | None = Field(default=None, gt=0)
+    # A bound on each agent's loop gain per sample: alpha (P c_i (d_i + l_i) + Lambda) dt
+    # <= loop_gain, applied as a lower alpha_max for the trial (c_i = 1 / (d_i + l_i)
+    # when normalised, else 1). Omitted: alpha_max alone.
+    loop_gain: float | None = Field(default=None, gt=0)
 
-    def P_at(self, k: int, n: int) -> list[float]:
-        """Diagonal of P at iteration k: P, moving linearly to P_final by k = 1 + P_ramp."""
+    def P_at(self, k: int, n: int, dt: float | None = None) -> list[float]:
+        """Diagonal of P at iteration k: P, moving linearly to P_final by k = 1 + P_ramp
+        (scaled by dt_ref / dt when dt is longer than dt_ref)."""
         p0 = _diag(self.P, n)
+        scale = self.dt_scale(dt) if dt is not None else 1.0
         if self.P_final is None:
-            return p0
+            return [scale * a for a in p0] if scale != 1.0 else p0
         p1 = _diag(self.P_final, n)
         w = 1.0 if self.P_ramp == 0 else min(1.0, (k - 1) / self.P_ramp)
-        return [a + w * (b - a) for a, b in zip(p0, p1)]
+        out = [a + w * (b - a) for a, b in zip(p0, p1)]
+        return [scale * a for a in out] if scale != 1.0 else out
+
+    def dt_scale(self, dt: float) -> float:
+        """The factor on P and the learning rates at sample time dt: min(1, dt_ref / dt)."""
+        return min(1.0, self.dt_ref / dt) if self.dt_ref is not None else 1.0
+
+    def rates_at(self, dt: float) -> dict[str, float]:
+        """eta_alpha, eta_theta, eta_sigma, eta_r at sample time dt."""
+        f = self.dt_scale(dt)
+        rates = dict(eta_alpha=self.eta_alpha, eta_theta=self.eta_theta, eta_sigma=self.eta_sigma, eta_r=self.eta_r)
+        return {k: f * v for k, v in rates.items()} if f != 1.0 else rates
 
 
 def _diag(v: float | list[float], n: int) -> list[float]:

@@ -54,8 +54,8 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
             for j, w in graph.neighbours(i)
         ],
         leader=leader,
-        eta_alpha=exp.gains.eta_alpha, eta_theta=exp.gains.eta_theta,
-        eta_sigma=exp.gains.eta_sigma, eta_r=exp.gains.eta_r,
+        **exp.gains.rates_at(exp.dt), normalise=exp.gains.normalise,
+        loop_gain=exp.gains.loop_gain,
         bounds=exp.bounds, q_filter=exp.q_filter,
     )
 
@@ -136,7 +136,7 @@ class Coordinator:
         self._length, S_k = self.draw(k)
         M_d, C_d, K_d = e.impedance.at(k)
         msg = TrialStart(experiment=e.name, iteration=k, samples=S_k, M_d=M_d, C_d=C_d, K_d=K_d,
-                         P=e.gains.P_at(k, e.n))
+                         P=e.gains.P_at(k, e.n, e.dt))
         self._reports, self._halts, self._lost, self._causes = {}, {}, {}, []
         self._target, self._stopped, self._end = None, False, None
         self._running = msg

@@ -21,8 +21,9 @@ Array layouts (float64 unless said):
     tab    (2S+1, 2, n) per half-sample t_h = h dt / 2: the measured tau_e and the
                       plant's net external torque d - tau_e
     gains  (4, n)     Lambda, Gamma, K_F, P (diagonals)
-    rates  (9,)       eta_alpha, eta_theta, eta_sigma, eta_r, alpha_min, alpha_max,
-                      theta bound, sigma bound, r bound
+    rates  (10,)      eta_alpha, eta_theta, eta_sigma, eta_r, alpha_min, alpha_max,
+                      theta bound, sigma bound, r bound, and the scale c_i of delta in
+                      the law (1 for the paper's law; 1 / (d_i + l_i) normalised)
     arm    (6,)       two-link constants a, b, m l^2, (m lc + m l) g, m lc g, g
     alpha (S,), theta (S, p), sigma (S, n), r (S, n): this iteration's profiles,
                       holding the previous iteration's values where not yet written
@@ -49,17 +50,18 @@ def _clip(x: float, lo: float, hi: float) -> float:
 
 
 @njit(**_JIT)
-def law_sample(s, X, me, nbr, w, eps, lead, ref, Psi, te, gains, rates, alpha, theta, sigma, r, tau, delta):
+def law_sample(s, X, me, nbr, w, eps, lead, ref, Psi, te, gains, rates, alpha, theta, sigma, r, tau, delta, dn):
     """Steps 2-9 of section 6 at sample s for any n, p: writes tau (n,) N m and
     delta (n,) rad/s, and this iteration's profiles at s.
 
     ``Psi`` (n, p) is the regressor at the agent's own (q, q'); ``te`` (n,) the
-    measured tau_e(t_s).
+    measured tau_e(t_s). Steps 3-7 use c_i delta (``rates[9]``; c_i = 1 is the
+    paper's law, and multiplying by 1 changes no bit), written into ``dn`` (n,).
     """
     n, p = Psi.shape
     lam, gam, kf, P = gains[0], gains[1], gains[2], gains[3]
     e_a, e_th, e_sg, e_r = rates[0], rates[1], rates[2], rates[3]
-    a_lo, a_hi, b_th, b_sg, b_r = rates[4], rates[5], rates[6], rates[7], rates[8]
+    a_lo, a_hi, b_th, b_sg, b_r, c = rates[4], rates[5], rates[6], rates[7], rates[8], rates[9]
     q, qd, tl = X[me, 0], X[me, 1], X[me, 2]
     leader = lead[0] != 0.0
     # delta_i, eq. 15
@@ -71,28 +73,29 @@ def law_sample(s, X, me, nbr, w, eps, lead, ref, Psi, te, gains, rates, alpha, t
         if leader:
             d += lead[0] * (tl[j] + (qd[j] - ref[s, 1, j]) + lam[j] * (q[j] - ref[s, 0, j] - lead[1 + j]))
         delta[j] = d
+        dn[j] = c * d
     # 3. theta = sat(theta_prev - eta_theta Psi^T delta)
-    for c in range(p):
-        acc = Psi[0, c] * delta[0]
+    for k in range(p):
+        acc = Psi[0, k] * dn[0]
         for i in range(1, n):
-            acc += Psi[i, c] * delta[i]
-        theta[s, c] = _clip(theta[s, c] - e_th * acc, -b_th, b_th)
+            acc += Psi[i, k] * dn[i]
+        theta[s, k] = _clip(theta[s, k] - e_th * acc, -b_th, b_th)
     # 4.-5. sigma = sat(sigma_prev - eta_sigma delta); rho = r_i(t) or the learned r
     for j in range(n):
-        sigma[s, j] = _clip(sigma[s, j] - e_sg * delta[j], -b_sg, b_sg)
+        sigma[s, j] = _clip(sigma[s, j] - e_sg * dn[j], -b_sg, b_sg)
         if not leader:
-            r[s, j] = _clip(r[s, j] - e_r * delta[j], -b_r, b_r)
+            r[s, j] = _clip(r[s, j] - e_r * dn[j], -b_r, b_r)
     # 6. taubar = P delta + Lambda q' + tau_l' - Psi theta - sigma - rho, with
     #    tau_l' = K_F tau_e - Gamma tau_l (tau holds taubar until step 9)
     dtb = 0.0
     for j in range(n):
         pt = Psi[j, 0] * theta[s, 0]
-        for c in range(1, p):
-            pt += Psi[j, c] * theta[s, c]
+        for k in range(1, p):
+            pt += Psi[j, k] * theta[s, k]
         rho = ref[s, 2, j] if leader else r[s, j]
-        b = P[j] * delta[j] + lam[j] * qd[j] + (kf[j] * te[j] - gam[j] * tl[j]) - pt - sigma[s, j] - rho
+        b = P[j] * dn[j] + lam[j] * qd[j] + (kf[j] * te[j] - gam[j] * tl[j]) - pt - sigma[s, j] - rho
         tau[j] = b
-        dtb = delta[j] * b if j == 0 else dtb + delta[j] * b
+        dtb = dn[j] * b if j == 0 else dtb + dn[j] * b
     # 7.-8. alpha = clip(alpha_prev + eta_alpha delta^T taubar)
     a = _clip(alpha[s] + e_a * dtb, a_lo, a_hi)
     alpha[s] = a
@@ -169,17 +172,19 @@ def filter_rk4(gains, dt, s, tl, tab, tln):
 
 
 @njit(**_JIT)
-def two_link_sample(s, X, me, nbr, w, eps, lead, ref, tab, gains, rates, arm, dt, alpha, theta, sigma, r, traj, out):
+def two_link_sample(s, X, me, nbr, w, eps, lead, ref, tab, gains, rates, arm, dt, alpha, theta, sigma, r, traj, out,
+                    work):
     """One whole sample of one agent with the paper's arm: the law (steps 2-9), the
     plant's RK4 step and the filter's (step 10). Writes traj[s] (5, n) = q, q',
-    tau_l at t_s, tau, delta, and the next q, q', tau_l into ``out`` (3, n)."""
+    tau_l at t_s, tau, delta, and the next q, q', tau_l into ``out`` (3, n);
+    ``work`` (3, 3) is scratch (Psi, then c_i delta)."""
     q, qd, row = X[me, 0], X[me, 1], traj[s]
     for j in range(q.shape[0]):
         row[0, j], row[1, j], row[2, j] = q[j], qd[j], X[me, 2, j]
-    Psi = np.empty((2, 3))
+    Psi = work[:2]
     two_link_regressor(arm[5], q, qd, Psi)
     law_sample(s, X, me, nbr, w, eps, lead, ref, Psi, tab[2 * s, 0], gains, rates,
-               alpha, theta, sigma, r, row[3], row[4])
+               alpha, theta, sigma, r, row[3], row[4], work[2, :2])
     two_link_rk4(arm, dt, s, q, qd, row[3], tab, out[0], out[1])
     filter_rk4(gains, dt, s, X[me, 2], tab, out[2])
 
@@ -217,11 +222,12 @@ def team_trial(samples, X, Xn, ptr, nbr, w, eps, lead, ref, tab, gains, rates, a
     returns the samples every agent completed.
     """
     N = X.shape[0]
+    work = np.empty((3, 3))
     for s in range(samples):
         for i in range(N):
             a, b = ptr[i], ptr[i + 1]
             two_link_sample(s, X, i, nbr[a:b], w[a:b], eps[a:b], lead[i], ref[i], tab[i], gains, rates[i], arm[i], dt,
-                            alpha[i], theta[i], sigma[i], r[i], traj[i], Xn[i])
+                            alpha[i], theta[i], sigma[i], r[i], traj[i], Xn[i], work)
         stop = False
         for i in range(N):
             codes[i] = breach(Xn[i, 0], Xn[i, 1], traj[i, s, 3], q_min[i], q_max[i], qd_max[i])

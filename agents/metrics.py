@@ -25,8 +25,8 @@ def sample_times(samples: int, dt: float) -> np.ndarray:
 
 def reference_table(reference: Signal, samples: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """q_0(t_s) and q_0'(t_s), each (samples, n)."""
-    ts = [s * dt for s in range(samples)]
-    return np.array(reference.table(ts, 0)).reshape(samples, -1), np.array(reference.table(ts, 1)).reshape(samples, -1)
+    ts = np.array([s * dt for s in range(samples)])
+    return reference.array(ts, 0), reference.array(ts, 1)
 
 
 def impedance_error(

@@ -37,6 +37,7 @@ class _Trial:
     iteration: int
     samples: int  # S_k requested
     gains: np.ndarray  # (4, n) Lambda, Gamma, K_F, P
+    rates: np.ndarray  # (10,) this trial's rates and bounds
     ref: np.ndarray  # (S, 3, n) a leader's reference table of this iteration
     prev: Profiles  # the profiles it starts from
     prof: Profiles  # this iteration's, written sample by sample
@@ -114,7 +115,7 @@ class AgentService:
                     log.info("agent %d: %s is of another run; starting with fresh profiles", self.id, self.checkpoint)
         self._nbr = np.arange(1, 1 + len(tb.neighbours), dtype=np.int64)  # rows of X
         self._row = {j: 1 + k for k, j in enumerate(tb.neighbours)}
-        self._out = np.zeros((3, n))
+        self._out, self._work = np.zeros((3, n)), np.zeros((3, 3))
         self._n = n
         self.neighbour_ids = set(tb.neighbours)
         self._state_keys = {keys.agent_state(self.experiment, j): j for j in tb.neighbours}
@@ -160,7 +161,7 @@ class AgentService:
         X[0] = tb.x0  # every trial starts from the aligned initial state (A3), tau_l(0) = 0
         self.trial = _Trial(
             iteration=msg.iteration, samples=S_k, base=self.last_iteration,
-            gains=tables.gains_array(gains, msg.P), ref=tb.ref(gains),
+            gains=tables.gains_array(gains, msg.P), rates=tables.trial_rates(c, tb, gains, msg.P), ref=tb.ref(gains),
             prev=self.profiles, prof=self.profiles.copy(), X=X, traj=np.zeros((S_k, 5, tb.n)), stop_at=S_k,
         )
         for stale in [k for k in self._inbox if k[0] < msg.iteration]:
@@ -290,8 +291,8 @@ class AgentService:
             if m:
                 for j, msg in got.items():
                     X[row[j]] = (msg.q, msg.qd, msg.tau_l)
-            step(s, X, 0, self._nbr, tb.w, tb.eps, tb.lead, t.ref, tb.tab, t.gains, tb.rates, tb.arm, tb.dt,
-                 prof.alpha, prof.theta, prof.sigma, prof.r, t.traj, out)
+            step(s, X, 0, self._nbr, tb.w, tb.eps, tb.lead, t.ref, tb.tab, t.gains, t.rates, tb.arm, tb.dt,
+                 prof.alpha, prof.theta, prof.sigma, prof.r, t.traj, out, self._work)
             inbox.pop((t.iteration, s), None)
             t.written = s + 1
             self._progress = time.monotonic()

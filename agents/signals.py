@@ -1,8 +1,9 @@
 """Known time functions: the reference q_0(t), the interaction force tau_e(t) and the
 disturbance d(t), each a per-joint sum of sinusoids.
 
-Evaluated with :mod:`math` (libm), not numpy's SIMD kernels, so that every host
-computes the same bits for the same time.
+Evaluated with libm's sin and cos (:mod:`math`, or the same calls compiled by
+numba for whole tables), not numpy's SIMD kernels, so that every host computes
+the same bits for the same time.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
+from numba import njit
 from pydantic import BaseModel, ConfigDict, Field
 
 
@@ -52,9 +55,41 @@ class Signal(BaseModel):
         """``value(t, order)`` for each t, as a list of per-joint lists."""
         return [self.value(t, order) for t in times]
 
+    def array(self, times: np.ndarray, order: int = 0) -> np.ndarray:
+        """``value(t, order)`` for each t, (len(times), n): the same bits as :meth:`table`, compiled."""
+        out = np.empty((len(times), self.n))
+        for j, joint in enumerate(self.joints):
+            # per term, as _joint_value computes them: amplitude w**order, w, phase, which form
+            terms = np.zeros((len(joint.terms), 4))
+            for row, term in zip(terms, joint.terms):
+                w = 2.0 * math.pi * term.freq_hz
+                row[:] = term.amplitude * w**order, w, term.phase, (order + (1 if term.fn == "cos" else 0)) % 4
+            _joint_table(np.asarray(times, dtype=np.float64), joint.offset if order == 0 else 0.0, terms, out[:, j])
+        return out
+
 
 def zero_signal(n: int) -> Signal:
     return Signal(joints=[JointSignal() for _ in range(n)])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _joint_table(times, start, terms, out):
+    # _joint_value for every t: the same operations in the same order
+    for i in range(times.shape[0]):
+        total = start
+        for k in range(terms.shape[0]):
+            x = terms[k, 1] * times[i] + terms[k, 2]
+            form = int(terms[k, 3])
+            if form == 0:
+                base = math.sin(x)
+            elif form == 1:
+                base = math.cos(x)
+            elif form == 2:
+                base = -math.sin(x)
+            else:
+                base = -math.cos(x)
+            total += terms[k, 0] * base
+        out[i] = total
 
 
 def _joint_value(joint: JointSignal, t: float, order: int) -> float:

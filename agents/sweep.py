@@ -274,14 +274,26 @@ SUMMARY_COLUMNS = (
 
 
 def _ratio(rows: list[dict], agent: int, k: int, column: str) -> float:
-    first = next((r[column] for r in rows if r["agent"] == agent and r["iteration"] == 1), math.nan)
-    at = next((r[column] for r in rows if r["agent"] == agent and r["iteration"] == k), math.nan)
+    """``column`` at iteration k over iteration 1, for one agent; NaN unless both trials
+    are complete (a trial cut short has a smaller error only because it is shorter)."""
+    def value(it: int) -> float:
+        r = next((r for r in rows if r["agent"] == agent and r["iteration"] == it), None)
+        return r[column] if r is not None and r["status"] == ends.COMPLETE else math.nan
+
+    first, at = value(1), value(k)
     return at / first if first else math.nan
+
+
+def _worst(values) -> float:
+    """The largest ratio, or NaN if any agent's is unknown (an early end)."""
+    vs = list(values)
+    return math.nan if any(v != v for v in vs) else max(vs)
 
 
 def summarise(out: Path, outcomes: list[Outcome]) -> list[dict]:
     """One row per point: its outcome, its early ends by cause, and its worst agent's
-    ratios to iteration 1: rms gamma at k = 10 and 100 (and the last), max |gamma| at k = 50."""
+    ratios to iteration 1: rms gamma at k = 10 and 100 (and the last), max |gamma| at k = 50
+    (complete trials only: a ratio involving an early-ended trial is NaN, shown as -)."""
     rows = []
     for o in outcomes:
         row: dict = {c: "" for c in SUMMARY_COLUMNS}
@@ -301,8 +313,8 @@ def summarise(out: Path, outcomes: list[Outcome]) -> list[dict]:
         w = min(worst, key=key)
         row.update(iterations=len(res.iterations), early_ends=len(early.statuses), failures=early.failures,
                    early_by_kind=" ".join(f"{k.replace(' ', '_')}={n}" for k, n in early.by_kind.items()),
-                   rms10_worst=max(v[2] for v in worst.values()), max50_worst=max(v[1] for v in worst.values()),
-                   rms100_worst=max(v[0] for v in worst.values()), rms_last_worst=max(v[3] for v in worst.values()),
+                   rms10_worst=_worst(v[2] for v in worst.values()), max50_worst=_worst(v[1] for v in worst.values()),
+                   rms100_worst=_worst(v[0] for v in worst.values()), rms_last_worst=_worst(v[3] for v in worst.values()),
                    worst_agent=w)
         rows.append(row)
     return rows

@@ -27,7 +27,7 @@ class AgentTables:
     reference: tuple[np.ndarray, np.ndarray, np.ndarray] | None  # a leader's q_0, q_0', q_0'' at t_s, each (S, n)
     tab: np.ndarray  # (2S + 1, 2, n) tau_e and d - tau_e at t_h = h dt / 2 [N m]
     arm: np.ndarray  # (6,) two-link constants
-    rates: np.ndarray  # (9,) learning rates and bounds
+    rates: np.ndarray  # (10,) learning rates, bounds and the scale of delta
     q_min: np.ndarray  # (n,) joint limits [rad]
     q_max: np.ndarray
     qd_max: np.ndarray  # (n,) [rad/s]
@@ -51,21 +51,41 @@ def gains_array(gains: ImpedanceGains, P: list[float]) -> np.ndarray:
     return np.array([gains.lam, gains.gam, gains.kf, P], dtype=np.float64)
 
 
+def trial_rates(c: AgentConfig, tb: AgentTables, gains: ImpedanceGains, P: list[float]) -> np.ndarray:
+    """The rates of one trial: the run's, with alpha_max lowered so that the loop gain
+    alpha (P c_i (d_i + l_i) + Lambda) dt stays within ``loop_gain`` (when set)."""
+    rates = tb.rates
+    if c.loop_gain is None:
+        return rates
+    degree = float(tb.w.sum()) + (float(tb.lead[0]) if tb.leader else 0.0)
+    k = max(p * rates[9] * degree + lam for p, lam in zip(P, gains.lam))
+    out = rates.copy()
+    out[5] = max(out[4], min(out[5], c.loop_gain / (k * c.dt)))
+    return out
+
+
+def delta_scale(c: AgentConfig) -> float:
+    """c_i, the scale of delta_i in the law: 1 / (d_i + l_i) when normalised (the sum of
+    the agent's own weights, which it knows), else 1 (the paper's law)."""
+    if not c.normalise:
+        return 1.0
+    return 1.0 / (sum(nb.weight for nb in c.neighbours) + (c.leader.weight if c.leader is not None else 0.0))
+
+
 def build(c: AgentConfig) -> AgentTables:
     S, dt, n = c.samples, c.dt, len(c.initial_q)
     # Known signals on the half-sample grid t_h = h dt / 2, h = 0..2S (RK4 stages).
-    times = [(h // 2) * dt + (0.5 * dt if h % 2 else 0.0) for h in range(2 * S + 1)]
-    tau_e = np.array(c.interaction_force.table(times), dtype=np.float64).reshape(2 * S + 1, n)
-    dist = np.array(c.disturbance.table(times), dtype=np.float64).reshape(2 * S + 1, n)  # the plant's only
+    times = np.array([(h // 2) * dt + (0.5 * dt if h % 2 else 0.0) for h in range(2 * S + 1)])
+    tau_e = c.interaction_force.array(times)
+    dist = c.disturbance.array(times)  # the plant's only
     tab = np.ascontiguousarray(np.stack([tau_e, dist - tau_e], axis=1))
     a = c.arm
     arm = np.array([a.m * a.lc * a.lc + a.I, a.m * a.l * a.lc, a.m * a.l * a.l, (a.m * a.lc + a.m * a.l) * a.g,
                     a.m * a.lc * a.g, a.g])
     reference, lead = None, np.zeros(1 + n)
     if c.leader is not None:
-        ts = [s * dt for s in range(S)]
-        ref = c.leader.reference
-        reference = tuple(np.array(ref.table(ts, d), dtype=np.float64).reshape(S, n) for d in (0, 1, 2))
+        ts = np.array([s * dt for s in range(S)])
+        reference = tuple(c.leader.reference.array(ts, d) for d in (0, 1, 2))
         lead = np.array([c.leader.weight, *c.leader.eps])
     b = c.bounds
     return AgentTables(
@@ -73,8 +93,8 @@ def build(c: AgentConfig) -> AgentTables:
         w=np.array([nb.weight for nb in c.neighbours], dtype=np.float64),
         eps=np.array([nb.eps for nb in c.neighbours], dtype=np.float64).reshape(len(c.neighbours), n),
         lead=lead, reference=reference, tab=tab, arm=arm,
-        rates=np.array([c.eta_alpha, c.eta_theta, c.eta_sigma, c.eta_r, b.alpha_min, b.alpha_max, b.theta, b.sigma, b.r],
-                       dtype=np.float64),
+        rates=np.array([c.eta_alpha, c.eta_theta, c.eta_sigma, c.eta_r, b.alpha_min, b.alpha_max, b.theta, b.sigma, b.r,
+                        delta_scale(c)], dtype=np.float64),
         q_min=np.array(a.q_min, dtype=np.float64), q_max=np.array(a.q_max, dtype=np.float64),
         qd_max=np.array(a.qd_max, dtype=np.float64),
         x0=np.array([c.initial_q, c.initial_qd, [0.0] * n], dtype=np.float64),

@@ -64,7 +64,7 @@ class TeamEngine:
         self._w = np.concatenate([tb.w for tb in tbs])
         self._eps = np.concatenate([tb.eps for tb in tbs]).reshape(-1, n)
         stack = lambda name: np.ascontiguousarray(np.stack([getattr(tb, name) for tb in tbs]))  # noqa: E731
-        self._lead, self._tab, self._rates, self._arm = stack("lead"), stack("tab"), stack("rates"), stack("arm")
+        self._lead, self._tab, self._arm = stack("lead"), stack("tab"), stack("arm")
         self._q_min, self._q_max, self._qd_max, self._x0 = stack("q_min"), stack("q_max"), stack("qd_max"), stack("x0")
         self._end: TrialEnd | None = None
         bus.subscribe(keys.trial_end(exp.name), self._on_end)
@@ -96,8 +96,9 @@ class TeamEngine:
         traj = np.zeros((N, S_k, 5, n))
         codes = np.zeros(N, dtype=np.int64)
         X, Xn = self._x0.copy(), np.zeros_like(self._x0)
+        rates = np.ascontiguousarray(np.stack([tables.trial_rates(m.config, m.tables, gains, start.P) for m in ms]))
         done = kernels.team_trial(S_k, X, Xn, self._ptr, self._nbr, self._w, self._eps, self._lead, ref, self._tab, g,
-                                  self._rates, self._arm, tbs[0].dt, prof["alpha"], prof["theta"], prof["sigma"],
+                                  rates, self._arm, tbs[0].dt, prof["alpha"], prof["theta"], prof["sigma"],
                                   prof["r"], traj, self._q_min, self._q_max, self._qd_max, codes)
         written = done + 1 if done < S_k else S_k
         name = self.co.exp.name

@@ -1,104 +1,188 @@
-"""Microseconds per agent-step of the in-process simulation, and why plain floats.
+"""Microseconds per agent-step of the in-process engines, in one run on this machine.
 
-    .venv/bin/python benchmarks/step.py [--iterations K] [--agents N]
+    .venv/bin/python benchmarks/step.py [--iterations K] [--baseline REV] [--paper-iterations 50]
 
-Prints, from one run on this machine:
-  * the in-process simulation of the paper's experiment (fixed full-length
-    trials, so every iteration runs S samples): wall time per agent-step, split
-    into the law (control), the plant's RK4 and everything else (bus, service);
-  * the plant's RK4 step in plain floats against two numpy versions of the same
-    2x2 algebra (hand-written solve, np.linalg.solve), as ratios.
+Prints:
+  * cold start: the kernels' compile time with an empty numba cache (a fresh
+    process, NUMBA_CACHE_DIR pointing at a new folder), and the same process
+    start with the cache warm;
+  * the paper's experiment with fixed full-length trials (every iteration runs
+    S samples): wall time per agent-step of the team engine (the compiled loop)
+    and of the services engine (one agent service each on the in-memory bus),
+    trials 2-K, each with its Q-filter, report and metrics; and the compiled
+    loop alone;
+  * the same figure for the plain-float path of commit REV (default 813f347, the
+    last before the kernels), run from a git worktree in this same run, so the
+    ratios compare like with like on this noisy machine;
+  * the compiled per-sample call the agent service makes (law, plant, filter);
+  * the paper's experiment (--paper-iterations, dt = 1 ms, its random trial
+    lengths, no results folder) wall time with each engine.
 Record the figures in docs/benchmarks.md with the configuration printed.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
+import subprocess
+import sys
+import tempfile
+import textwrap
 import time
 import timeit
+from pathlib import Path
 
 import numpy as np
 
-from dilic.agents import config, plant
-from dilic.agents.simulate import simulate
+ROOT = Path(__file__).resolve().parent.parent
 
 
-def numpy_rk4(arm: plant.TwoLink, dt: float, solve: bool):
-    """The plant's RK4 step written with numpy arrays (the alternative we measured)."""
-    a, b = arm.m * arm.lc**2 + arm.I, arm.m * arm.l * arm.lc
-    g1, g2, ml2 = (arm.m * arm.lc + arm.m * arm.l) * arm.g, arm.m * arm.lc * arm.g, arm.m * arm.l**2
+def engine_figures(engine: str, iterations: int) -> tuple[float, float]:
+    """(us per agent-step over whole trials 2-K, median) for the paper's experiment with full trials."""
+    from dilic.agents import config
+    from dilic.agents.simulate import simulate
 
-    def f(x, u):
-        q, v = x[:2], x[2:]
-        c2, s2 = np.cos(q[1]), np.sin(q[1])
-        M = np.array([[a + ml2 + 2 * b * c2, a + b * c2], [a + b * c2, a]])
-        h = b * s2
-        C = np.array([[-h * v[1], -h * (v[0] + v[1])], [h * v[0], 0.0]])
-        G = np.array([g1 * np.cos(q[0]) + g2 * np.cos(q[0] + q[1]), g2 * np.cos(q[0] + q[1])])
-        r = u - C @ v - G
-        if solve:
-            acc = np.linalg.solve(M, r)
-        else:
-            det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-            acc = np.array([M[1, 1] * r[0] - M[0, 1] * r[1], M[0, 0] * r[1] - M[1, 0] * r[0]]) / det
-        return np.concatenate([v, acc])
+    exp = config.load(None, [f"iterations={iterations}", 'trial_length={kind="fixed"}'])
+    marks = [time.perf_counter()]
+    simulate(experiment=exp, engine=engine, on_trial=lambda r, rows: marks.append(time.perf_counter()))
+    trials = np.diff(marks[1:])  # trial 2 on: no set-up in them
+    steps = exp.samples * len(exp.agents)
+    return float(trials.min() / steps * 1e6), float(np.median(trials) / steps * 1e6)
 
-    def step(x, u0, uh, u1):
-        k1 = f(x, u0)
-        k2 = f(x + dt / 2 * k1, uh)
-        k3 = f(x + dt / 2 * k2, uh)
-        k4 = f(x + dt * k3, u1)
-        return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
-    return step
+def loop_alone(iterations: int) -> float:
+    """us per agent-step of kernels.team_trial by itself (no filter, report or metrics)."""
+    from dilic.agents import config, kernels
+    from dilic.agents.bus import InMemoryBus
+    from dilic.agents.coordinator import Coordinator
+    from dilic.agents.team import TeamEngine
+
+    exp = config.load(None, ["iterations=2", 'trial_length={kind="fixed"}'])
+    bus = InMemoryBus()
+    co = Coordinator(experiment=exp, bus=bus)
+    co.serve()
+    team = TeamEngine(coordinator=co, bus=bus)
+    real, best = kernels.team_trial, []
+
+    def timed(*args):
+        t0 = time.perf_counter()
+        out = real(*args)
+        best.append(time.perf_counter() - t0)
+        return out
+
+    kernels.team_trial = timed
+    try:
+        for k in range(1, iterations + 1):
+            team.run_trial(co.start(k))
+            co.result()
+    finally:
+        kernels.team_trial = real
+    return min(best) / (exp.samples * len(exp.agents)) * 1e6
+
+
+def service_call(repeat: int) -> float:
+    """us per kernels.two_link_sample call as the agent service makes it (one neighbour)."""
+    from dilic.agents import kernels
+    from dilic.agents.impedance import split
+    from dilic.agents.law import Profiles
+    from dilic.agents.tables import gains_array
+
+    S = 1000
+    X = np.array([[[0.37, 0.54], [0.4, -0.1], [0.1, 0.2]], [[0.3, 0.5], [0.2, 0.1], [0.0, 0.1]]])
+    p = Profiles.initial(S, 2, 3)
+    g = gains_array(split([1.0, 1.0], [15.5, 15.5], [7.5, 7.5]), [10.0, 10.0])
+    rates = np.array([0.1, 0.1, 0.1, 10.0, 0.1, 20.0, 20.0, 20.0, 50.0, 1.0])
+    args = (7, X, 0, np.array([1]), np.array([1.0]), np.array([[-0.1, -0.1]]), np.zeros(3), np.zeros((0, 3, 2)),
+            np.zeros((2 * S + 1, 2, 2)), g, rates, np.array([0.75, 0.5, 1.0, 14.715, 4.905, 9.81]), 0.001,
+            p.alpha, p.theta, p.sigma, p.r, np.zeros((S, 5, 2)), np.zeros((3, 2)), np.zeros((3, 3)))
+    kernels.two_link_sample(*args)
+    return min(timeit.repeat(lambda: kernels.two_link_sample(*args), number=repeat, repeat=5)) / repeat * 1e6
+
+
+def paper_wall(engine: str, iterations: int) -> float:
+    from dilic.agents import config
+    from dilic.agents.simulate import simulate
+
+    exp = config.load(None, [f"iterations={iterations}"])
+    t0 = time.perf_counter()
+    simulate(experiment=exp, engine=engine)
+    return time.perf_counter() - t0
+
+
+def cold_start() -> tuple[float, float]:
+    """(seconds to compile the kernels with an empty cache, seconds with the cache warm), each in a fresh process."""
+    code = ("import time; t = time.perf_counter(); from dilic.agents.sweep import warm_cache; warm_cache(); "
+            "print(time.perf_counter() - t)")
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        cold = float(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                    check=True).stdout.split()[-1])
+        warm = float(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                    check=True).stdout.split()[-1])
+    return cold, warm
+
+
+def baseline(rev: str, iterations: int) -> str:
+    """The in-process figure of commit ``rev``'s own benchmark, run from a git worktree:
+    the installed dilic is hidden and the worktree's folders are mapped to dilic.*."""
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = Path(tmp) / "tree"
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev], check=True,
+                       capture_output=True)
+        try:
+            shim = Path(tmp) / "shim" / "dilic"
+            shim.mkdir(parents=True)
+            for name in ("agents", "protocol", "cli"):
+                (shim / name).symlink_to(tree / name)
+            code = textwrap.dedent(f"""
+                import runpy, sys
+                sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in repr(f)]
+                sys.path.insert(0, {str(shim.parent)!r})
+                sys.argv = ["step.py", "--iterations", "{iterations}", "--repeat", "2000"]
+                runpy.run_path({str(tree / "benchmarks" / "step.py")!r}, run_name="__main__")
+            """)
+            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp)
+            if out.returncode != 0:
+                return f"(the baseline did not run: {out.stderr.strip().splitlines()[-1]})"
+            return next(ln for ln in out.stdout.splitlines() if ln.startswith("in-process simulation"))
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], capture_output=True)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--iterations", type=int, default=5)
-    ap.add_argument("--repeat", type=int, default=20000, help="calls per micro-benchmark")
+    ap.add_argument("--iterations", type=int, default=5, help="full-length trials per engine")
+    ap.add_argument("--paper-iterations", type=int, default=50)
+    ap.add_argument("--baseline", default="813f347", help="the commit whose plain-float path is measured too")
+    ap.add_argument("--repeat", type=int, default=100000, help="calls of the per-sample kernel")
     args = ap.parse_args()
+    import numba
 
-    exp = config.load(None, [f"iterations={args.iterations}", 'trial_length={kind="fixed"}'])
-    marks = [time.perf_counter()]
-    simulate(experiment=exp, on_trial=lambda r, rows: marks.append(time.perf_counter()))
-    total = marks[-1] - marks[0]
-    trials = [b - a for a, b in zip(marks[1:], marks[2:])]  # trial 2 on: no set-up in them
-    per_step = min(trials) / (exp.samples * len(exp.agents))
-    print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}")
-    print(f"config: paper experiment, {len(exp.agents)} agents, {exp.iterations} full trials of "
-          f"S = {exp.samples} samples, dt = {exp.dt} s, Q-filter f_q = {exp.q_filter.f_q} Hz")
-    print(f"in-process simulation: {per_step * 1e6:.1f} us per agent-step (best of trials 2-{exp.iterations}, "
-          f"each including its Q-filter, report and metrics; median {np.median(trials) / (exp.samples * len(exp.agents)) * 1e6:.1f} us); "
-          f"whole run {total:.2f} s of which set-up and trial 1 {marks[1] - marks[0]:.2f} s")
-
-    arm, dt, n = plant.TwoLink(), exp.dt, args.repeat
-    sim = plant.Simulator(arm, dt, [(0.1, -0.2)] * 3)
-    q, qd, tau = [0.37, 0.54], [0.4, -0.1], [1.0, 2.0]
-    t_float = timeit.timeit(lambda: sim.step(0, q, qd, tau), number=n) / n
-    x, u = np.array(q + qd), np.array(tau) + np.array([0.1, -0.2])
-    hand, lin = numpy_rk4(arm, dt, solve=False), numpy_rk4(arm, dt, solve=True)
-    t_hand = timeit.timeit(lambda: hand(x, u, u, u), number=n) / n
-    t_lin = timeit.timeit(lambda: lin(x, u, u, u), number=n) / n
-    np.testing.assert_allclose(hand(x, u, u, u), np.concatenate(sim.step(0, q, qd, tau)), rtol=1e-12)
-    # the law's step (delta, updates, torque) and the tau_l filter, as the agent calls them
-    from dilic.agents.impedance import split
-    from dilic.agents.law import LawParams, Link, Profiles, TrialLearner, filter_step
-    gains = split([1.0, 1.0], [15.5, 15.5], [7.5, 7.5])
-    learner = TrialLearner(params=LawParams(P=(10.0, 10.0)), gains=gains, P=(10.0, 10.0),
-                           prev=Profiles.initial(exp.samples, 2, 3),
-                           regressor=lambda q, qd: plant.regressor(9.81, q, qd), leader=None)
-    own, links = (q, qd, [0.1, 0.2]), [Link(id=1, weight=1.0, eps=(-0.1, -0.1))]
-    nb = [([0.3, 0.5], [0.2, 0.1], [0.0, 0.1])]
-    t_law = timeit.timeit(lambda: learner.control(7, own, links, nb, [1.0, 1.0]), number=n) / n
-    t_filt = timeit.timeit(lambda: filter_step([0.1, 0.2], [1.0, 1.0], [1.0, 1.0], [1.0, 1.0], gains, dt), number=n) / n
-    print(f"parts of one agent-step: law (steps 2-9) {t_law * 1e6:.2f} us, plant RK4 {t_float * 1e6:.2f} us, "
-          f"tau_l filter {t_filt * 1e6:.2f} us; the rest of {per_step * 1e6:.1f} us is the service and bus "
-          "(state message, inbox, trajectory buffers)")
-    print(f"plant RK4 step: plain floats {t_float * 1e6:.2f} us; numpy hand-written solve "
-          f"{t_hand * 1e6:.2f} us ({t_hand / t_float:.1f}x); numpy np.linalg.solve {t_lin * 1e6:.2f} us "
-          f"({t_lin / t_float:.1f}x)")
+    print(f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}, "
+          f"{platform.machine()}, {os.cpu_count()} cores")
+    cold, warm = cold_start()
+    print(f"cold start (a fresh process, compile and run a 10-sample trial): {cold:.1f} s with an empty numba "
+          f"cache, {warm:.1f} s with it warm")
+    team, team_med = engine_figures("team", args.iterations)
+    services, services_med = engine_figures("services", args.iterations)
+    alone = loop_alone(args.iterations)
+    print(f"paper experiment, {args.iterations} full trials of 12000 samples, 2 agents, us per agent-step "
+          f"(best of trials 2-{args.iterations}; median):")
+    print(f"  team engine      {team:6.2f} ({team_med:.2f})   of which the compiled loop alone {alone:.2f}")
+    print(f"  services engine  {services:6.2f} ({services_med:.2f})")
+    line = baseline(args.baseline, args.iterations)
+    print(f"  plain floats at {args.baseline}: {line}")
+    try:
+        old = float(line.split(": ")[1].split(" us")[0])
+        print(f"  ratios: team engine {old / team:.1f}x the agent-steps per second of {args.baseline}, "
+              f"services engine {old / services:.1f}x")
+    except (IndexError, ValueError):
+        pass
+    print(f"per-sample call of the agent service (law + plant + filter, compiled): {service_call(args.repeat):.2f} us")
+    for engine in ("team", "services"):
+        print(f"paper experiment, {args.paper_iterations} iterations, dt = 1 ms, no results folder, "
+              f"{engine} engine: {paper_wall(engine, args.paper_iterations):.2f} s")
 
 
 if __name__ == "__main__":

@@ -53,13 +53,25 @@ def Psi(q, qd, g=9.81):
 
 
 def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=10.0,
-        eta_a=0.1, eta_th=0.1, eta_s=0.1, eta_r=10.0):
-    """Metrics per iteration (a list of per-agent dicts) for the given S_k list; P(k) is the gain."""
+        eta_a=0.1, eta_th=0.1, eta_s=0.1, eta_r=10.0, normalise=False, loop_gain=None, qd_max=np.inf,
+        q_max=np.inf):
+    """Metrics per iteration (a list of per-agent dicts, and the team's S_k) for the
+    drawn S_k list; P(k) is the gain. ``edges``: (i, j) or (i, j, a_ij).
+
+    ``normalise``: the law uses delta_i / (d_i + l_i). ``loop_gain``: alpha is bounded
+    by loop_gain / ((P c_i (d_i + l_i) + Lambda) dt) in each trial. ``qd_max``, ``q_max``
+    ((N, 2) or a number): a joint speed or angle beyond them after sample s ends the
+    trial for the team with s samples (ALGORITHM.md section 7: learning up to there,
+    the previous profiles beyond).
+    """
     S = round(T / dt)
     A = np.zeros((N, N))
-    for i, j in edges:
-        A[i - 1, j - 1] = A[j - 1, i - 1] = 1.0
+    for e in edges:
+        i, j, w = (*e, 1.0) if len(e) == 2 else e
+        A[i - 1, j - 1] = A[j - 1, i - 1] = w
     ldiag = np.array([1.0 if i + 1 in leaders else 0.0 for i in range(N)])
+    degree = A.sum(axis=1) + ldiag  # d_i + l_i
+    c = 1.0 / degree if normalise else np.ones(N)
     eps = np.asarray(eps, dtype=float)
     alpha = np.ones((N, S))
     theta = np.zeros((N, S, 3))
@@ -77,6 +89,10 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
         new = [alpha.copy(), theta.copy(), sigma.copy(), rr.copy()]
         gam_hist = [[] for _ in range(N)]
         tau_hist = [[] for _ in range(N)]
+        a_max = np.full(N, 20.0)
+        if loop_gain is not None:
+            a_max = np.clip(loop_gain / ((P(k) * c * degree + lam) * dt), 0.1, 20.0)
+        ran = S_k
         for s in range(S_k):
             t = s * dt
             taus = np.zeros((N, 2))
@@ -88,6 +104,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
                         delta += A[i, j] * ((tl[i] - tl[j]) + (qd[i] - qd[j]) + lam * (q[i] - q[j] - eij))
                 if ldiag[i]:
                     delta += tl[i] + (qd[i] - q0d_fn(t)) + lam * (q[i] - q0_fn(t) - eps[i])
+                delta = c[i] * delta
                 e = q[i] - q0_fn(t) - eps[i]
                 gam_hist[i].append((qd[i] - q0d_fn(t)) + lam * e + tl[i])
                 Y = Psi(q[i], qd[i], arms[i][4])
@@ -102,7 +119,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
                 te = tau_e_fn(t)
                 tl_dot = kf * te - gam * tl[i]
                 taubar = P(k) * delta + lam * qd[i] + tl_dot - Y @ th - sg - rho
-                al = np.clip(alpha[i, s] + eta_a * delta @ taubar, 0.1, 20)
+                al = np.clip(alpha[i, s] + eta_a * delta @ taubar, 0.1, a_max[i])
                 new[0][i, s], new[1][i, s], new[2][i, s], new[3][i, s] = al, th, sg, r_new
                 taus[i] = te - al * taubar
                 tau_hist[i].append(taus[i])
@@ -119,6 +136,14 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
                 k4 = f(t + dt, x + dt * k3)
                 x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
                 q[i], qd[i], tl[i] = x[:2], x[2:4], x[4:]
+            if np.any(np.abs(qd) > qd_max) or np.any(q > q_max):  # a safety stop: the team's trial ends with s samples
+                ran = s
+                for arr, old in zip(new, (alpha, theta, sigma, rr)):
+                    arr[:, s:S_k] = old[:, s:S_k]
+                gam_hist = [h[:s] for h in gam_hist]
+                tau_hist = [h[:s] for h in tau_hist]
+                break
+        S_k = ran
         if f_q > 0 and S_k > 30:
             b, a = butter(2, 2 * f_q * dt)
             for arr in new:
@@ -135,5 +160,5 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
                 gamma_mean=gn.mean(), gamma_max=gn.max(),
                 tau_l2=np.sqrt(dt * np.sum(np.linalg.norm(tau, axis=1) ** 2)),
             ))
-        out.append(rows)
+        out.append((rows, S_k))
     return out

@@ -61,8 +61,8 @@ def test_one_sample_of_the_compiled_kernel_is_the_plain_float_law_bit_for_bit(ca
         np.array([lk.eps for lk in links]).reshape(m, 2), np.array([1.0, *lead.eps]) if leader else np.zeros(3),
         np.ascontiguousarray(ref), tab, np.array([gains.lam, gains.gam, gains.kf, P]),
         np.array([params.eta_alpha, params.eta_theta, params.eta_sigma, params.eta_r, params.alpha_min,
-                  params.alpha_max, params.theta_bound, params.sigma_bound, params.r_bound]),
-        armv, dt, prof.alpha, prof.theta, prof.sigma, prof.r, traj, out)
+                  params.alpha_max, params.theta_bound, params.sigma_bound, params.r_bound, 1.0]),
+        armv, dt, prof.alpha, prof.theta, prof.sigma, prof.r, traj, out, np.zeros((3, 3)))
 
     np.testing.assert_array_equal(bits(traj[s, 3:]), bits([tau, delta]))
     np.testing.assert_array_equal(bits(out), bits([qn, qdn, tln]))

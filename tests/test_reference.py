@@ -10,20 +10,44 @@ from .reference_impl import run
 METRICS = ("gamma_l2", "gamma_rms", "gamma_mean", "gamma_max", "tau_l2")
 
 
+def drawn_lengths(exp):
+    from dilic.agents.trial_length import draw_length, samples_of
+
+    return [samples_of(draw_length(exp.trial_length, T=exp.T, seed=exp.seed, iteration=k), exp.dt, exp.samples)
+            for k in range(1, exp.iterations + 1)]
+
+
 @pytest.mark.parametrize("exact", [False, True], ids=["default", "exact-law"])
 def test_simulation_matches_independent_implementation(exact):
     exp = config.load(None, ["iterations=3", "dt=0.002"], exact=exact)
     rows = simulate(experiment=exp)
-    f_q = 0.0 if exact else 10.0
-
-    def P(k):  # the default ramps P from 10 (k = 1) to 30 (k = 21)
-        return 10.0 if exact else 10.0 + 20.0 * min(1.0, (k - 1) / 20)
-
-    lengths = [r["samples"] for r in rows if r["agent"] == 1]
+    g = exp.gains
+    lengths = drawn_lengths(exp)
     assert len(set(lengths)) > 1, "the check should cover trials of different lengths"
-    ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]],
-              arms=[(1.0, 1.0, 0.5, 0.5, 9.81)] * 2, lengths=lengths, T=12.0, dt=0.002, P=P, f_q=f_q)
+    arms = [(1.0, 1.0, 0.5, 0.5, 9.81)] * 2
+    ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]], arms=arms, lengths=lengths,
+              T=12.0, dt=0.002, P=lambda k: g.P_at(k, 2, exp.dt)[0], f_q=exp.q_filter.f_q, normalise=g.normalise,
+              loop_gain=g.loop_gain)
     for r in rows:
-        want = ref[r["iteration"] - 1][r["agent"] - 1]
+        want, S_k = ref[r["iteration"] - 1]
+        assert r["samples"] == S_k
         for m in METRICS:
-            assert r[m] == pytest.approx(want[m], rel=1e-6), (r["iteration"], r["agent"], m)
+            assert r[m] == pytest.approx(want[r["agent"] - 1][m], rel=1e-6), (r["iteration"], r["agent"], m)
+
+
+def test_trials_that_end_on_a_safety_stop_match_the_independent_implementation():
+    # agent 2's second joint may not pass 0.78 rad; the paper's reference takes it to about 0.82 rad,
+    # so every trial ends when it gets there, for the whole team
+    exp = config.load(None, ["iterations=3", "dt=0.002", "agents.1.arm.q_max=[3.0, 0.78]"])
+    rows = simulate(experiment=exp)
+    g = exp.gains
+    ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]], arms=[(1.0, 1.0, 0.5, 0.5, 9.81)] * 2,
+              lengths=drawn_lengths(exp), T=12.0, dt=exp.dt, P=lambda k: g.P_at(k, 2, exp.dt)[0],
+              f_q=exp.q_filter.f_q, normalise=g.normalise, loop_gain=g.loop_gain, q_max=[[3.0, 3.0], [3.0, 0.78]])
+    assert all(S_k < exp.samples for _, S_k in ref)  # every trial was cut short
+    assert all(r["status"].startswith("safety stop: agent 2, q2 = 0.78") for r in rows)
+    for r in rows:
+        want, S_k = ref[r["iteration"] - 1]
+        assert r["samples"] == S_k, r
+        for m in METRICS:
+            assert r[m] == pytest.approx(want[r["agent"] - 1][m], rel=1e-6), (r["iteration"], r["agent"], m)
