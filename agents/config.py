@@ -112,15 +112,15 @@ class Gains(Strict):
     # The law uses delta_i / (d_i + l_i), d_i + l_i being the sum of agent i's own
     # weights: its feedback and learning then act on about gamma_i however many
     # neighbours it has. false: the paper's law.
-    normalise: bool = False
+    normalise: bool = True
     # P and the learning rates are given for this sample time [s]; at a longer dt they
     # are scaled by dt_ref / dt (the gains per sample stay what they were tuned to).
-    # Omitted: as given at any dt.
-    dt_ref: float | None = Field(default=None, gt=0)
+    # 0: as given at any dt.
+    dt_ref: float = Field(default=0.001, ge=0)
     # A bound on each agent's loop gain per sample: alpha (P c_i (d_i + l_i) + Lambda) dt
     # <= loop_gain, applied as a lower alpha_max for the trial (c_i = 1 / (d_i + l_i)
-    # when normalised, else 1). Omitted: alpha_max alone.
-    loop_gain: float | None = Field(default=None, gt=0)
+    # when normalised, else 1). 0: alpha_max alone. docs/learning.md says why 0.11.
+    loop_gain: float = Field(default=0.11, ge=0)
 
     def P_at(self, k: int, n: int, dt: float | None = None) -> list[float]:
         """Diagonal of P at iteration k: P, moving linearly to P_final by k = 1 + P_ramp
@@ -136,7 +136,7 @@ class Gains(Strict):
 
     def dt_scale(self, dt: float) -> float:
         """The factor on P and the learning rates at sample time dt: min(1, dt_ref / dt)."""
-        return min(1.0, self.dt_ref / dt) if self.dt_ref is not None else 1.0
+        return min(1.0, self.dt_ref / dt) if self.dt_ref > 0 else 1.0
 
     def rates_at(self, dt: float) -> dict[str, float]:
         """eta_alpha, eta_theta, eta_sigma, eta_r at sample time dt."""
@@ -348,6 +348,9 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains = data.setdefault("gains", {})
         gains["P_final"] = gains.get("P", Gains().P)
         gains["P_ramp"] = 0
+        gains["normalise"] = False
+        gains["dt_ref"] = 0.0
+        gains["loop_gain"] = 0.0
         data["q_filter"] = {"f_q": 0.0}
     return parse(data)
 

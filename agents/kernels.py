@@ -43,13 +43,13 @@ from numba import njit
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 
-@njit(**_JIT)
+@njit(inline="always", **_JIT)
 def _clip(x: float, lo: float, hi: float) -> float:
     # The saturation P(.): a NaN goes to lo (as the written-out law always did).
     return x if lo <= x <= hi else (hi if x > hi else lo)
 
 
-@njit(**_JIT)
+@njit(inline="always", **_JIT)
 def law_sample(s, X, me, nbr, w, eps, lead, ref, Psi, te, gains, rates, alpha, theta, sigma, r, tau, delta, dn):
     """Steps 2-9 of section 6 at sample s for any n, p: writes tau (n,) N m and
     delta (n,) rad/s, and this iteration's profiles at s.
@@ -107,10 +107,14 @@ def law_sample(s, X, me, nbr, w, eps, lead, ref, Psi, te, gains, rates, alpha, t
 @njit(**_JIT)
 def two_link_regressor(g, q, qd, Psi):
     """Psi(q, q') (2, 3) of the paper's arm, with C q' + G = Psi theta (property P2)."""
-    s2 = math.sin(q[1])
-    gc12 = g * math.cos(q[0] + q[1])
+    _regressor_trig(g, math.sin(q[1]), math.cos(q[0] + q[1]), math.cos(q[0]), qd, Psi)
+
+
+@njit(inline="always", **_JIT)
+def _regressor_trig(g, s2, c12, c1, qd, Psi):
+    gc12 = g * c12
     Psi[0, 0] = -s2 * (2.0 * qd[0] * qd[1] + qd[1] * qd[1])
-    Psi[0, 1] = g * math.cos(q[0])
+    Psi[0, 1] = g * c1
     Psi[0, 2] = gc12
     Psi[1, 0] = s2 * qd[0] * qd[0]
     Psi[1, 1] = 0.0
@@ -120,13 +124,18 @@ def two_link_regressor(g, q, qd, Psi):
 @njit(**_JIT)
 def _accel(arm, q1, q2, v1, v2, u1, u2):
     # q'' = M^-1 (u - C q' - G) for the net torque u, the 2x2 solve written out
+    return _accel_trig(arm, math.cos(q2), math.sin(q2), math.cos(q1 + q2), math.cos(q1), v1, v2, u1, u2)
+
+
+@njit(inline="always", **_JIT)
+def _accel_trig(arm, c2, s2, c12, c1, v1, v2, u1, u2):
+    # _accel with cos q2, sin q2, cos(q1 + q2), cos q1 given
     a, b = arm[0], arm[1]
-    c2 = math.cos(q2)
-    h = b * math.sin(q2)
-    gc12 = arm[4] * math.cos(q1 + q2)
+    h = b * s2
+    gc12 = arm[4] * c12
     m11 = a + arm[2] + 2.0 * b * c2
     m12 = a + b * c2
-    r1 = u1 - (-h * v2 * v1 - h * (v1 + v2) * v2 + arm[3] * math.cos(q1) + gc12)
+    r1 = u1 - (-h * v2 * v1 - h * (v1 + v2) * v2 + arm[3] * c1 + gc12)
     r2 = u2 - (h * v1 * v1 + gc12)
     det = m11 * a - m12 * m12
     return (a * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
@@ -136,11 +145,18 @@ def _accel(arm, q1, q2, v1, v2, u1, u2):
 def two_link_rk4(arm, dt, s, q, qd, tau, tab, qn, qdn):
     """(q, q') at t_{s+1} into qn, qdn from (q, q') at t_s, tau held over the step
     (section 6, step 10), with the net external torque of ``tab`` at t, t + dt/2, t + dt."""
+    q1, q2 = q[0], q[1]
+    _rk4_trig(arm, dt, s, q, qd, tau, tab, qn, qdn, math.cos(q2), math.sin(q2), math.cos(q1 + q2), math.cos(q1))
+
+
+@njit(inline="always", **_JIT)
+def _rk4_trig(arm, dt, s, q, qd, tau, tab, qn, qdn, c2, s2, c12, c1):
+    # two_link_rk4 with the first stage's trigonometry given (the regressor computed it)
     h = 0.5 * dt
     n0, nh, n1 = tab[2 * s, 1], tab[2 * s + 1, 1], tab[2 * s + 2, 1]
     t1, t2 = tau[0], tau[1]
     q1, q2, v1, v2 = q[0], q[1], qd[0], qd[1]
-    a1, a2 = _accel(arm, q1, q2, v1, v2, t1 + n0[0], t2 + n0[1])
+    a1, a2 = _accel_trig(arm, c2, s2, c12, c1, v1, v2, t1 + n0[0], t2 + n0[1])
     b1, b2 = _accel(arm, q1 + h * v1, q2 + h * v2, v1 + h * a1, v2 + h * a2, t1 + nh[0], t2 + nh[1])
     c1, c2 = _accel(arm, q1 + h * (v1 + h * a1), q2 + h * (v2 + h * a2), v1 + h * b1, v2 + h * b2,
                     t1 + nh[0], t2 + nh[1])
@@ -154,7 +170,7 @@ def two_link_rk4(arm, dt, s, q, qd, tau, tab, qn, qdn):
     qdn[1] = v2 + k * (a2 + 2.0 * b2 + 2.0 * c2 + d2)
 
 
-@njit(**_JIT)
+@njit(inline="always", **_JIT)
 def filter_rk4(gains, dt, s, tl, tab, tln):
     """One RK4 step of tau_l' = K_F tau_e - Gamma tau_l (eq. 11) into tln, with tau_e
     at t, t + dt/2, t + dt. Separate from the plant (it does not depend on q): the
@@ -171,7 +187,7 @@ def filter_rk4(gains, dt, s, tl, tab, tln):
         tln[j] = x + wk * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-@njit(**_JIT)
+@njit(inline="always", **_JIT)
 def two_link_sample(s, X, me, nbr, w, eps, lead, ref, tab, gains, rates, arm, dt, alpha, theta, sigma, r, traj, out,
                     work):
     """One whole sample of one agent with the paper's arm: the law (steps 2-9), the
@@ -182,14 +198,16 @@ def two_link_sample(s, X, me, nbr, w, eps, lead, ref, tab, gains, rates, arm, dt
     for j in range(q.shape[0]):
         row[0, j], row[1, j], row[2, j] = q[j], qd[j], X[me, 2, j]
     Psi = work[:2]
-    two_link_regressor(arm[5], q, qd, Psi)
+    # sin q2, cos(q1 + q2), cos q1 serve the regressor and the plant's first RK4 stage
+    s2, c12, c1 = math.sin(q[1]), math.cos(q[0] + q[1]), math.cos(q[0])
+    _regressor_trig(arm[5], s2, c12, c1, qd, Psi)
     law_sample(s, X, me, nbr, w, eps, lead, ref, Psi, tab[2 * s, 0], gains, rates,
                alpha, theta, sigma, r, row[3], row[4], work[2, :2])
-    two_link_rk4(arm, dt, s, q, qd, row[3], tab, out[0], out[1])
+    _rk4_trig(arm, dt, s, q, qd, row[3], tab, out[0], out[1], math.cos(q[1]), s2, c12, c1)
     filter_rk4(gains, dt, s, X[me, 2], tab, out[2])
 
 
-@njit(**_JIT)
+@njit(inline="always", **_JIT)
 def breach(q, qd, tau, q_min, q_max, qd_max):
     """0 if the next state is finite and inside the joint limits, 1 if it (or the
     torque) is not finite (diverged), 2 if it is beyond a limit (a safety stop)."""

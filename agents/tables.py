@@ -55,7 +55,7 @@ def trial_rates(c: AgentConfig, tb: AgentTables, gains: ImpedanceGains, P: list[
     """The rates of one trial: the run's, with alpha_max lowered so that the loop gain
     alpha (P c_i (d_i + l_i) + Lambda) dt stays within ``loop_gain`` (when set)."""
     rates = tb.rates
-    if c.loop_gain is None:
+    if not c.loop_gain > 0:
         return rates
     degree = float(tb.w.sum()) + (float(tb.lead[0]) if tb.leader else 0.0)
     k = max(p * rates[9] * degree + lam for p, lam in zip(P, gains.lam))

@@ -95,7 +95,7 @@ class AgentConfig:
     eta_sigma: float
     eta_r: float
     normalise: bool = False  # the law uses delta_i / (d_i + l_i) (from the agent's own weights)
-    loop_gain: float | None = None  # bound on alpha (P c_i (d_i + l_i) + Lambda) dt per sample; None: none
+    loop_gain: float = 0.0  # bound on alpha (P c_i (d_i + l_i) + Lambda) dt per sample; 0: none
     bounds: Bounds
     q_filter: QFilter
 

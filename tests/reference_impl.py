@@ -90,7 +90,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
         gam_hist = [[] for _ in range(N)]
         tau_hist = [[] for _ in range(N)]
         a_max = np.full(N, 20.0)
-        if loop_gain is not None:
+        if loop_gain:
             a_max = np.clip(loop_gain / ((P(k) * c * degree + lam) * dt), 0.1, 20.0)
         ran = S_k
         for s in range(S_k):

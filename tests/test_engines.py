@@ -10,13 +10,15 @@ from dilic.agents.simulate import simulate
 
 from .conftest import experiment
 
+UNSTABILISED = ["gains.normalise=false", "gains.dt_ref=0", "gains.loop_gain=0"]
 MIXED = ("agents=[{id=1, offset=[0.1, 0.1], arm={m=1.4, I=0.4}}, {id=2, offset=[0.2, 0.2]},"
          " {id=3, offset=[0.0, 0.3], arm={m=0.7, l=0.9, lc=0.45}}, {id=4, offset=[0.3, 0.0]}]")
 TEAMS = {
     "paper": ["iterations=3", "dt=0.002", "seed=7"],
-    # a ring of mixed arms at dt = 2 ms: every trial ends on a safety stop (issue 12's case)
+    # a ring of mixed arms at dt = 2 ms under the law without its stabilisers (the Q-filter and
+    # the gain ramp kept): every trial ends on a safety stop (issue 12's case)
     "ring4-breaching": ["iterations=3", "dt=0.002", "seed=3", MIXED, "edges=[[1, 2], [2, 3], [3, 4], [4, 1]]",
-                        "leaders=[2]"],
+                        "leaders=[2]", *UNSTABILISED],
     "line5": ["iterations=2", "dt=0.002", "T=4.0", 'trial_length={kind="uniform", low=2.0, high=4.0}',
               "agents=[{id=1, offset=[0.1, 0.1]}, {id=2, offset=[0.2, 0.2]}, {id=3, offset=[0.0, 0.3]},"
               " {id=4, offset=[0.3, 0.0]}, {id=5, offset=[0.1, 0.2]}]",

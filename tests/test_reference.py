@@ -10,6 +10,11 @@ from .reference_impl import run
 METRICS = ("gamma_l2", "gamma_rms", "gamma_mean", "gamma_max", "tau_l2")
 
 
+def rates(gains, dt):
+    r = gains.rates_at(dt)
+    return dict(eta_a=r["eta_alpha"], eta_th=r["eta_theta"], eta_s=r["eta_sigma"], eta_r=r["eta_r"])
+
+
 def drawn_lengths(exp):
     from dilic.agents.trial_length import draw_length, samples_of
 
@@ -27,7 +32,7 @@ def test_simulation_matches_independent_implementation(exact):
     arms = [(1.0, 1.0, 0.5, 0.5, 9.81)] * 2
     ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]], arms=arms, lengths=lengths,
               T=12.0, dt=0.002, P=lambda k: g.P_at(k, 2, exp.dt)[0], f_q=exp.q_filter.f_q, normalise=g.normalise,
-              loop_gain=g.loop_gain)
+              loop_gain=g.loop_gain, **rates(g, exp.dt))
     for r in rows:
         want, S_k = ref[r["iteration"] - 1]
         assert r["samples"] == S_k
@@ -43,7 +48,8 @@ def test_trials_that_end_on_a_safety_stop_match_the_independent_implementation()
     g = exp.gains
     ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]], arms=[(1.0, 1.0, 0.5, 0.5, 9.81)] * 2,
               lengths=drawn_lengths(exp), T=12.0, dt=exp.dt, P=lambda k: g.P_at(k, 2, exp.dt)[0],
-              f_q=exp.q_filter.f_q, normalise=g.normalise, loop_gain=g.loop_gain, q_max=[[3.0, 3.0], [3.0, 0.78]])
+              f_q=exp.q_filter.f_q, normalise=g.normalise, loop_gain=g.loop_gain, q_max=[[3.0, 3.0], [3.0, 0.78]],
+              **rates(g, exp.dt))
     assert all(S_k < exp.samples for _, S_k in ref)  # every trial was cut short
     assert all(r["status"].startswith("safety stop: agent 2, q2 = 0.78") for r in rows)
     for r in rows:

@@ -135,9 +135,11 @@ LIFTED = [f"agents.{i}.arm.{f}={v}" for i in (0, 1) for f, v in
 @pytest.mark.parametrize("limits, reason", [([], "safety stop: agent "), (LIFTED, "diverged: agent ")],
                          ids=["joint limits", "no limits"])
 def test_a_diverging_plant_ends_the_trial_for_everyone_and_learning_goes_on(limits, reason, engine):
-    # dt = 10 ms is too coarse for the paper's gains: the plant diverges within samples.
-    # The joint limits stop it first; without them it runs until a number is not finite.
-    rows = simulate(experiment=experiment("iterations=2", "dt=0.01", *limits), engine=engine)
+    # dt = 10 ms is too coarse for the paper's gains unless they are tied to dt: the plant
+    # diverges within samples. The joint limits stop it first; without them it runs until a
+    # number is not finite.
+    unstabilised = ["gains.normalise=false", "gains.dt_ref=0", "gains.loop_gain=0"]
+    rows = simulate(experiment=experiment("iterations=2", "dt=0.01", *unstabilised, *limits), engine=engine)
     assert len(rows) == 4
     for k in (1, 2):
         trial = [r for r in rows if r["iteration"] == k]

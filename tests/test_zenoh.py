@@ -43,7 +43,17 @@ TEAMS = {
     "line5": ["--iterations", "2", "--dt", "0.002", *SHORT,
               "--set", "agents=[{id=1, offset=[0.1, 0.1]}, {id=2, offset=[0.2, 0.2]}, {id=3, offset=[0.0, 0.3]}, {id=4, offset=[0.3, 0.0]}, {id=5, offset=[0.1, 0.2]}]",
               "--set", "edges=[[1, 2], [2, 3], [3, 4], [4, 5]]", "--set", "leaders=[3]"],
+    # every trial ends on a safety stop, decided by the law and the plant: the same sample everywhere
+    "ring4-breaching": ["--iterations", "3", "--dt", "0.002", "--seed", "3", "--set", "leaders=[2]",
+                        "--set", "edges=[[1, 2], [2, 3], [3, 4], [4, 1]]",
+                        "--set", "agents=[{id=1, offset=[0.1, 0.1], arm={m=1.4, I=0.4}}, {id=2, offset=[0.2, 0.2]},"
+                                 " {id=3, offset=[0.0, 0.3], arm={m=0.7, l=0.9, lc=0.45}}, {id=4, offset=[0.3, 0.0]}]",
+                        "--set", "gains.normalise=false", "--set", "gains.dt_ref=0", "--set", "gains.loop_gain=0"],
 }
+
+
+def trial_files(folder):
+    return {p.name: p.read_bytes() for p in sorted((folder / "trials").glob("*.npz"))}
 
 
 @pytest.mark.parametrize("team", TEAMS)
@@ -51,9 +61,38 @@ def test_dilic_run_writes_the_numbers_of_dilic_simulate(team, procs, tmp_path):
     args = TEAMS[team]
     out = tmp_path / "run"
     p = procs.start("run", *args, "--out", str(out), name="run")
-    assert procs.wait(p, 180) == 0, procs.log(p)
+    assert procs.wait(p, 180) == (3 if team == "ring4-breaching" else 0), procs.log(p)
     assert (out / "metrics.csv").read_text() == sim_metrics(args, tmp_path)
+    assert trial_files(out) == trial_files(tmp_path / "sim")  # trajectories, gamma and profiles, bit for bit
+    if team == "ring4-breaching":
+        assert "early ends: 3 of 3 trials (safety stop 3)" in procs.log(p)
     wait_until(lambda: no_process_left(p), 10, "every agent process to exit")
+
+
+def test_a_stop_at_a_given_sample_gives_the_numbers_of_simulate(procs, tmp_path):
+    from dilic.agents import config
+    from dilic.agents.simulate import simulate
+
+    port = free_port()
+    out = tmp_path / "run"
+    args = ["--iterations", "2", "--set", "T=20.0", "--set", 'trial_length={kind="fixed"}']
+    co = procs.start("coordinator", *args, "--verbose", "--listen", f"tcp/127.0.0.1:{port}", "--out", str(out),
+                     name="co")
+    for i in (1, 2):
+        procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
+                    "--listen", f"tcp/127.0.0.1:{free_port()}", name=f"agent{i}")
+    wait_until(lambda: "trial 1: started" in procs.log(co), 60, "the first trial to start")
+    s = procs.start("stop", "--connect", f"tcp/127.0.0.1:{port}", "--at-sample", "1500", name="stop")
+    assert procs.wait(s, 20) == 0, procs.log(s)
+    assert "after sample 1500" in procs.log(s)
+    assert procs.wait(co, 180) == 0, procs.log(co)
+    exp = config.load(None, ["iterations=2", "T=20.0", 'trial_length={kind="fixed"}'])
+    simulate(experiment=exp, out=tmp_path / "sim", stop_at=lambda k: 1500 if k == 1 else None)
+    assert (out / "metrics.csv").read_text() == (tmp_path / "sim" / "metrics.csv").read_text()
+    assert trial_files(out) == trial_files(tmp_path / "sim")
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    assert {(r["samples"], r["status"]) for r in rows if r["iteration"] == "1"} == {
+        ("1500", "stopped: stop requested at sample 1500")}
 
 
 def test_coordinator_and_agents_started_separately(procs, tmp_path):
