@@ -4,9 +4,11 @@ experiment and writes their metrics to docs/learning/data/<variant>.csv.
     .venv/bin/python docs/learning/study.py VARIANT [VARIANT ...]    # or: all
     .venv/bin/python docs/learning/study.py --plot                   # figures from the data
 
-Each variant is a list of --set overrides on the paper's experiment with dilic's
-default law (P from 10 to 30 over iterations 1-21, Q-filter at 10 Hz). The data
-files in data/ were written by the commands of docs/learning.md.
+Each variant is a list of --set overrides on the paper's experiment with the
+law that was dilic's default when this study was made (P from 10 to 30 over
+iterations 1-21, Q-filter at 10 Hz; without the stabilisers added since, which
+PREVIOUS turns off). The data files in data/ were written by the commands of
+docs/learning.md's appendix.
 """
 
 from __future__ import annotations
@@ -46,8 +48,12 @@ VARIANTS: dict[str, list[str]] = {
 }
 
 
+# the previous default: today's default without delta normalised, gains tied to dt, the loop-gain bound
+PREVIOUS = ["gains.normalise=false", "gains.dt_ref=0", "gains.loop_gain=0"]
+
+
 def run(name: str) -> None:
-    exp = config.load(None, VARIANTS[name])
+    exp = config.load(None, PREVIOUS + VARIANTS[name])
     t0 = time.perf_counter()
     rows = simulate(experiment=exp)
     DATA.mkdir(exist_ok=True)
