@@ -185,7 +185,7 @@ def warm_cache() -> None:
 def run_sweep(*, points: list[Point], out: Path, jobs: int, keep_trials: int = 0,
               on_progress: Callable[[int, int, list[Outcome]], None] | None = None) -> list[Outcome]:
     """Run every point not yet done (``jobs`` at a time); returns every point's outcome.
-    ``on_progress(trials done, trials in all, outcomes so far)`` is called about twice a second."""
+    ``on_progress(trials done, trials in all, outcomes so far)`` is called ten times a second."""
     out = Path(out)
     index = out / "sweep.json"
     if index.exists():
@@ -207,12 +207,13 @@ def run_sweep(*, points: list[Point], out: Path, jobs: int, keep_trials: int = 0
         else:
             shutil.rmtree(out / p.name, ignore_errors=True)  # a point cut short runs again from the start
             todo.append(p)
-    if todo:
-        warm_cache()
     running: dict[str, tuple[subprocess.Popen, float, Path]] = {}
+    warm = not todo
     try:
         while todo or running:
-            while todo and len(running) < jobs:
+            # The first point starts at once; the others once this process has the
+            # kernels compiled (or loaded from the cache), so that they all load them.
+            while todo and len(running) < (jobs if warm else 1):
                 p = todo.pop(0)
                 folder = out / p.name
                 log = open(out / f".{p.name}.log", "wb")
@@ -220,7 +221,11 @@ def run_sweep(*, points: list[Point], out: Path, jobs: int, keep_trials: int = 0
                                         env={**os.environ, "COLUMNS": "200"})
                 log.close()
                 running[p.name] = (proc, time.monotonic(), folder)
-            time.sleep(0.5)
+            if not warm:
+                warm_cache()
+                warm = True
+                continue
+            time.sleep(0.1)  # a finished point's slot is refilled within 0.1 s
             for name, (proc, t0, folder) in list(running.items()):
                 code = proc.poll()
                 if code is None:
