@@ -121,6 +121,12 @@ class Gains(Strict):
     # <= loop_gain, applied as a lower alpha_max for the trial (c_i = 1 / (d_i + l_i)
     # when normalised, else 1). 0: alpha_max alone. docs/learning.md says why 0.11.
     loop_gain: float = Field(default=0.11, ge=0)
+    # After a trial that ended on a safety stop or a divergence: every agent keeps
+    # the profiles it started that trial from (revert), and P of every later trial
+    # is multiplied by backoff (once per such trial). revert = false, backoff = 1:
+    # learning takes such a trial like any short one (the paper's law).
+    revert: bool = True
+    backoff: float = Field(default=0.5, gt=0, le=1)
 
     def P_at(self, k: int, n: int, dt: float | None = None) -> list[float]:
         """Diagonal of P at iteration k: P, moving linearly to P_final by k = 1 + P_ramp
@@ -351,6 +357,8 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["normalise"] = False
         gains["dt_ref"] = 0.0
         gains["loop_gain"] = 0.0
+        gains["revert"] = False
+        gains["backoff"] = 1.0
         data["q_filter"] = {"f_q": 0.0}
     return parse(data)
 

@@ -55,7 +55,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         ],
         leader=leader,
         **exp.gains.rates_at(exp.dt), normalise=exp.gains.normalise,
-        loop_gain=exp.gains.loop_gain,
+        loop_gain=exp.gains.loop_gain, revert=exp.gains.revert,
         bounds=exp.bounds, q_filter=exp.q_filter,
     )
 
@@ -90,8 +90,11 @@ class TrialResult:
 class Coordinator:
     """Drives the experiment over a bus; call :meth:`serve`, then :meth:`start` per trial."""
 
-    def __init__(self, *, experiment: Experiment, bus: Bus, run: str = "") -> None:
+    def __init__(self, *, experiment: Experiment, bus: Bus, run: str = "", failures: int = 0) -> None:
+        """``failures``: trials of this run already ended on a safety stop or divergence
+        (a resumed run's); each multiplies P of the later trials by gains.backoff."""
         self.exp, self.bus, self.run = experiment, bus, run
+        self.failures = failures
         self.ids = [a.id for a in experiment.agents]
         self._q0, self._q0d = reference_table(experiment.reference, experiment.samples, experiment.dt)
         self._reports: dict[int, AgentReport] = {}
@@ -131,12 +134,18 @@ class Coordinator:
         S_k = samples_of(T_k, e.dt, e.samples)
         return S_k * e.dt, S_k
 
+    def P_at(self, k: int) -> list[float]:
+        """This run's P at iteration k: the schedule, backed off once per failed trial so far."""
+        P = self.exp.gains.P_at(k, self.exp.n, self.exp.dt)
+        f = self.exp.gains.backoff ** self.failures
+        return [f * p for p in P] if f != 1.0 else P
+
     def start(self, k: int) -> TrialStart:
         e = self.exp
         self._length, S_k = self.draw(k)
         M_d, C_d, K_d = e.impedance.at(k)
         msg = TrialStart(experiment=e.name, iteration=k, samples=S_k, M_d=M_d, C_d=C_d, K_d=K_d,
-                         P=e.gains.P_at(k, e.n, e.dt))
+                         P=self.P_at(k))
         self._reports, self._halts, self._lost, self._causes = {}, {}, {}, []
         self._target, self._stopped, self._end = None, False, None
         self._running = msg
@@ -249,6 +258,8 @@ class Coordinator:
             agents[i] = AgentResult(report=rep, gamma=gamma, metrics=trial_metrics(gamma, rep.tau, self.exp.dt))
         self._running = None
         self._lost = {}
+        if ends.kind_of(end.status) in ends.FAILURES:
+            self.failures += 1
         return TrialResult(iteration=start.iteration, samples=start.samples, trial_length=self._length,
                            agents=agents, executed=end.samples, status=end.status)
 

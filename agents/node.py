@@ -25,7 +25,7 @@ from .bus import Bus
 from .config import Experiment
 from .coordinator import Coordinator, TrialResult
 from .errors import DilicError
-from .results import ResultsWriter
+from .results import ResultsWriter, early_ends
 from .service import AgentService
 
 log = logging.getLogger(__name__)
@@ -149,7 +149,9 @@ class CoordinatorNode:
             self.run_id = f"{experiment.name}-{uuid.uuid4().hex[:12]}"
             self.writer = ResultsWriter(out, experiment, self.run_id) if out is not None else None
         self.first = self.writer.recorded + 1 if self.writer is not None else 1
-        self.co = Coordinator(experiment=experiment, bus=bus, run=self.run_id)
+        # a resumed run goes on with the P its failed trials backed off
+        failures = early_ends(self.writer.rows).failures if self.writer is not None else 0
+        self.co = Coordinator(experiment=experiment, bus=bus, run=self.run_id, failures=failures)
         self.alive: set[int] = set()
         self._stops: queue.SimpleQueue[tuple[str, int | None]] = queue.SimpleQueue()  # (reason, at_sample)
         self.statuses: dict[int, Status] = {}

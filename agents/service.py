@@ -326,9 +326,12 @@ class AgentService:
         t, c = self.trial, self.config
         self.trial = None
         keep = t.s if samples is None else min(samples, t.s)
-        end_trial(t.prof, t.prev, samples=keep, written=t.written)
-        q_filter(t.prof, keep, c.q_filter.f_q, c.dt)
-        self.profiles = t.prof
+        if c.revert and ends.kind_of(status) in ends.FAILURES:
+            self.profiles = t.prev  # what this trial learned drove the arm out: keep the profiles before it
+        else:
+            end_trial(t.prof, t.prev, samples=keep, written=t.written)
+            q_filter(t.prof, keep, c.q_filter.f_q, c.dt)
+            self.profiles = t.prof
         self.last_iteration = t.iteration
         if self.checkpoint is not None:
             save_checkpoint(self.checkpoint, Checkpoint(iteration=t.iteration, run=c.run, profiles=self.profiles,

@@ -113,9 +113,12 @@ class TeamEngine:
         end = self._end
         for i, m in enumerate(ms):
             c = m.config
-            p = Profiles(**{k: v[i].copy() for k, v in prof.items()})
-            end_trial(p, prev[i], samples=end.samples, written=written)
-            q_filter(p, end.samples, c.q_filter.f_q, c.dt)
+            if c.revert and ends.kind_of(end.status) in ends.FAILURES:
+                p = prev[i]  # as the agent service does: the profiles before the failed trial
+            else:
+                p = Profiles(**{k: v[i].copy() for k, v in prof.items()})
+                end_trial(p, prev[i], samples=end.samples, written=written)
+                q_filter(p, end.samples, c.q_filter.f_q, c.dt)
             m.profiles, m.last_iteration = p, start.iteration
             if m.checkpoint is not None:
                 save_checkpoint(m.checkpoint, Checkpoint(iteration=start.iteration, run=c.run, profiles=p,

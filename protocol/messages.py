@@ -96,6 +96,7 @@ class AgentConfig:
     eta_r: float
     normalise: bool = False  # the law uses delta_i / (d_i + l_i) (from the agent's own weights)
     loop_gain: float = 0.0  # bound on alpha (P c_i (d_i + l_i) + Lambda) dt per sample; 0: none
+    revert: bool = False  # after a trial that ended on a safety stop or divergence, keep the profiles before it
     bounds: Bounds
     q_filter: QFilter
 

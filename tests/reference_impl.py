@@ -54,7 +54,7 @@ def Psi(q, qd, g=9.81):
 
 def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=10.0,
         eta_a=0.1, eta_th=0.1, eta_s=0.1, eta_r=10.0, normalise=False, loop_gain=None, qd_max=np.inf,
-        q_max=np.inf):
+        q_max=np.inf, revert=False, backoff=1.0):
     """Metrics per iteration (a list of per-agent dicts, and the team's S_k) for the
     drawn S_k list; P(k) is the gain. ``edges``: (i, j) or (i, j, a_ij).
 
@@ -62,7 +62,8 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
     by loop_gain / ((P c_i (d_i + l_i) + Lambda) dt) in each trial. ``qd_max``, ``q_max``
     ((N, 2) or a number): a joint speed or angle beyond them after sample s ends the
     trial for the team with s samples (ALGORITHM.md section 7: learning up to there,
-    the previous profiles beyond).
+    the previous profiles beyond). ``revert``: after such a trial the profiles are
+    those before it; ``backoff``: P of every later trial is multiplied by it.
     """
     S = round(T / dt)
     A = np.zeros((N, N))
@@ -78,7 +79,9 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
     sigma = np.zeros((N, S, 2))
     rr = np.zeros((N, S, 2))
     out = []
+    scale = 1.0  # backoff ** (trials that ended on a safety stop)
     for k, S_k in enumerate(lengths, start=1):
+        Pk = scale * P(k)
         KD, KP = 15.4 + 0.1 / k, 6.0 + 1.5 / k
         lam = (KD + np.sqrt(KD**2 - 4 * KP)) / 2
         gam = (KD - np.sqrt(KD**2 - 4 * KP)) / 2
@@ -91,7 +94,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
         tau_hist = [[] for _ in range(N)]
         a_max = np.full(N, 20.0)
         if loop_gain:
-            a_max = np.clip(loop_gain / ((P(k) * c * degree + lam) * dt), 0.1, 20.0)
+            a_max = np.clip(loop_gain / ((Pk * c * degree + lam) * dt), 0.1, 20.0)
         ran = S_k
         for s in range(S_k):
             t = s * dt
@@ -118,7 +121,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
                     rho = r_new
                 te = tau_e_fn(t)
                 tl_dot = kf * te - gam * tl[i]
-                taubar = P(k) * delta + lam * qd[i] + tl_dot - Y @ th - sg - rho
+                taubar = Pk * delta + lam * qd[i] + tl_dot - Y @ th - sg - rho
                 al = np.clip(alpha[i, s] + eta_a * delta @ taubar, 0.1, a_max[i])
                 new[0][i, s], new[1][i, s], new[2][i, s], new[3][i, s] = al, th, sg, r_new
                 taus[i] = te - al * taubar
@@ -143,8 +146,13 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
                 gam_hist = [h[:s] for h in gam_hist]
                 tau_hist = [h[:s] for h in tau_hist]
                 break
+        failed = ran < S_k
         S_k = ran
-        if f_q > 0 and S_k > 30:
+        if failed:
+            scale *= backoff
+        if failed and revert:
+            new = [alpha, theta, sigma, rr]
+        elif f_q > 0 and S_k > 30:
             b, a = butter(2, 2 * f_q * dt)
             for arr in new:
                 for i in range(N):

@@ -10,7 +10,7 @@ from dilic.agents.simulate import simulate
 
 from .conftest import experiment
 
-UNSTABILISED = ["gains.normalise=false", "gains.dt_ref=0", "gains.loop_gain=0"]
+UNSTABILISED = ["gains.normalise=false", "gains.dt_ref=0", "gains.loop_gain=0", "gains.revert=false", "gains.backoff=1"]
 MIXED = ("agents=[{id=1, offset=[0.1, 0.1], arm={m=1.4, I=0.4}}, {id=2, offset=[0.2, 0.2]},"
          " {id=3, offset=[0.0, 0.3], arm={m=0.7, l=0.9, lc=0.45}}, {id=4, offset=[0.3, 0.0]}]")
 TEAMS = {
@@ -68,3 +68,23 @@ def test_a_stop_at_a_given_sample_ends_the_trial_there(engine, tmp_path):
     by_k = {k: {(r["samples"], r["status"]) for r in rows if r["iteration"] == k} for k in (1, 2, 3)}
     assert by_k[1] == by_k[3] == {(exp.samples, "complete")}
     assert by_k[2] == {(700, "stopped: stop requested at sample 700")}
+
+
+@pytest.mark.parametrize("engine", ["team", "services"])
+def test_after_a_failed_trial_agents_keep_their_profiles_and_p_backs_off(engine, tmp_path):
+    from dilic.agents.bus import InMemoryBus
+    from dilic.protocol.messages import TrialStart
+
+    # agent 2's second joint may not pass 0.78 rad, which the reference reaches: every trial fails
+    exp = experiment("iterations=3", "dt=0.002", "agents.1.arm.q_max=[3.0, 0.78]")
+    log = []
+    rows = simulate(experiment=exp, out=tmp_path, engine=engine, bus=InMemoryBus(log=log))
+    assert all(r["status"].startswith("safety stop: agent 2") for r in rows)
+    starts = {m.iteration: m.P for _, m in log if isinstance(m, TrialStart)}
+    for k in (1, 2, 3):
+        assert starts[k] == [0.5 ** (k - 1) * p for p in exp.gains.P_at(k, 2, exp.dt)], k
+    res = read(tmp_path)
+    for k in (1, 2, 3):  # nothing learned from a failed trial: the initial profiles throughout
+        trial = res.trial(k)
+        np.testing.assert_array_equal(trial["agent1/alpha"], np.ones(exp.samples))
+        np.testing.assert_array_equal(trial["agent2/r"], np.zeros((exp.samples, 2)))

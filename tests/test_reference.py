@@ -49,7 +49,7 @@ def test_trials_that_end_on_a_safety_stop_match_the_independent_implementation()
     ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]], arms=[(1.0, 1.0, 0.5, 0.5, 9.81)] * 2,
               lengths=drawn_lengths(exp), T=12.0, dt=exp.dt, P=lambda k: g.P_at(k, 2, exp.dt)[0],
               f_q=exp.q_filter.f_q, normalise=g.normalise, loop_gain=g.loop_gain, q_max=[[3.0, 3.0], [3.0, 0.78]],
-              **rates(g, exp.dt))
+              revert=g.revert, backoff=g.backoff, **rates(g, exp.dt))
     assert all(S_k < exp.samples for _, S_k in ref)  # every trial was cut short
     assert all(r["status"].startswith("safety stop: agent 2, q2 = 0.78") for r in rows)
     for r in rows:
