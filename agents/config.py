@@ -123,10 +123,11 @@ class Gains(Strict):
     loop_gain: float = Field(default=0.11, ge=0)
     # After a trial that ended on a safety stop or a divergence: every agent keeps
     # the profiles it started that trial from (revert), and P of every later trial
-    # is multiplied by backoff (once per such trial). revert = false, backoff = 1:
-    # learning takes such a trial like any short one (the paper's law).
-    revert: bool = True
-    backoff: float = Field(default=0.5, gt=0, le=1)
+    # is multiplied by backoff (once per such trial). Off by default: on the suite
+    # they made the late failures more frequent (docs/learning.md). revert = false,
+    # backoff = 1: learning takes such a trial like any short one (the paper's law).
+    revert: bool = False
+    backoff: float = Field(default=1.0, gt=0, le=1)
 
     def P_at(self, k: int, n: int, dt: float | None = None) -> list[float]:
         """Diagonal of P at iteration k: P, moving linearly to P_final by k = 1 + P_ramp

@@ -62,7 +62,8 @@ def main() -> None:
     met = {"none early": 0, "max50": 0, "rms100": 0, "all": 0}
     for p in points:
         m = re.match(r"(\d\d-.+?)-dt=([\d.]+)", p.name)
-        team, dt = (m.group(1), m.group(2)) if m else (p.name, "")
+        team = m.group(1) if m else p.name
+        dt = read(p).experiment.dt
         r = point_row(p)
         kinds = ", ".join(f"{k} {n}" for k, n in r["kinds"].items())
         early = f"**{r['early']}** ({kinds})" if r["early"] else "0"
@@ -71,7 +72,7 @@ def main() -> None:
         ok["all"] = all(ok.values())
         for key, v in ok.items():
             met[key] += bool(v)
-        lines.append(f"| {team} | {r['agents']} | {float(dt) * 1e3:g} ms | {early} | {pc(r['rms10'])} | "
+        lines.append(f"| {team} | {r['agents']} | {dt * 1e3:g} ms | {early} | {pc(r['rms10'])} | "
                      f"{pc(r['max50'])} | {pc(r['rms100'])} | {pc(r['rms_last'])} | {r['rms100_agent']} |")
     print("\n".join(lines))
     print(f"\n{len(points)} points: no early end in {met['none early']}, max k=50 target met in {met['max50']}, "
