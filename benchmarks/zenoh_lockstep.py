@@ -181,8 +181,10 @@ def over_zenoh(exp: config.Experiment, layout: str = "mesh") -> list[float]:
 
 
 def in_process(exp: config.Experiment) -> list[float]:
+    # the services engine: the same agent code as over Zenoh, on the in-memory bus (the
+    # team engine would compare the transport with a different driver)
     marks = [time.perf_counter()]
-    simulate(experiment=exp, on_trial=lambda r, rows: marks.append(time.perf_counter()))
+    simulate(experiment=exp, engine="services", on_trial=lambda r, rows: marks.append(time.perf_counter()))
     return [b - a for a, b in zip(marks, marks[1:])]
 
 
