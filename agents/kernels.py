@@ -254,3 +254,46 @@ def team_trial(samples, X, Xn, ptr, nbr, w, eps, lead, ref, tab, gains, rates, a
             return s
         X[:] = Xn
     return samples
+
+
+@njit(**_JIT)
+def filtfilt_columns(b, a, zi, X, out):
+    """``scipy.signal.filtfilt(b, a, X, axis=0)`` for a 2nd-order filter (len(b) = len(a) = 3,
+    a[0] = 1), with its defaults (odd padding of 9 samples, initial states ``zi`` from
+    ``lfilter_zi`` scaled by the first value of each pass), the same bits: the same
+    direct-form-II-transposed steps as scipy's lfilter, the columns' recurrences
+    interleaved. X and out (S, m), S > 9 (section 5b's Q-filter)."""
+    S, m = X.shape
+    n = 9
+    L = S + 2 * n
+    ext = np.empty((L, m))
+    y = np.empty((L, m))
+    z0 = np.empty(m)
+    z1 = np.empty(m)
+    for c in range(m):  # odd extension at both ends, as scipy's odd_ext
+        for i in range(n):
+            ext[i, c] = 2 * X[0, c] - X[n - i, c]
+            ext[n + S + i, c] = 2 * X[S - 1, c] - X[S - 2 - i, c]
+    ext[n:n + S] = X
+    b0, b1, b2, a1, a2 = b[0], b[1], b[2], a[1], a[2]
+    for c in range(m):
+        z0[c] = zi[0] * ext[0, c]
+        z1[c] = zi[1] * ext[0, c]
+    for k in range(L):  # forward
+        for c in range(m):
+            xn = ext[k, c]
+            yn = z0[c] + b0 * xn
+            z0[c] = z1[c] + xn * b1 - yn * a1
+            z1[c] = xn * b2 - yn * a2
+            y[k, c] = yn
+    for c in range(m):
+        z0[c] = zi[0] * y[L - 1, c]
+        z1[c] = zi[1] * y[L - 1, c]
+    for k in range(L - 1, -1, -1):  # backward: the reversed sequence, forward, reversed back
+        for c in range(m):
+            xn = y[k, c]
+            yn = z0[c] + b0 * xn
+            z0[c] = z1[c] + xn * b1 - yn * a1
+            z1[c] = xn * b2 - yn * a2
+            ext[k, c] = yn
+    out[:] = ext[n:n + S]

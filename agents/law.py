@@ -9,6 +9,7 @@ profiles.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,13 +54,30 @@ def load_q_filter() -> None:
     from scipy import signal  # noqa: F401
 
 
-def q_filter(profiles: Profiles, executed: int, f_q: float, dt: float) -> None:
-    """Zero-phase 2nd-order Butterworth low-pass of the executed part of each profile,
-    in place (section 5b). ``f_q = 0`` is the exact law (no filter)."""
-    if f_q <= 0 or executed <= 30:
-        return
+@functools.lru_cache(maxsize=8)
+def _design(f_q: float, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     from scipy import signal as sps  # here, not at import: scipy.signal takes a second to load
 
     b, a = sps.butter(2, 2.0 * f_q * dt)
-    for arr in profiles.arrays().values():
-        arr[:executed] = sps.filtfilt(b, a, arr[:executed], axis=0)
+    return b, a, sps.lfilter_zi(b, a)
+
+
+def q_filter(profiles: Profiles, executed: int, f_q: float, dt: float) -> None:
+    """Zero-phase 2nd-order Butterworth low-pass of the executed part of each profile,
+    in place (section 5b): scipy's ``filtfilt(b, a, x, axis=0)`` with ``b, a =
+    butter(2, 2 f_q dt)``, computed by a compiled copy that gives its bits
+    (``kernels.filtfilt_columns``; tests/test_law.py checks them against scipy).
+    ``f_q = 0`` is the exact law (no filter)."""
+    if f_q <= 0 or executed <= 30:
+        return
+    from . import kernels
+
+    b, a, zi = _design(f_q, dt)
+    arrays = list(profiles.arrays().values())
+    cols = [x[:executed].reshape(executed, -1) for x in arrays]
+    out = np.empty((executed, sum(c.shape[1] for c in cols)))
+    kernels.filtfilt_columns(b, a, zi, np.concatenate(cols, axis=1), out)
+    k = 0
+    for x, c in zip(arrays, cols):
+        x[:executed] = out[:, k:k + c.shape[1]].reshape(x[:executed].shape)
+        k += c.shape[1]

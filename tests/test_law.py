@@ -162,3 +162,17 @@ def test_a_leader_neither_updates_nor_uses_r(rng):
     run_samples(out, S, rng, leader=True)
     np.testing.assert_array_equal(out.r, prev.r)
     assert not np.array_equal(out.sigma, prev.sigma)
+
+
+@pytest.mark.parametrize("case", range(40))
+def test_the_compiled_filtfilt_gives_scipys_bits(case):
+    from scipy.signal import butter, filtfilt, lfilter_zi
+
+    rng = np.random.default_rng(case)
+    f_q, dt = float(rng.choice([2.0, 5.0, 10.0, 20.0])), float(rng.choice([0.0005, 0.001, 0.002, 0.005]))
+    b, a = butter(2, 2 * f_q * dt)
+    S, m = int(rng.integers(31, 5000)), int(rng.integers(1, 9))
+    X = rng.normal(size=(S, m)) * float(rng.choice([1e-6, 1.0, 1e4]))
+    out = np.empty_like(X)
+    kernels.filtfilt_columns(b, a, lfilter_zi(b, a), X, out)
+    np.testing.assert_array_equal(out.view(np.int64), filtfilt(b, a, X, axis=0).view(np.int64))
