@@ -83,7 +83,8 @@ def sweep(
     sweep_mod.comparison_plot(out, outcomes, out / "comparison.png")
     table = Table(title=f"sweep {out}: worst agent's ratio to iteration 1")
     for col in ("point", "status", "early ends", "rms k=10", "max k=50", "rms k=100", "rms last"):
-        table.add_column(col, justify="left" if col in ("point", "status", "early ends") else "right")
+        table.add_column(col, justify="left" if col in ("point", "status", "early ends") else "right",
+                         overflow="fold")  # a point's name is its folder: show it whole
     for r in rows:
         status = r["status"] if r["status"] == "done" else f"[red]{r['status']}[/]"
         early = f"{r['early_ends']} ({r['early_by_kind']})" if r["early_ends"] else ("0" if r["early_ends"] == 0 else "-")
