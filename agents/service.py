@@ -198,7 +198,13 @@ class AgentService:
             self._drop(f"state with vectors of the wrong length (the arms have {self._n} joints)")
             return
         t = self.trial
-        running = t.iteration if t is not None else self.last_iteration + 1
+        # Between trials, the next one is usually last_iteration + 1; but the last one
+        # may run again (a resumed coordinator that never recorded it), and a neighbour
+        # may start it before this agent hears the start.
+        if t is not None:
+            running = t.iteration
+        else:
+            running = self.last_iteration + (0 if self._unconfirmed else 1)
         if msg.iteration < running:
             # a neighbour's last states of a trial that ended early here: expected, not an error
             self._drop("state of a finished trial", quiet=msg.iteration == self.last_iteration)
@@ -211,7 +217,7 @@ class AgentService:
         if t is not None and msg.iteration == t.iteration:
             ok = t.s <= msg.sample <= t.s + 1
         elif t is None:
-            ok = msg.iteration > self.last_iteration and msg.sample == 0
+            ok = msg.iteration >= running and msg.sample == 0
             if ok and len(self._inbox) >= 4:  # keep the few latest; junk cannot pile up
                 del self._inbox[min(self._inbox)]
         else:

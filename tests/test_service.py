@@ -196,3 +196,30 @@ def test_a_results_folder_is_never_overwritten(tmp_path):
     with pytest.raises(ConfigError, match="already holds a run"):
         simulate(experiment=exp, out=tmp_path)
     assert (tmp_path / "metrics.csv").read_bytes() == before
+
+
+def test_a_neighbours_first_state_of_a_trial_run_again_is_kept_when_it_comes_before_the_start(tmp_path):
+    # A resumed coordinator runs an unrecorded trial again; a neighbour may start it (and send
+    # its state 0) before this agent hears the start: that state must wait, not be refused.
+    from dilic.agents.coordinator import Coordinator, config_run_id
+    from dilic.agents.service import AgentService
+    from dilic.protocol import keys
+
+    exp = experiment("iterations=2", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
+    simulate(experiment=exp, out=tmp_path, engine="services")
+    bus = InMemoryBus()
+    co = Coordinator(experiment=exp, bus=bus, run=config_run_id(exp))
+    co.serve()
+    agents = {i: AgentService(agent=i, experiment="paper", bus=bus, checkpoint=tmp_path / "checkpoints" / f"agent-{i}.npz")
+              for i in (1, 2)}
+    for a in agents.values():
+        assert a.fetch_config(timeout=0.0) and a.last_iteration == 2
+    c1 = agent_slice(exp, 1)  # agent 1's state at sample 0: the aligned initial state
+    early = AgentState(experiment="paper", iteration=2, sample=0, agent=1, q=list(c1.initial_q),
+                       qd=list(c1.initial_qd), tau_l=[0.0, 0.0])
+    agents[2]._on_state(keys.agent_state("paper", 1), early)
+    assert (2, 0) in agents[2]._inbox and not agents[2].dropped
+    co.start(2)
+    bus.poll()
+    assert co.complete()
+    assert {r["status"] for r in co.result().rows(exp.dt)} == {"complete"}
