@@ -100,10 +100,11 @@ class Impedance(Strict):
 class Gains(Strict):
     """Feedback gain and learning rates (ALGORITHM.md sections 5-6)."""
 
-    # P rises from 10 to 30 over iterations 1-21: the low gain learns fastest at first,
-    # the high one goes furthest later (docs/learning.md). The paper's law: P constant.
+    # P constant at 10: on the suite of docs/learning.md a ramp to 30 learned the paper's
+    # pair faster but made most teams' error grow again after k = 100 and ended 107 of
+    # 15000 trials on safety stops (10 with P = 10). A ramp: P_final and P_ramp.
     P: float | list[float] = 10.0  # diagonal of P at k = 1: one value for every joint, or (n,)
-    P_final: float | list[float] | None = 30.0  # P after the ramp; omitted = P throughout
+    P_final: float | list[float] | None = None  # P after the ramp; omitted = P throughout
     P_ramp: int = Field(default=20, ge=0)  # iterations over which P moves linearly to P_final
     eta_alpha: float = Field(default=0.1, ge=0)  # rate of alpha_hat
     eta_theta: float = Field(default=0.1, ge=0)  # rate of theta_hat

@@ -110,9 +110,12 @@ def test_toml_writer_round_trips_awkward_values():
     assert tomllib.loads(tomlout.dumps(data)) == data
 
 
-def test_default_gain_ramp_and_the_exact_law():
+def test_default_gain_a_ramp_on_request_and_the_exact_law():
     e = config.Experiment()
-    assert [e.gains.P_at(k, 2)[0] for k in (1, 2, 11, 21, 22, 300)] == [10.0, 11.0, 20.0, 30.0, 30.0, 30.0]
+    assert {e.gains.P_at(k, 2)[0] for k in (1, 2, 11, 21, 22, 300)} == {10.0}
+    r = config.load(None, ["gains.P_final=30", "gains.P_ramp=20"])
+    assert [r.gains.P_at(k, 2)[0] for k in (1, 2, 11, 21, 22, 300)] == [10.0, 11.0, 20.0, 30.0, 30.0, 30.0]
+    assert r.gains.P_at(21, 2, dt=0.002)[0] == 15.0  # tied to dt: dt_ref / dt = 0.5
     x = config.load(None, ["gains.P=12"], exact=True)
     assert x.q_filter.f_q == 0.0
     assert {x.gains.P_at(k, 2)[0] for k in (1, 5, 50)} == {12.0}

@@ -138,7 +138,7 @@ def test_a_diverging_plant_ends_the_trial_for_everyone_and_learning_goes_on(limi
     # dt = 10 ms is too coarse for the paper's gains unless they are tied to dt: the plant
     # diverges within samples. The joint limits stop it first; without them it runs until a
     # number is not finite.
-    unstabilised = ["gains.normalise=false", "gains.dt_ref=0", "gains.loop_gain=0", "gains.revert=false", "gains.backoff=1"]
+    unstabilised = ["gains.normalise=false", "gains.dt_ref=0", "gains.loop_gain=0", "gains.revert=false", "gains.backoff=1", "gains.P_final=30"]
     rows = simulate(experiment=experiment("iterations=2", "dt=0.01", *unstabilised, *limits), engine=engine)
     assert len(rows) == 4
     for k in (1, 2):

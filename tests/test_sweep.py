@@ -80,7 +80,7 @@ def test_the_cli_sweep_writes_its_summary_and_exits_non_zero_on_a_failing_point(
     out = tmp_path / "sw"
     # dt = 10 ms: every trial of the paper's law ends on a safety stop (the point is "failing")
     res = CliRunner().invoke(app, ["sweep", "--set", "dt=0.002,0.01", *[a for s in SMALL for a in ("--fix", s)],
-                                   "--fix", "gains.dt_ref=0", "--fix", "gains.loop_gain=0", "--fix", "gains.normalise=false", "--fix", "gains.revert=false", "--fix", "gains.backoff=1",
+                                   "--fix", "gains.dt_ref=0", "--fix", "gains.loop_gain=0", "--fix", "gains.normalise=false", "--fix", "gains.revert=false", "--fix", "gains.backoff=1", "--fix", "gains.P_final=30",
                                    "-j", "2", "--out", str(out)])
     assert res.exit_code == 1, res.output
     rows = {r["point"]: r for r in csv.DictReader(open(out / "summary.csv"))}
