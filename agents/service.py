@@ -32,6 +32,35 @@ log = logging.getLogger(__name__)
 N_PARAMS = 3  # p of the paper's arm
 
 
+def resumable(saved: Checkpoint, c: AgentConfig) -> bool:
+    """A checkpoint this agent may go on from: of this run, with profiles of its trial length."""
+    return saved.run == c.run and saved.profiles.alpha.shape == (c.samples,)
+
+
+def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples: int, written: int,
+                     status: str) -> Profiles:
+    """The profiles an agent keeps after a trial that ended with ``status`` after the
+    team's ``samples`` (it wrote ``prof`` for ``written`` samples, starting from
+    ``prev``): the learning up to ``samples``, Q-filtered; or ``prev`` itself after a
+    failed trial when the configuration reverts."""
+    if c.revert and ends.kind_of(status) in ends.FAILURES:
+        return prev  # what this trial learned drove the arm out: keep the profiles before it
+    end_trial(prof, prev, samples=samples, written=written)
+    q_filter(prof, samples, c.q_filter.f_q, c.dt)
+    return prof
+
+
+def trial_report(c: AgentConfig, *, iteration: int, samples: int, status: str, base: int, traj: np.ndarray,
+                 profiles: Profiles) -> AgentReport:
+    """The report of one trial: the trajectory ``traj`` (S_k, 5, n) up to ``samples``, and the profiles kept."""
+    tr = traj[:samples]
+    return AgentReport(
+        experiment=c.experiment, iteration=iteration, agent=c.agent, samples=samples, status=status, base=base,
+        q=tr[:, 0].copy(), qd=tr[:, 1].copy(), tau_l=tr[:, 2].copy(), tau=tr[:, 3].copy(), delta=tr[:, 4].copy(),
+        **profiles.arrays(),
+    )
+
+
 @dataclass
 class _Trial:
     iteration: int
@@ -107,7 +136,7 @@ class AgentService:
         if self.checkpoint is not None:
             saved = load_checkpoint(self.checkpoint)
             if saved is not None:
-                if saved.run == c.run and saved.profiles.alpha.shape == (S,):
+                if resumable(saved, c):
                     self.last_iteration, self.profiles, self._before = saved.iteration, saved.profiles, saved.before
                     self._unconfirmed = True
                     log.info("agent %d: resumed its profiles after trial %d from %s", self.id, saved.iteration, self.checkpoint)
@@ -332,22 +361,13 @@ class AgentService:
         t, c = self.trial, self.config
         self.trial = None
         keep = t.s if samples is None else min(samples, t.s)
-        if c.revert and ends.kind_of(status) in ends.FAILURES:
-            self.profiles = t.prev  # what this trial learned drove the arm out: keep the profiles before it
-        else:
-            end_trial(t.prof, t.prev, samples=keep, written=t.written)
-            q_filter(t.prof, keep, c.q_filter.f_q, c.dt)
-            self.profiles = t.prof
+        self.profiles = learned_profiles(c, t.prof, t.prev, samples=keep, written=t.written, status=status)
         self.last_iteration = t.iteration
         if self.checkpoint is not None:
             save_checkpoint(self.checkpoint, Checkpoint(iteration=t.iteration, run=c.run, profiles=self.profiles,
                                                         before=self._before))
-        traj = t.traj[:keep]
-        self.bus.publish(keys.agent_report(self.experiment, self.id), AgentReport(
-            experiment=self.experiment, iteration=t.iteration, agent=self.id, samples=keep, status=status, base=t.base,
-            q=traj[:, 0].copy(), qd=traj[:, 1].copy(), tau_l=traj[:, 2].copy(), tau=traj[:, 3].copy(),
-            delta=traj[:, 4].copy(), **self.profiles.arrays(),
-        ))
+        self.bus.publish(keys.agent_report(self.experiment, self.id), trial_report(
+            c, iteration=t.iteration, samples=keep, status=status, base=t.base, traj=t.traj, profiles=self.profiles))
 
     def _drop(self, reason: str, quiet: bool = False) -> None:
         if not quiet and not self.dropped[reason]:

@@ -17,14 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from dilic.protocol import keys
-from dilic.protocol.messages import AgentConfig, AgentReport, Halted, Message, TrialEnd, TrialStart
+from dilic.protocol.messages import AgentConfig, Halted, Message, TrialEnd, TrialStart
 
 from . import ends, kernels, tables
 from .bus import InMemoryBus
 from .coordinator import Coordinator
 from .impedance import split
-from .law import Profiles, end_trial, load_q_filter, q_filter
-from .service import N_PARAMS
+from .law import Profiles, load_q_filter
+from .service import N_PARAMS, learned_profiles, resumable, trial_report
 from .storage import Checkpoint, load_checkpoint, save_checkpoint
 
 
@@ -51,7 +51,7 @@ class TeamEngine:
             cp = (checkpoints or {}).get(a.id)
             m = _Member(config=c, tables=tb, checkpoint=cp, profiles=Profiles.initial(c.samples, tb.n, N_PARAMS))
             saved = load_checkpoint(cp) if cp is not None else None
-            if saved is not None and saved.run == c.run and saved.profiles.alpha.shape == (c.samples,):
+            if saved is not None and resumable(saved, c):
                 m.profiles, m.before, m.last_iteration = saved.profiles, saved.before, saved.iteration
             self.members.append(m)
         if any(m.config.q_filter.f_q > 0 for m in self.members):
@@ -113,20 +113,13 @@ class TeamEngine:
         end = self._end
         for i, m in enumerate(ms):
             c = m.config
-            if c.revert and ends.kind_of(end.status) in ends.FAILURES:
-                p = prev[i]  # as the agent service does: the profiles before the failed trial
-            else:
-                p = Profiles(**{k: v[i].copy() for k, v in prof.items()})
-                end_trial(p, prev[i], samples=end.samples, written=written)
-                q_filter(p, end.samples, c.q_filter.f_q, c.dt)
+            p = learned_profiles(c, Profiles(**{k: v[i].copy() for k, v in prof.items()}), prev[i],
+                                 samples=end.samples, written=written, status=end.status)
             m.profiles, m.last_iteration = p, start.iteration
             if m.checkpoint is not None:
                 save_checkpoint(m.checkpoint, Checkpoint(iteration=start.iteration, run=c.run, profiles=p,
                                                          before=m.before))
-            tr = traj[i, :end.samples]
-            self.bus.publish(keys.agent_report(name, c.agent), AgentReport(
-                experiment=name, iteration=start.iteration, agent=c.agent, samples=end.samples, status=end.status,
-                base=base[i], q=tr[:, 0].copy(), qd=tr[:, 1].copy(), tau_l=tr[:, 2].copy(),
-                tau=tr[:, 3].copy(), delta=tr[:, 4].copy(), **p.arrays(),
-            ))
+            self.bus.publish(keys.agent_report(name, c.agent), trial_report(
+                c, iteration=start.iteration, samples=end.samples, status=end.status, base=base[i], traj=traj[i],
+                profiles=p))
         self.bus.poll()
