@@ -21,6 +21,7 @@ class AgentTables:
     samples: int  # S of the nominal trial
     dt: float  # [s]
     neighbours: tuple[int, ...]  # ids j, in the order of w and eps (the slice's)
+    degree: float  # d_i + l_i, the sum of the agent's own weights
     w: np.ndarray  # (m,) a_ij
     eps: np.ndarray  # (m, n) eps_ij [rad]
     lead: np.ndarray  # (1 + n,) [l_i, eps_i0]; zeros for a follower
@@ -57,19 +58,10 @@ def trial_rates(c: AgentConfig, tb: AgentTables, gains: ImpedanceGains, P: list[
     rates = tb.rates
     if not c.loop_gain > 0:
         return rates
-    degree = float(tb.w.sum()) + (float(tb.lead[0]) if tb.leader else 0.0)
-    k = max(p * rates[9] * degree + lam for p, lam in zip(P, gains.lam))
+    k = max(p * rates[9] * tb.degree + lam for p, lam in zip(P, gains.lam))
     out = rates.copy()
     out[5] = max(out[4], min(out[5], c.loop_gain / (k * c.dt)))
     return out
-
-
-def delta_scale(c: AgentConfig) -> float:
-    """c_i, the scale of delta_i in the law: 1 / (d_i + l_i) when normalised (the sum of
-    the agent's own weights, which it knows), else 1 (the paper's law)."""
-    if not c.normalise:
-        return 1.0
-    return 1.0 / (sum(nb.weight for nb in c.neighbours) + (c.leader.weight if c.leader is not None else 0.0))
 
 
 def build(c: AgentConfig) -> AgentTables:
@@ -88,13 +80,15 @@ def build(c: AgentConfig) -> AgentTables:
         reference = tuple(c.leader.reference.array(ts, d) for d in (0, 1, 2))
         lead = np.array([c.leader.weight, *c.leader.eps])
     b = c.bounds
+    # d_i + l_i; c_i, the scale of delta_i in the law, is 1 / (d_i + l_i) when normalised, else 1
+    degree = sum(nb.weight for nb in c.neighbours) + (c.leader.weight if c.leader is not None else 0.0)
     return AgentTables(
-        n=n, samples=S, dt=dt, neighbours=tuple(nb.id for nb in c.neighbours),
+        n=n, samples=S, dt=dt, neighbours=tuple(nb.id for nb in c.neighbours), degree=degree,
         w=np.array([nb.weight for nb in c.neighbours], dtype=np.float64),
         eps=np.array([nb.eps for nb in c.neighbours], dtype=np.float64).reshape(len(c.neighbours), n),
         lead=lead, reference=reference, tab=tab, arm=arm,
         rates=np.array([c.eta_alpha, c.eta_theta, c.eta_sigma, c.eta_r, b.alpha_min, b.alpha_max, b.theta, b.sigma, b.r,
-                        delta_scale(c)], dtype=np.float64),
+                        1.0 / degree if c.normalise else 1.0], dtype=np.float64),
         q_min=np.array(a.q_min, dtype=np.float64), q_max=np.array(a.q_max, dtype=np.float64),
         qd_max=np.array(a.qd_max, dtype=np.float64),
         x0=np.array([c.initial_q, c.initial_qd, [0.0] * n], dtype=np.float64),
