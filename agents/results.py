@@ -42,9 +42,9 @@ def checkpoint_file(out: Path, agent: int) -> Path:
     return out / "checkpoints" / f"agent-{agent}.npz"
 
 
-def _row_text(row: dict) -> list[str]:
+def _row_text(row: dict, columns: tuple[str, ...] = COLUMNS) -> list[str]:
     # repr of a float is the shortest text that reads back to the same float
-    return [repr(row[c]) if isinstance(row[c], float) else str(row[c]) for c in COLUMNS]
+    return [repr(row[c]) if isinstance(row[c], float) else str(row[c]) for c in columns]
 
 
 MANIFEST_VERSION = 1
@@ -143,11 +143,16 @@ class ResultsWriter:
 
 
 def metrics_csv(rows: list[dict]) -> str:
+    return csv_text(COLUMNS, rows)
+
+
+def csv_text(columns: tuple[str, ...], rows: list[dict]) -> str:
+    """A CSV table of ``rows`` under ``columns``, floats at full precision."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(COLUMNS)
+    w.writerow(columns)
     for row in rows:
-        w.writerow(_row_text(row))
+        w.writerow(_row_text(row, columns))
     return buf.getvalue()
 
 

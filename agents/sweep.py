@@ -14,8 +14,6 @@ on; resuming runs only the points not yet done.
 
 from __future__ import annotations
 
-import csv
-import io
 import itertools
 import json
 import math
@@ -33,7 +31,7 @@ from pathlib import Path
 from . import config as config_mod
 from . import ends
 from .errors import ConfigError, DilicError
-from .results import early_ends, read
+from .results import csv_text, early_ends, read
 from .storage import atomic_write_text
 
 FAILING_EXIT = 3  # dilic simulate's exit status when too many trials ended on safety stops or divergence
@@ -278,7 +276,7 @@ SUMMARY_COLUMNS = (
 )
 
 
-def _ratio(rows: list[dict], agent: int, k: int, column: str) -> float:
+def ratio(rows: list[dict], agent: int, k: int, column: str) -> float:
     """``column`` at iteration k over iteration 1, for one agent; NaN unless both trials
     are complete (a trial cut short has a smaller error only because it is shorter)."""
     def value(it: int) -> float:
@@ -312,8 +310,8 @@ def summarise(out: Path, outcomes: list[Outcome]) -> list[dict]:
         last = max(res.iterations)
         worst = {}
         for i in res.agents:
-            worst[i] = (_ratio(res.rows, i, 100, "gamma_rms"), _ratio(res.rows, i, 50, "gamma_max"),
-                        _ratio(res.rows, i, 10, "gamma_rms"), _ratio(res.rows, i, last, "gamma_rms"))
+            worst[i] = (ratio(res.rows, i, 100, "gamma_rms"), ratio(res.rows, i, 50, "gamma_max"),
+                        ratio(res.rows, i, 10, "gamma_rms"), ratio(res.rows, i, last, "gamma_rms"))
         key = lambda i: tuple(-x if x == x else -math.inf for x in worst[i])  # noqa: E731 (NaN sorts last)
         w = min(worst, key=key)
         row.update(iterations=len(res.iterations), early_ends=len(early.statuses), failures=early.failures,
@@ -326,12 +324,7 @@ def summarise(out: Path, outcomes: list[Outcome]) -> list[dict]:
 
 
 def summary_csv(rows: list[dict]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(SUMMARY_COLUMNS)
-    for r in rows:
-        w.writerow([repr(r[c]) if isinstance(r[c], float) else str(r[c]) for c in SUMMARY_COLUMNS])
-    return buf.getvalue()
+    return csv_text(SUMMARY_COLUMNS, rows)
 
 
 def comparison_plot(out: Path, outcomes: list[Outcome], path: Path) -> None:
@@ -355,7 +348,7 @@ def comparison_plot(out: Path, outcomes: list[Outcome], path: Path) -> None:
         curve = []
         for k in its:
             rs = [r for r in res.rows if r["iteration"] == k]
-            curve.append(max(_ratio(res.rows, r["agent"], k, "gamma_rms") for r in rs))
+            curve.append(max(ratio(res.rows, r["agent"], k, "gamma_rms") for r in rs))
         (line,) = ax.semilogy(its, curve, lw=1, label=o.name if len(outcomes) <= 12 else None)
         for k, text in early_ends(res.rows).statuses.items():
             kind = ends.kind_of(text)

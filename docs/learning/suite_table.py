@@ -18,19 +18,10 @@ import math
 import re
 from pathlib import Path
 
-from dilic.agents import ends
 from dilic.agents.results import early_ends, read
+from dilic.agents.sweep import ratio
 
 TARGETS = {"rms100": 1e-3, "max50": 1e-2, "rms10": 5e-2}
-
-
-def ratio(rows: list[dict], agent: int, k: int, column: str) -> float:
-    def value(it: int) -> float:
-        r = next((r for r in rows if r["agent"] == agent and r["iteration"] == it), None)
-        return r[column] if r is not None and r["status"] == ends.COMPLETE else math.nan
-
-    first = value(1)
-    return value(k) / first if first else math.nan
 
 
 def point_row(folder: Path) -> dict:
