@@ -20,7 +20,7 @@ from . import trial_length as tl
 from .errors import ConfigError
 from .graph import Graph, make_graph
 from .impedance import ImpedanceGains, split
-from .plant import N_JOINTS, TwoLink
+from .plant import N_JOINTS
 from .signals import JointSignal, Signal, Sinusoid
 
 
@@ -61,9 +61,6 @@ class Arm(Strict):
         if not all(v > 0 for v in self.qd_max):
             raise ValueError(f"qd_max = {self.qd_max}: give speed limits > 0")
         return self
-
-    def plant(self) -> TwoLink:
-        return TwoLink(m=self.m, l=self.l, lc=self.lc, I=self.I, g=self.g)
 
 
 class AgentSpec(Strict):
