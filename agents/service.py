@@ -74,6 +74,11 @@ class _Trial:
     traj: np.ndarray  # (S_k, 5, n) q, q', tau_l, tau, delta per sample
     base: int  # the trial whose profiles this one starts from
     stop_at: int  # halt once this many samples are done (S_k, or lower when stopped)
+    # The stop named its sample (a breach elsewhere, or ``dilic stop --at-sample``):
+    # step that sample too, kept by no one, to see whether this arm breaches there
+    # as well, as every arm is seen to in the lock-step team engine, so that the
+    # status names the same agent in every transport.
+    probe: bool = False
     s: int = 0  # the sample whose step comes next (= samples completed)
     written: int = 0  # samples whose profiles the law wrote (one more than s after a breach)
     halted: bool = False  # stopped stepping; waits for the TrialEnd
@@ -205,7 +210,10 @@ class AgentService:
             return
         t = self.trial
         if t is not None and msg.iteration == t.iteration and not t.halted:
-            t.stop_at = min(t.stop_at, t.s if msg.at_sample is None else msg.at_sample)
+            if msg.at_sample is None:
+                t.stop_at, t.probe = min(t.stop_at, t.s), False
+            elif msg.at_sample < t.stop_at:
+                t.stop_at, t.probe = msg.at_sample, True
             self._advance()
 
     def _on_trial_end(self, key: str, msg: Message) -> None:
@@ -318,7 +326,7 @@ class AgentService:
         tb, inbox, row, out = self.tables, self._inbox, self._row, self._out
         m = len(tb.neighbours)
         X, prof, step, breach = t.X, t.prof, kernels.two_link_sample, kernels.breach
-        while t.s < t.stop_at:
+        while t.s < t.stop_at or (t.probe and t.s == t.stop_at):
             got = inbox.get((t.iteration, t.s))
             if m and (got is None or len(got) < m):
                 return
@@ -339,9 +347,11 @@ class AgentService:
                 # as a shorter T_k.
                 self._halt(ends.breach(self.id, code, s, self.config.arm, out[0], out[1]))
                 return
+            if s == t.stop_at:
+                break  # the probe: nothing of it is kept
             X[0] = out
             t.s = s + 1
-            if t.s < t.stop_at:
+            if t.s < t.stop_at or (t.probe and t.s == t.stop_at):
                 self._publish_state()
         self._halt("")
 

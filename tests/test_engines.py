@@ -1,10 +1,13 @@
 """The two in-process engines (the compiled team loop and the agent services on an
 in-memory bus) write the same bytes, early ends included; a trial has one length."""
 
+import random
+
 import numpy as np
 import pytest
 
 from dilic.agents import ends
+from dilic.agents.bus import InMemoryBus
 from dilic.agents.results import read
 from dilic.agents.simulate import simulate
 
@@ -72,7 +75,6 @@ def test_a_stop_at_a_given_sample_ends_the_trial_there(engine, tmp_path):
 
 @pytest.mark.parametrize("engine", ["team", "services"])
 def test_after_a_failed_trial_agents_keep_their_profiles_and_p_backs_off(engine, tmp_path):
-    from dilic.agents.bus import InMemoryBus
     from dilic.protocol.messages import TrialStart
 
     # agent 2's second joint may not pass 0.78 rad, which the reference reaches: every trial fails
@@ -89,3 +91,48 @@ def test_after_a_failed_trial_agents_keep_their_profiles_and_p_backs_off(engine,
         trial = res.trial(k)
         np.testing.assert_array_equal(trial["agent1/alpha"], np.ones(exp.samples))
         np.testing.assert_array_equal(trial["agent2/r"], np.zeros((exp.samples, 2)))
+
+
+class InterleavedBus(InMemoryBus):
+    """Delivery in a seeded random interleaving of the senders, as a network does it:
+    each sender's messages to each receiver stay in order (Zenoh's per-session FIFO),
+    but which sender's message comes next is drawn at random."""
+
+    def __init__(self, seed: int) -> None:
+        super().__init__()
+        self._rng = random.Random(seed)
+
+    def poll(self, timeout: float = 0.0) -> bool:
+        q, delivered = self._queue, bool(self._queue)
+        while q:
+            heads, seen = [], set()
+            for n, (h, key, _) in enumerate(q):
+                lane = (sender(key), getattr(h, "__self__", h))
+                if lane not in seen:
+                    seen.add(lane)
+                    heads.append(n)
+            n = self._rng.choice(heads)
+            h, key, msg = q[n]
+            del q[n]
+            h(key, msg)
+        return delivered
+
+
+def sender(key: str) -> str:
+    parts = key.split("/")
+    return "/".join(parts[2:4]) if parts[2] == "agent" else "coordinator"
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_services_give_the_team_engines_bytes_whatever_order_messages_arrive_in(seed, tmp_path):
+    # Two arms breach at the same sample: the one named must not depend on which one's
+    # word reached the coordinator first (CI once saw agent 2 named over Zenoh, agent 1
+    # in process): the agents told to stop at that sample step it too, to see.
+    exp = experiment(*TEAMS["ring4-breaching"])
+    simulate(experiment=exp, out=tmp_path / "team", engine="team")
+    simulate(experiment=exp, out=tmp_path / "services", engine="services", bus=InterleavedBus(seed))
+    assert "agent 1, |q2'| = 50.47 rad/s above 10 at sample 678" in (tmp_path / "team" / "metrics.csv").read_text()
+    a, b = files(tmp_path / "team"), files(tmp_path / "services")
+    assert a.keys() == b.keys()
+    for name in a:
+        assert a[name] == b[name], name
