@@ -104,8 +104,11 @@ class Gains(Strict):
     P_final: float | list[float] | None = None  # P after the ramp; omitted = P throughout
     P_ramp: int = Field(default=20, ge=0)  # iterations over which P moves linearly to P_final
     eta_alpha: float = Field(default=0.1, ge=0)  # rate of alpha_hat
-    eta_theta: float = Field(default=0.1, ge=0)  # rate of theta_hat
-    eta_sigma: float = Field(default=0.1, ge=0)  # rate of sigma_hat
+    # theta_hat and sigma_hat learn 5 and 10 times faster than the paper's 0.1: learning
+    # from gamma_hat, a leader (which has no r_hat) was the worst agent of most teams
+    # with the paper's rates (docs/learning.md). --exact-law: the paper's 0.1.
+    eta_theta: float = Field(default=0.5, ge=0)  # rate of theta_hat
+    eta_sigma: float = Field(default=1.0, ge=0)  # rate of sigma_hat
     eta_r: float = Field(default=10.0, ge=0)  # rate of r_hat (followers)
     # The law uses delta_i / (d_i + l_i), d_i + l_i being the sum of agent i's own
     # weights: its feedback and learning then act on about gamma_i however many
@@ -113,8 +116,9 @@ class Gains(Strict):
     normalise: bool = True
     # P and the learning rates are given for this sample time [s]; at a longer dt they
     # are scaled by dt_ref / dt (the gains per sample stay what they were tuned to).
-    # 0: as given at any dt.
-    dt_ref: float = Field(default=0.001, ge=0)
+    # 0 (the default): as given at any dt. Learning from gamma_hat, the scaling made
+    # 2 ms learn slower and no safer on the suite (docs/learning.md).
+    dt_ref: float = Field(default=0.0, ge=0)
     # A bound on each agent's loop gain per sample: alpha (P c_i (d_i + l_i) + Lambda) dt
     # <= loop_gain, applied as a lower alpha_max for the trial (c_i = 1 / (d_i + l_i)
     # when normalised, else 1). 0: alpha_max alone. docs/learning.md says why 0.11.
@@ -126,6 +130,18 @@ class Gains(Strict):
     # backoff = 1: learning takes such a trial like any short one (the paper's law).
     revert: bool = False
     backoff: float = Field(default=1.0, gt=0, le=1)
+    # Learn from gamma_hat_i, the agent's estimate of its own impedance error, instead
+    # of c_i delta_i (the feedback stays P c_i delta_i). A leader knows gamma_i; a
+    # follower knows gamma_i - gamma_j for each neighbour j, and adds it to the
+    # gamma_hat_j its neighbours one hop nearer a leader send with their states. With
+    # delta_i = (Omega gamma)_i, an error the team shares (Omega's slowest mode) gives a
+    # small delta_i and learning along it stalls; gamma_hat does not vanish there.
+    # false: the paper's law. docs/learning.md has the measurements.
+    estimate: bool = True
+    # After each trial the profiles at sample 0 take the values at sample 1: the law
+    # never learns at sample 0 (gamma(0) = delta(0) = 0 from the aligned start), which
+    # left a kick at the start of every trial. false: the paper's law.
+    hold_start: bool = True
 
     def P_at(self, k: int, n: int, dt: float | None = None) -> list[float]:
         """Diagonal of P at iteration k: P, moving linearly to P_final by k = 1 + P_ramp
@@ -330,11 +346,17 @@ def parse(data: dict[str, Any]) -> Experiment:
         raise
 
 
+# The rates of ALGORITHM.md section 5 where the default differs from them.
+PAPER_RATES = {"eta_theta": 0.1, "eta_sigma": 0.1}
+
+
 def load(path: str | Path | None = None, overrides: list[str] | None = None, *, exact: bool = False) -> Experiment:
     """The experiment of a TOML file (or the paper's with no file), with ``key=value`` overrides.
 
     ``exact``: the paper's law exactly as ALGORITHM.md states it, whatever the
-    file says: no Q-filter (f_q = 0) and a constant P (no ramp).
+    file says: no Q-filter (f_q = 0), a constant P (no ramp), none of the
+    stabilisers of ``gains``, and the paper's rates where the file keeps the
+    default's (a rate set to another value is kept: rates are parameters of the law).
     """
     data: dict[str, Any] = {}
     if path is not None:
@@ -358,6 +380,11 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["loop_gain"] = 0.0
         gains["revert"] = False
         gains["backoff"] = 1.0
+        gains["estimate"] = False
+        gains["hold_start"] = False
+        for name, paper in PAPER_RATES.items():  # the paper's rates, unless the user chose others
+            if gains.get(name, getattr(Gains(), name)) == getattr(Gains(), name):
+                gains[name] = paper
         data["q_filter"] = {"f_q": 0.0}
     return parse(data)
 

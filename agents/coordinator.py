@@ -39,6 +39,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
     eps = {a.id: a.offset for a in exp.agents}
     q0 = exp.reference.value(0.0, 0)
     q0d = exp.reference.value(0.0, 1)
+    hops = graph.hops()
     leader = None
     if i in graph.leaders:
         leader = LeaderSlice(weight=1.0, eps=spec.offset, reference=exp.reference)
@@ -50,12 +51,13 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         interaction_force=spec.interaction_force or exp.interaction_force,
         disturbance=spec.disturbance or exp.disturbance,
         neighbours=[
-            NeighbourSlice(id=j, weight=w, eps=[a - b for a, b in zip(eps[i], eps[j])])
+            NeighbourSlice(id=j, weight=w, eps=[a - b for a, b in zip(eps[i], eps[j])], nearer=hops[j] < hops[i])
             for j, w in graph.neighbours(i)
         ],
         leader=leader,
         **exp.gains.rates_at(exp.dt), normalise=exp.gains.normalise,
-        loop_gain=exp.gains.loop_gain, revert=exp.gains.revert,
+        loop_gain=exp.gains.loop_gain, revert=exp.gains.revert, estimate=exp.gains.estimate,
+        hold_start=exp.gains.hold_start,
         bounds=exp.bounds, q_filter=exp.q_filter,
     )
 

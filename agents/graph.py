@@ -33,6 +33,20 @@ class Graph:
                 out.append((a, w))
         return sorted(out)
 
+    def hops(self) -> dict[int, int]:
+        """Each agent's distance in edges to its nearest leader (0 for a leader)."""
+        dist = {i: 0 for i in self.leaders}
+        todo = sorted(self.leaders)
+        while todo:
+            nxt = []
+            for i in todo:
+                for j, _ in self.neighbours(i):
+                    if j not in dist:
+                        dist[j] = dist[i] + 1
+                        nxt.append(j)
+            todo = nxt
+        return dist
+
     def omega(self) -> np.ndarray:
         """Omega = L + L_d, (N, N), rows and columns in the order of ``ids``."""
         index = {i: k for k, i in enumerate(self.ids)}

@@ -12,23 +12,28 @@ The law is written for any n joints and p regressor parameters; only
 
 Array layouts (float64 unless said):
 
-    X      (M, 3, n)  states (q, q', tau_l) of an agent and its neighbours at t_s;
-                      ``me`` is the agent's own row, ``nbr`` (m,) int64 its
-                      neighbours' rows, in the order of ``w`` and ``eps``
+    X      (M, 4, n)  states (q, q', tau_l) of an agent and its neighbours at t_s, and
+                      each one's estimate of its impedance error gamma at t_{s-1}
+                      (gamma_hat, carried in its state message); ``me`` is the
+                      agent's own row, ``nbr`` (m,) int64 its neighbours' rows, in
+                      the order of ``w``, ``wg`` and ``eps``
     w      (m,)       a_ij;  eps (m, n) eps_ij [rad]
+    wg     (m,)       a_ij for the neighbours one hop nearer a leader, else 0: whose
+                      estimates a follower's own is made from
     lead   (1 + n,)   [l_i, eps_i0...]; l_i = 0 for a follower
     ref    (S, 3, n)  a leader's q_0(t_s), q_0'(t_s), r_i(t_s); (0, 3, n) for a follower
     tab    (2S+1, 2, n) per half-sample t_h = h dt / 2: the measured tau_e and the
                       plant's net external torque d - tau_e
     gains  (4, n)     Lambda, Gamma, K_F, P (diagonals)
-    rates  (10,)      eta_alpha, eta_theta, eta_sigma, eta_r, alpha_min, alpha_max,
-                      theta bound, sigma bound, r bound, and the scale c_i of delta in
-                      the law (1 for the paper's law; 1 / (d_i + l_i) normalised)
+    rates  (11,)      eta_alpha, eta_theta, eta_sigma, eta_r, alpha_min, alpha_max,
+                      theta bound, sigma bound, r bound, the scale c_i of delta in
+                      the law (1 for the paper's law; 1 / (d_i + l_i) normalised),
+                      and 1 to learn from gamma_hat instead of c_i delta (0: the paper's)
     arm    (6,)       two-link constants a, b, m l^2, (m lc + m l) g, m lc g, g
     alpha (S,), theta (S, p), sigma (S, n), r (S, n): this iteration's profiles,
                       holding the previous iteration's values where not yet written
     traj   (S_k, 5, n) per executed sample: q, q', tau_l at t_s, tau, delta
-    out    (3, n)     the next q, q', tau_l
+    out    (4, n)     the next q, q', tau_l, and gamma_hat at t_s
 """
 
 from __future__ import annotations
@@ -50,13 +55,22 @@ def _clip(x: float, lo: float, hi: float) -> float:
 
 
 @njit(inline="always", **_JIT)
-def law_sample(s, X, me, nbr, w, eps, lead, ref, Psi, te, gains, rates, alpha, theta, sigma, r, tau, delta, dn):
-    """Steps 2-9 of section 6 at sample s for any n, p: writes tau (n,) N m and
-    delta (n,) rad/s, and this iteration's profiles at s.
+def law_sample(s, X, me, nbr, w, wg, eps, lead, ref, Psi, te, gains, rates, alpha, theta, sigma, r, tau, delta, dn,
+               ghat):
+    """Steps 2-9 of section 6 at sample s for any n, p: writes tau (n,) N m,
+    delta (n,) rad/s, gamma_hat (n,) rad/s, and this iteration's profiles at s.
 
     ``Psi`` (n, p) is the regressor at the agent's own (q, q'); ``te`` (n,) the
-    measured tau_e(t_s). Steps 3-7 use c_i delta (``rates[9]``; c_i = 1 is the
-    paper's law, and multiplying by 1 changes no bit), written into ``dn`` (n,).
+    measured tau_e(t_s). Steps 3-7 learn from ``dn`` (n,): c_i delta (``rates[9]``;
+    c_i = 1 is the paper's law, and multiplying by 1 changes no bit), or gamma_hat
+    when ``rates[10]`` is 1; the feedback of step 6 is P c_i delta either way.
+
+    gamma_hat, the agent's estimate of its own gamma_i: a leader computes gamma_i
+    itself (it knows q_0 and eps_i0). A follower knows gamma_i - gamma_j exactly for
+    each neighbour (the term of delta_i that neighbour contributes, z_ij), so it takes
+    the a_ij-weighted mean of gamma_hat_j + z_ij over its neighbours one hop nearer a
+    leader; gamma_hat_j is the one j computed at the previous sample, so the
+    estimate lags gamma_i by one sample per hop.
     """
     n, p = Psi.shape
     lam, gam, kf, P = gains[0], gains[1], gains[2], gains[3]
@@ -64,16 +78,26 @@ def law_sample(s, X, me, nbr, w, eps, lead, ref, Psi, te, gains, rates, alpha, t
     a_lo, a_hi, b_th, b_sg, b_r, c = rates[4], rates[5], rates[6], rates[7], rates[8], rates[9]
     q, qd, tl = X[me, 0], X[me, 1], X[me, 2]
     leader = lead[0] != 0.0
-    # delta_i, eq. 15
+    use_ghat = rates[10] != 0.0
+    # delta_i, eq. 15, and gamma_hat_i
     for j in range(n):
         d = 0.0
+        num = 0.0
+        den = 0.0
         for k in range(nbr.shape[0]):
             y = X[nbr[k]]
-            d += w[k] * ((tl[j] - y[2, j]) + (qd[j] - y[1, j]) + lam[j] * (q[j] - y[0, j] - eps[k, j]))
+            z = (tl[j] - y[2, j]) + (qd[j] - y[1, j]) + lam[j] * (q[j] - y[0, j] - eps[k, j])  # gamma_i - gamma_j
+            d += w[k] * z
+            num += wg[k] * (y[3, j] + z)
+            den += wg[k]
         if leader:
-            d += lead[0] * (tl[j] + (qd[j] - ref[s, 1, j]) + lam[j] * (q[j] - ref[s, 0, j] - lead[1 + j]))
+            z = tl[j] + (qd[j] - ref[s, 1, j]) + lam[j] * (q[j] - ref[s, 0, j] - lead[1 + j])  # gamma_i itself
+            d += lead[0] * z
+            ghat[j] = z
+        else:
+            ghat[j] = num / den if den > 0.0 else 0.0
         delta[j] = d
-        dn[j] = c * d
+        dn[j] = ghat[j] if use_ghat else c * d
     # 3. theta = sat(theta_prev - eta_theta Psi^T delta)
     for k in range(p):
         acc = Psi[0, k] * dn[0]
@@ -93,7 +117,7 @@ def law_sample(s, X, me, nbr, w, eps, lead, ref, Psi, te, gains, rates, alpha, t
         for k in range(1, p):
             pt += Psi[j, k] * theta[s, k]
         rho = ref[s, 2, j] if leader else r[s, j]
-        b = P[j] * dn[j] + lam[j] * qd[j] + (kf[j] * te[j] - gam[j] * tl[j]) - pt - sigma[s, j] - rho
+        b = P[j] * (c * delta[j]) + lam[j] * qd[j] + (kf[j] * te[j] - gam[j] * tl[j]) - pt - sigma[s, j] - rho
         tau[j] = b
         dtb = dn[j] * b if j == 0 else dtb + dn[j] * b
     # 7.-8. alpha = clip(alpha_prev + eta_alpha delta^T taubar)
@@ -188,11 +212,11 @@ def filter_rk4(gains, dt, s, tl, tab, tln):
 
 
 @njit(inline="always", **_JIT)
-def two_link_sample(s, X, me, nbr, w, eps, lead, ref, tab, gains, rates, arm, dt, alpha, theta, sigma, r, traj, out,
-                    work):
+def two_link_sample(s, X, me, nbr, w, wg, eps, lead, ref, tab, gains, rates, arm, dt, alpha, theta, sigma, r, traj,
+                    out, work):
     """One whole sample of one agent with the paper's arm: the law (steps 2-9), the
     plant's RK4 step and the filter's (step 10). Writes traj[s] (5, n) = q, q',
-    tau_l at t_s, tau, delta, and the next q, q', tau_l into ``out`` (3, n);
+    tau_l at t_s, tau, delta, and the next q, q', tau_l and gamma_hat into ``out`` (4, n);
     ``work`` (3, 3) is scratch (Psi, then c_i delta)."""
     q, qd, row = X[me, 0], X[me, 1], traj[s]
     for j in range(q.shape[0]):
@@ -201,8 +225,8 @@ def two_link_sample(s, X, me, nbr, w, eps, lead, ref, tab, gains, rates, arm, dt
     # sin q2, cos(q1 + q2), cos q1 serve the regressor and the plant's first RK4 stage
     s2, c12, c1 = math.sin(q[1]), math.cos(q[0] + q[1]), math.cos(q[0])
     _regressor_trig(arm[5], s2, c12, c1, qd, Psi)
-    law_sample(s, X, me, nbr, w, eps, lead, ref, Psi, tab[2 * s, 0], gains, rates,
-               alpha, theta, sigma, r, row[3], row[4], work[2, :2])
+    law_sample(s, X, me, nbr, w, wg, eps, lead, ref, Psi, tab[2 * s, 0], gains, rates,
+               alpha, theta, sigma, r, row[3], row[4], work[2, :2], out[3])
     _rk4_trig(arm, dt, s, q, qd, row[3], tab, out[0], out[1], math.cos(q[1]), s2, c12, c1)
     filter_rk4(gains, dt, s, X[me, 2], tab, out[2])
 
@@ -228,13 +252,13 @@ def breach(q, qd, tau, q_min, q_max, qd_max):
 
 
 @njit(**_JIT)
-def team_trial(samples, X, Xn, ptr, nbr, w, eps, lead, ref, tab, gains, rates, arm, dt, alpha, theta, sigma, r, traj,
-               q_min, q_max, qd_max, codes):
+def team_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains, rates, arm, dt, alpha, theta, sigma, r,
+               traj, q_min, q_max, qd_max, codes):
     """A whole trial of a team of 2-link agents in lock-step: every agent's sample s
     from the states at t_s, then every agent advances (section 6, step 1).
 
     Per agent i (first axis of each array): neighbours ``nbr[ptr[i]:ptr[i + 1]]``
-    (rows of X) with ``w`` and ``eps`` alike, and its tables as in
+    (rows of X) with ``w``, ``wg`` and ``eps`` alike, and its tables as in
     :func:`two_link_sample`. Stops after the first sample at which any agent
     breaches (``codes[i]`` as :func:`breach`; ``Xn`` then holds the next states);
     returns the samples every agent completed.
@@ -244,7 +268,7 @@ def team_trial(samples, X, Xn, ptr, nbr, w, eps, lead, ref, tab, gains, rates, a
     for s in range(samples):
         for i in range(N):
             a, b = ptr[i], ptr[i + 1]
-            two_link_sample(s, X, i, nbr[a:b], w[a:b], eps[a:b], lead[i], ref[i], tab[i], gains, rates[i], arm[i], dt,
+            two_link_sample(s, X, i, nbr[a:b], w[a:b], wg[a:b], eps[a:b], lead[i], ref[i], tab[i], gains, rates[i], arm[i], dt,
                             alpha[i], theta[i], sigma[i], r[i], traj[i], Xn[i], work)
         stop = False
         for i in range(N):

@@ -49,6 +49,18 @@ def end_trial(profiles: Profiles, prev: Profiles, *, samples: int, written: int)
             arr[samples:written] = getattr(prev, name)[samples:written]
 
 
+def hold_start(profiles: Profiles, executed: int) -> None:
+    """The profiles at sample 0 take the values at sample 1, in place (``gains.hold_start``).
+
+    Every trial starts aligned (A3): gamma(0) = 0 and delta(0) = 0, so the law never
+    updates sample 0, and its torque there stays what the first trial had (no learned
+    gravity or reference drive): a kick at the start of every trial, which the
+    following samples must learn to undo. Sample 1 is the nearest that learns."""
+    if executed > 1:
+        for arr in profiles.arrays().values():
+            arr[0] = arr[1]
+
+
 def load_q_filter() -> None:
     """Import scipy.signal now (it takes about a second), not at the end of the first trial."""
     from scipy import signal  # noqa: F401

@@ -24,7 +24,7 @@ from . import ends, kernels, tables
 from .bus import Bus
 from .errors import DilicError
 from .impedance import split
-from .law import Profiles, end_trial, load_q_filter, q_filter
+from .law import Profiles, end_trial, hold_start, load_q_filter, q_filter
 from .storage import Checkpoint, load_checkpoint, save_checkpoint
 
 log = logging.getLogger(__name__)
@@ -47,6 +47,8 @@ def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples:
         return prev  # what this trial learned drove the arm out: keep the profiles before it
     end_trial(prof, prev, samples=samples, written=written)
     q_filter(prof, samples, c.q_filter.f_q, c.dt)
+    if c.hold_start:
+        hold_start(prof, samples)
     return prof
 
 
@@ -149,7 +151,7 @@ class AgentService:
                     log.info("agent %d: %s is of another run; starting with fresh profiles", self.id, self.checkpoint)
         self._nbr = np.arange(1, 1 + len(tb.neighbours), dtype=np.int64)  # rows of X
         self._row = {j: 1 + k for k, j in enumerate(tb.neighbours)}
-        self._out, self._work = np.zeros((3, n)), np.zeros((3, 3))
+        self._out, self._work = np.zeros((4, n)), np.zeros((3, 3))
         self._n = n
         self.neighbour_ids = set(tb.neighbours)
         self._state_keys = {keys.agent_state(self.experiment, j): j for j in tb.neighbours}
@@ -191,7 +193,7 @@ class AgentService:
         gains = split(msg.M_d, msg.C_d, msg.K_d)
         S_k = min(msg.samples, c.samples)
         tb = self.tables
-        X = np.zeros((1 + len(tb.neighbours), 3, tb.n))
+        X = np.zeros((1 + len(tb.neighbours), 4, tb.n))
         X[0] = tb.x0  # every trial starts from the aligned initial state (A3), tau_l(0) = 0
         self.trial = _Trial(
             iteration=msg.iteration, samples=S_k, base=self.last_iteration,
@@ -231,7 +233,7 @@ class AgentService:
         if msg.agent != self._state_keys.get(key) or msg.experiment != self.experiment:
             self._drop("state whose agent or experiment does not match its key")
             return
-        if len(msg.q) != self._n or len(msg.qd) != self._n or len(msg.tau_l) != self._n:
+        if len(msg.q) != self._n or len(msg.qd) != self._n or len(msg.tau_l) != self._n or len(msg.gamma_hat) != self._n:
             self._drop(f"state with vectors of the wrong length (the arms have {self._n} joints)")
             return
         t = self.trial
@@ -313,9 +315,10 @@ class AgentService:
 
     def _publish_state(self) -> None:
         t = self.trial
-        q, qd, tl = t.X[0].tolist()
+        q, qd, tl, g = t.X[0].tolist()
         self.bus.publish(self._state_key, AgentState(
             experiment=self.experiment, iteration=t.iteration, sample=t.s, agent=self.id, q=q, qd=qd, tau_l=tl,
+            gamma_hat=g,
         ))
 
     def _advance(self) -> None:
@@ -333,8 +336,8 @@ class AgentService:
             s = t.s
             if m:
                 for j, msg in got.items():
-                    X[row[j]] = (msg.q, msg.qd, msg.tau_l)
-            step(s, X, 0, self._nbr, tb.w, tb.eps, tb.lead, t.ref, tb.tab, t.gains, t.rates, tb.arm, tb.dt,
+                    X[row[j]] = (msg.q, msg.qd, msg.tau_l, msg.gamma_hat)
+            step(s, X, 0, self._nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains, t.rates, tb.arm, tb.dt,
                  prof.alpha, prof.theta, prof.sigma, prof.r, t.traj, out, self._work)
             inbox.pop((t.iteration, s), None)
             t.written = s + 1

@@ -23,16 +23,17 @@ class AgentTables:
     neighbours: tuple[int, ...]  # ids j, in the order of w and eps (the slice's)
     degree: float  # d_i + l_i, the sum of the agent's own weights
     w: np.ndarray  # (m,) a_ij
+    wg: np.ndarray  # (m,) a_ij of the neighbours nearer a leader, else 0 (gamma_hat's weights)
     eps: np.ndarray  # (m, n) eps_ij [rad]
     lead: np.ndarray  # (1 + n,) [l_i, eps_i0]; zeros for a follower
     reference: tuple[np.ndarray, np.ndarray, np.ndarray] | None  # a leader's q_0, q_0', q_0'' at t_s, each (S, n)
     tab: np.ndarray  # (2S + 1, 2, n) tau_e and d - tau_e at t_h = h dt / 2 [N m]
     arm: np.ndarray  # (6,) two-link constants
-    rates: np.ndarray  # (10,) learning rates, bounds and the scale of delta
+    rates: np.ndarray  # (11,) learning rates, bounds, the scale of delta, and 1 to learn from gamma_hat
     q_min: np.ndarray  # (n,) joint limits [rad]
     q_max: np.ndarray
     qd_max: np.ndarray  # (n,) [rad/s]
-    x0: np.ndarray  # (3, n) the aligned initial state q(0), q'(0), tau_l(0) = 0 (A3)
+    x0: np.ndarray  # (4, n) the aligned initial state q(0), q'(0), tau_l(0) = 0 (A3), gamma_hat = 0
 
     @property
     def leader(self) -> bool:
@@ -85,11 +86,12 @@ def build(c: AgentConfig) -> AgentTables:
     return AgentTables(
         n=n, samples=S, dt=dt, neighbours=tuple(nb.id for nb in c.neighbours), degree=degree,
         w=np.array([nb.weight for nb in c.neighbours], dtype=np.float64),
+        wg=np.array([nb.weight if nb.nearer else 0.0 for nb in c.neighbours], dtype=np.float64),
         eps=np.array([nb.eps for nb in c.neighbours], dtype=np.float64).reshape(len(c.neighbours), n),
         lead=lead, reference=reference, tab=tab, arm=arm,
         rates=np.array([c.eta_alpha, c.eta_theta, c.eta_sigma, c.eta_r, b.alpha_min, b.alpha_max, b.theta, b.sigma, b.r,
-                        1.0 / degree if c.normalise else 1.0], dtype=np.float64),
+                        1.0 / degree if c.normalise else 1.0, 1.0 if c.estimate else 0.0], dtype=np.float64),
         q_min=np.array(a.q_min, dtype=np.float64), q_max=np.array(a.q_max, dtype=np.float64),
         qd_max=np.array(a.qd_max, dtype=np.float64),
-        x0=np.array([c.initial_q, c.initial_qd, [0.0] * n], dtype=np.float64),
+        x0=np.array([c.initial_q, c.initial_qd, [0.0] * n, [0.0] * n], dtype=np.float64),
     )

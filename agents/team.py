@@ -62,6 +62,7 @@ class TeamEngine:
         self._nbr = np.array([row[j] for tb in tbs for j in tb.neighbours], dtype=np.int64)
         n = tbs[0].n
         self._w = np.concatenate([tb.w for tb in tbs])
+        self._wg = np.concatenate([tb.wg for tb in tbs])
         self._eps = np.concatenate([tb.eps for tb in tbs]).reshape(-1, n)
         stack = lambda name: np.ascontiguousarray(np.stack([getattr(tb, name) for tb in tbs]))  # noqa: E731
         self._lead, self._tab, self._arm = stack("lead"), stack("tab"), stack("arm")
@@ -97,7 +98,7 @@ class TeamEngine:
         codes = np.zeros(N, dtype=np.int64)
         X, Xn = self._x0.copy(), np.zeros_like(self._x0)
         rates = np.ascontiguousarray(np.stack([tables.trial_rates(m.config, m.tables, gains, start.P) for m in ms]))
-        done = kernels.team_trial(S_k, X, Xn, self._ptr, self._nbr, self._w, self._eps, self._lead, ref, self._tab, g,
+        done = kernels.team_trial(S_k, X, Xn, self._ptr, self._nbr, self._w, self._wg, self._eps, self._lead, ref, self._tab, g,
                                   rates, self._arm, tbs[0].dt, prof["alpha"], prof["theta"], prof["sigma"],
                                   prof["r"], traj, self._q_min, self._q_max, self._qd_max, codes)
         written = done + 1 if done < S_k else S_k

@@ -39,7 +39,8 @@ def encode(message: Message) -> bytes:
     if type(message) is AgentState:  # the hot path: every agent, every sample
         m = message
         return msgpack.packb({"v": m.v, "kind": m.kind, "experiment": m.experiment, "iteration": m.iteration,
-                              "sample": m.sample, "agent": m.agent, "q": m.q, "qd": m.qd, "tau_l": m.tau_l})
+                              "sample": m.sample, "agent": m.agent, "q": m.q, "qd": m.qd, "tau_l": m.tau_l,
+                              "gamma_hat": m.gamma_hat})
     return msgpack.packb({f: _plain(getattr(message, f)) for f in _FIELDS[type(message)]})
 
 
@@ -94,15 +95,16 @@ def _state(d: dict) -> AgentState:
     verdict is always the schema's (tests/test_protocol.py holds the two together)."""
     if len(d) == len(_STATE_FIELDS):
         exp, it, sa, ag = d.get("experiment"), d.get("iteration"), d.get("sample"), d.get("agent")
-        q, qd, tl = d.get("q"), d.get("qd"), d.get("tau_l")
+        q, qd, tl, g = d.get("q"), d.get("qd"), d.get("tau_l"), d.get("gamma_hat")
         if (type(exp) is str and type(it) is int and type(sa) is int and type(ag) is int
                 and it >= 1 and sa >= 0 and ag >= 1 and type(q) is list and type(qd) is list and type(tl) is list
-                and len(q) == len(qd) == len(tl) >= 1):
-            vals = q + qd + tl
+                and type(g) is list and len(q) == len(qd) == len(tl) == len(g) >= 1):
+            vals = q + qd + tl + g
             if all(type(x) is float for x in vals):
                 x = sum(vals)
                 if x - x == 0.0:  # a finite sum: no inf or nan among them
-                    return AgentState(experiment=exp, iteration=it, sample=sa, agent=ag, q=q, qd=qd, tau_l=tl)
+                    return AgentState(experiment=exp, iteration=it, sample=sa, agent=ag, q=q, qd=qd, tau_l=tl,
+                                      gamma_hat=g)
     try:
         msg = validate("state", d)
     except ValidationError as err:
@@ -115,8 +117,9 @@ def _state(d: dict) -> AgentState:
 
 def _check_shapes(msg: Message) -> None:
     if isinstance(msg, AgentState):
-        if not len(msg.q) == len(msg.qd) == len(msg.tau_l) >= 1:
-            raise ProtocolError(f"state: q, qd, tau_l have lengths {len(msg.q)}, {len(msg.qd)}, {len(msg.tau_l)}")
+        if not len(msg.q) == len(msg.qd) == len(msg.tau_l) == len(msg.gamma_hat) >= 1:
+            raise ProtocolError(f"state: q, qd, tau_l, gamma_hat have lengths {len(msg.q)}, {len(msg.qd)}, "
+                                f"{len(msg.tau_l)}, {len(msg.gamma_hat)}")
     elif isinstance(msg, AgentReport):
         S_k, n = msg.samples, msg.q.shape[-1] if msg.q.ndim == 2 else -1
         for name in ("q", "qd", "tau_l", "tau", "delta"):

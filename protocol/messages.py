@@ -18,7 +18,9 @@ from pydantic import BeforeValidator, ConfigDict, Field, TypeAdapter
 from dilic.agents.config import Arm, Bounds, QFilter
 from dilic.agents.signals import Signal
 
-PROTOCOL_VERSION = 2  # 2: a trial ends in two steps (Halted, then TrialEnd), one length for the team
+# 2: a trial ends in two steps (Halted, then TrialEnd), one length for the team;
+# 3: a state carries the sender's gamma_hat, a neighbour slice says whether j is nearer a leader
+PROTOCOL_VERSION = 3
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -59,6 +61,7 @@ class NeighbourSlice:
     id: Id  # neighbour j
     weight: Positive  # a_ij
     eps: FloatVec  # eps_ij = eps_i0 - eps_j0 (n,) [rad]
+    nearer: bool = False  # j is one hop nearer a leader than i: i's gamma_hat is made from j's
 
 
 @_message
@@ -97,6 +100,8 @@ class AgentConfig:
     normalise: bool = False  # the law uses delta_i / (d_i + l_i) (from the agent's own weights)
     loop_gain: float = 0.0  # bound on alpha (P c_i (d_i + l_i) + Lambda) dt per sample; 0: none
     revert: bool = False  # after a trial that ended on a safety stop or divergence, keep the profiles before it
+    estimate: bool = False  # learn from gamma_hat (the agent's estimate of its gamma_i) instead of c_i delta_i
+    hold_start: bool = False  # after a trial, the profiles at sample 0 take the values at sample 1
     bounds: Bounds
     q_filter: QFilter
 
@@ -174,6 +179,7 @@ class AgentState:
     q: FloatVec  # (n,) [rad]
     qd: FloatVec  # (n,) [rad/s]
     tau_l: FloatVec  # (n,) filter state [N m]
+    gamma_hat: FloatVec  # (n,) the sender's estimate of its impedance error at the previous sample [rad/s]
 
 
 @_message

@@ -54,7 +54,7 @@ def Psi(q, qd, g=9.81):
 
 def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=10.0,
         eta_a=0.1, eta_th=0.1, eta_s=0.1, eta_r=10.0, normalise=False, loop_gain=None, qd_max=np.inf,
-        q_max=np.inf, revert=False, backoff=1.0):
+        q_max=np.inf, revert=False, backoff=1.0, estimate=False, hold_start=False):
     """Metrics per iteration (a list of per-agent dicts, and the team's S_k) for the
     drawn S_k list; P(k) is the gain. ``edges``: (i, j) or (i, j, a_ij).
 
@@ -64,6 +64,10 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
     trial for the team with s samples (ALGORITHM.md section 7: learning up to there,
     the previous profiles beyond). ``revert``: after such a trial the profiles are
     those before it; ``backoff``: P of every later trial is multiplied by it.
+    ``estimate``: the updates learn from gamma_hat, a leader's own gamma, a follower's
+    the mean (weights a_ij) of gamma_hat_j (of the previous sample) + (gamma_i - gamma_j)
+    over its neighbours one hop nearer a leader. ``hold_start``: after a trial the
+    profiles of sample 0 are those of sample 1.
     """
     S = round(T / dt)
     A = np.zeros((N, N))
@@ -73,6 +77,18 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
     ldiag = np.array([1.0 if i + 1 in leaders else 0.0 for i in range(N)])
     degree = A.sum(axis=1) + ldiag  # d_i + l_i
     c = 1.0 / degree if normalise else np.ones(N)
+    hop = np.full(N, -1)  # edges to the nearest leader, breadth first
+    hop[ldiag > 0] = 0
+    frontier = list(np.flatnonzero(ldiag > 0))
+    while frontier:
+        nxt = []
+        for i in frontier:
+            for j in np.flatnonzero(A[i]):
+                if hop[j] < 0:
+                    hop[j] = hop[i] + 1
+                    nxt.append(j)
+        frontier = nxt
+    up = np.array([[A[i, j] if A[i, j] and hop[j] == hop[i] - 1 else 0.0 for j in range(N)] for i in range(N)])
     eps = np.asarray(eps, dtype=float)
     alpha = np.ones((N, S))
     theta = np.zeros((N, S, 3))
@@ -96,33 +112,42 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
         if loop_gain:
             a_max = np.clip(loop_gain / ((Pk * c * degree + lam) * dt), 0.1, 20.0)
         ran = S_k
+        ghat_prev = np.zeros((N, 2))
         for s in range(S_k):
             t = s * dt
             taus = np.zeros((N, 2))
+            ghat = np.zeros((N, 2))
             for i in range(N):
                 delta = np.zeros(2)
+                diff = {}
                 for j in range(N):
                     if A[i, j]:
                         eij = eps[i] - eps[j]
-                        delta += A[i, j] * ((tl[i] - tl[j]) + (qd[i] - qd[j]) + lam * (q[i] - q[j] - eij))
+                        diff[j] = (tl[i] - tl[j]) + (qd[i] - qd[j]) + lam * (q[i] - q[j] - eij)
+                        delta += A[i, j] * diff[j]
                 if ldiag[i]:
-                    delta += tl[i] + (qd[i] - q0d_fn(t)) + lam * (q[i] - q0_fn(t) - eps[i])
+                    own = tl[i] + (qd[i] - q0d_fn(t)) + lam * (q[i] - q0_fn(t) - eps[i])
+                    delta += own
+                    ghat[i] = own
+                else:
+                    ghat[i] = sum(up[i, j] * (ghat_prev[j] + diff[j]) for j in diff) / up[i].sum()
                 delta = c[i] * delta
+                learn = ghat[i] if estimate else delta
                 e = q[i] - q0_fn(t) - eps[i]
                 gam_hist[i].append((qd[i] - q0d_fn(t)) + lam * e + tl[i])
                 Y = Psi(q[i], qd[i], arms[i][4])
-                th = np.clip(theta[i, s] - eta_th * Y.T @ delta, -20, 20)
-                sg = np.clip(sigma[i, s] - eta_s * delta, -20, 20)
+                th = np.clip(theta[i, s] - eta_th * Y.T @ learn, -20, 20)
+                sg = np.clip(sigma[i, s] - eta_s * learn, -20, 20)
                 if ldiag[i]:
                     rho = q0dd_fn(t) + lam * q0d_fn(t)
                     r_new = rr[i, s]
                 else:
-                    r_new = np.clip(rr[i, s] - eta_r * delta, -50, 50)
+                    r_new = np.clip(rr[i, s] - eta_r * learn, -50, 50)
                     rho = r_new
                 te = tau_e_fn(t)
                 tl_dot = kf * te - gam * tl[i]
                 taubar = Pk * delta + lam * qd[i] + tl_dot - Y @ th - sg - rho
-                al = np.clip(alpha[i, s] + eta_a * delta @ taubar, 0.1, a_max[i])
+                al = np.clip(alpha[i, s] + eta_a * learn @ taubar, 0.1, a_max[i])
                 new[0][i, s], new[1][i, s], new[2][i, s], new[3][i, s] = al, th, sg, r_new
                 taus[i] = te - al * taubar
                 tau_hist[i].append(taus[i])
@@ -139,6 +164,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
                 k4 = f(t + dt, x + dt * k3)
                 x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
                 q[i], qd[i], tl[i] = x[:2], x[2:4], x[4:]
+            ghat_prev = ghat
             if np.any(np.abs(qd) > qd_max) or np.any(q > q_max):  # a safety stop: the team's trial ends with s samples
                 ran = s
                 for arr, old in zip(new, (alpha, theta, sigma, rr)):
@@ -152,11 +178,15 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
             scale *= backoff
         if failed and revert:
             new = [alpha, theta, sigma, rr]
-        elif f_q > 0 and S_k > 30:
-            b, a = butter(2, 2 * f_q * dt)
-            for arr in new:
-                for i in range(N):
-                    arr[i, :S_k] = filtfilt(b, a, arr[i, :S_k], axis=0)
+        else:
+            if f_q > 0 and S_k > 30:
+                b, a = butter(2, 2 * f_q * dt)
+                for arr in new:
+                    for i in range(N):
+                        arr[i, :S_k] = filtfilt(b, a, arr[i, :S_k], axis=0)
+            if hold_start and S_k > 1:
+                for arr in new:
+                    arr[:, 0] = arr[:, 1]
         alpha, theta, sigma, rr = new
         rows = []
         for i in range(N):

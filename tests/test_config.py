@@ -115,7 +115,25 @@ def test_default_gain_a_ramp_on_request_and_the_exact_law():
     assert {e.gains.P_at(k, 2)[0] for k in (1, 2, 11, 21, 22, 300)} == {10.0}
     r = config.load(None, ["gains.P_final=30", "gains.P_ramp=20"])
     assert [r.gains.P_at(k, 2)[0] for k in (1, 2, 11, 21, 22, 300)] == [10.0, 11.0, 20.0, 30.0, 30.0, 30.0]
-    assert r.gains.P_at(21, 2, dt=0.002)[0] == 15.0  # tied to dt: dt_ref / dt = 0.5
+    assert r.gains.P_at(21, 2, dt=0.002)[0] == 30.0  # as given at any dt by default
+    tied = config.load(None, ["gains.P_final=30", "gains.dt_ref=0.001"])
+    assert tied.gains.P_at(21, 2, dt=0.002)[0] == 15.0  # tied to dt: dt_ref / dt = 0.5
+    assert tied.gains.rates_at(0.002)["eta_r"] == 5.0
     x = config.load(None, ["gains.P=12"], exact=True)
     assert x.q_filter.f_q == 0.0
     assert {x.gains.P_at(k, 2)[0] for k in (1, 5, 50)} == {12.0}
+
+
+def test_the_exact_law_has_none_of_the_defaults_additions_and_the_papers_rates():
+    d, x = config.load(None).gains, config.load(None, exact=True).gains
+    assert d.estimate and d.hold_start and d.normalise and d.loop_gain > 0
+    assert not (x.estimate or x.hold_start or x.normalise or x.revert) and x.loop_gain == 0 and x.dt_ref == 0
+    assert (d.eta_theta, d.eta_sigma) == (0.5, 1.0)
+    assert (x.eta_alpha, x.eta_theta, x.eta_sigma, x.eta_r) == (0.1, 0.1, 0.1, 10.0)  # ALGORITHM.md section 5
+    # a rate the user chose is a parameter of the law, kept under --exact-law
+    assert config.load(None, ["gains.eta_theta=0.3"], exact=True).gains.eta_theta == 0.3
+    # the agents' slices carry the choice
+    from dilic.agents.coordinator import agent_slice
+    e = config.load(None, exact=True)
+    assert not agent_slice(e, 2).estimate and not agent_slice(e, 2).hold_start
+    assert agent_slice(config.load(None), 2).estimate

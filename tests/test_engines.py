@@ -13,7 +13,9 @@ from dilic.agents.simulate import simulate
 
 from .conftest import experiment
 
-UNSTABILISED = ["gains.normalise=false", "gains.dt_ref=0", "gains.loop_gain=0", "gains.revert=false", "gains.backoff=1", "gains.P_final=30"]
+UNSTABILISED = ["gains.normalise=false", "gains.dt_ref=0", "gains.loop_gain=0", "gains.revert=false", "gains.backoff=1",
+                "gains.estimate=false", "gains.hold_start=false", "gains.eta_theta=0.1", "gains.eta_sigma=0.1",
+                "gains.P_final=30"]
 MIXED = ("agents=[{id=1, offset=[0.1, 0.1], arm={m=1.4, I=0.4}}, {id=2, offset=[0.2, 0.2]},"
          " {id=3, offset=[0.0, 0.3], arm={m=0.7, l=0.9, lc=0.45}}, {id=4, offset=[0.3, 0.0]}]")
 TEAMS = {

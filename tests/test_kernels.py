@@ -40,7 +40,8 @@ def test_one_sample_of_the_compiled_kernel_is_the_plain_float_law_bit_for_bit(ca
     q0, q0d, q0dd = (rng.normal(size=(S, 2)).tolist() for _ in range(3))
     lead = pf.LeaderTerm(weight=1.0, eps=tuple(0.2 * rng.normal(size=2)), q0=q0, q0d=q0d, q0dd=q0dd) if leader else None
     s = int(rng.integers(0, S - 1))
-    X = rng.normal(size=(1 + m, 3, 2))
+    X = rng.normal(size=(1 + m, 4, 2))  # q, q', tau_l and the neighbours' gamma_hat
+    wg = np.array([lk.weight if rng.random() < 0.6 else 0.0 for lk in links])
     own = tuple(X[0, k].tolist() for k in range(3))
     states = [tuple(X[j, k].tolist() for k in range(3)) for j in range(1, 1 + m)]
 
@@ -55,17 +56,82 @@ def test_one_sample_of_the_compiled_kernel_is_the_plain_float_law_bit_for_bit(ca
     if leader:
         ref = np.stack([q0, q0d, [[a + lk * b for a, b, lk in zip(dd, d, gains.lam)] for dd, d in zip(q0dd, q0d)]],
                        axis=1)
-    prof, traj, out = prev.copy(), np.zeros((S, 5, 2)), np.zeros((3, 2))
+    prof, traj, out = prev.copy(), np.zeros((S, 5, 2)), np.zeros((4, 2))
     kernels.two_link_sample(
-        s, X, 0, np.arange(1, 1 + m), np.array([lk.weight for lk in links]),
+        s, X, 0, np.arange(1, 1 + m), np.array([lk.weight for lk in links]), wg,
         np.array([lk.eps for lk in links]).reshape(m, 2), np.array([1.0, *lead.eps]) if leader else np.zeros(3),
         np.ascontiguousarray(ref), tab, np.array([gains.lam, gains.gam, gains.kf, P]),
         np.array([params.eta_alpha, params.eta_theta, params.eta_sigma, params.eta_r, params.alpha_min,
-                  params.alpha_max, params.theta_bound, params.sigma_bound, params.r_bound, 1.0]),
+                  params.alpha_max, params.theta_bound, params.sigma_bound, params.r_bound, 1.0, 0.0]),
         armv, dt, prof.alpha, prof.theta, prof.sigma, prof.r, traj, out, np.zeros((3, 3)))
 
     np.testing.assert_array_equal(bits(traj[s, 3:]), bits([tau, delta]))
-    np.testing.assert_array_equal(bits(out), bits([qn, qdn, tln]))
-    np.testing.assert_array_equal(bits(traj[s, :3]), bits(X[0]))
+    np.testing.assert_array_equal(bits(out[:3]), bits([qn, qdn, tln]))
+    # gamma_hat, which the paper's law computes but does not use
+    np.testing.assert_allclose(out[3], gamma_hat(X, links, wg, lead, s, gains.lam), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(bits(traj[s, :3]), bits(X[0, :3]))
     for name, arr in prof.arrays().items():
         np.testing.assert_array_equal(bits(arr), bits(want_prof.arrays()[name]), err_msg=name)
+
+
+def gamma_hat(X, links, wg, lead, s, lam):
+    """A leader's own gamma; a follower's a_ij-weighted mean, over the neighbours whose
+    weight in ``wg`` is not 0, of gamma_hat_j + (gamma_i - gamma_j)."""
+    lam = np.asarray(lam)
+    q, qd, tl = X[0, 0], X[0, 1], X[0, 2]
+    if lead is not None:
+        return tl + (qd - np.asarray(lead.q0d[s])) + lam * (q - np.asarray(lead.q0[s]) - np.asarray(lead.eps))
+    if not wg.any():
+        return np.zeros(2)
+    parts = [w * (X[1 + k, 3] + (tl - X[1 + k, 2]) + (qd - X[1 + k, 1]) + lam * (q - X[1 + k, 0] - np.asarray(lk.eps)))
+             for k, (lk, w) in enumerate(zip(links, wg))]
+    return sum(parts) / wg.sum()
+
+
+@pytest.mark.parametrize("case", range(40))
+def test_learning_from_gamma_hat_is_the_law_with_gamma_hat_in_place_of_c_delta(case):
+    """rates[10] = 1: steps 3-5 and 7 take gamma_hat where the paper's law takes
+    c_i delta; the feedback P c_i delta of step 6 is unchanged."""
+    rng = np.random.default_rng(1000 + case)
+    S, n, m = 20, 2, int(rng.integers(1, 4))
+    leader = bool(rng.integers(0, 2))
+    X = rng.normal(size=(1 + m, 4, n))
+    w = rng.uniform(0.5, 1.5, m)
+    wg = np.where(rng.random(m) < 0.5, w, 0.0)
+    wg[0] = w[0]  # a follower has a neighbour nearer a leader
+    eps = 0.2 * rng.normal(size=(m, n))
+    lam, gam, kf, P = rng.uniform(5, 15, n), rng.uniform(0.2, 0.6, n), np.ones(n), rng.uniform(5, 20, n)
+    ref = rng.normal(size=(S, 3, n)) if leader else np.zeros((0, 3, n))
+    lead = np.array([1.0, *(0.2 * rng.normal(size=n))]) if leader else np.zeros(1 + n)
+    c = 1.0 / (w.sum() + lead[0])
+    rates = np.array([0.1, 0.1, 0.1, 10.0, 0.1, 20.0, 20.0, 20.0, 50.0, c, 1.0])
+    Psi, te = rng.normal(size=(n, 3)), rng.normal(size=n)
+    prev = Profiles(alpha=rng.uniform(0.5, 2, S), theta=rng.normal(size=(S, 3)), sigma=rng.normal(size=(S, n)),
+                    r=rng.normal(size=(S, n)))
+    s = int(rng.integers(0, S))
+    prof, tau, delta, dn, ghat = prev.copy(), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    kernels.law_sample(s, X, 0, np.arange(1, 1 + m), w, wg, eps, lead, ref, Psi, te, np.array([lam, gam, kf, P]), rates,
+                       prof.alpha, prof.theta, prof.sigma, prof.r, tau, delta, dn, ghat)
+
+    q, qd, tl = X[0, 0], X[0, 1], X[0, 2]
+    z = [(tl - X[1 + k, 2]) + (qd - X[1 + k, 1]) + lam * (q - X[1 + k, 0] - eps[k]) for k in range(m)]
+    d = sum(wk * zk for wk, zk in zip(w, z))
+    if leader:
+        own = tl + (qd - ref[s, 1]) + lam * (q - ref[s, 0] - lead[1:])
+        d, g = d + own, own
+    else:
+        g = sum(wk * (X[1 + k, 3] + z[k]) for k, wk in enumerate(wg)) / wg.sum()
+    th = np.clip(prev.theta[s] - 0.1 * Psi.T @ g, -20, 20)
+    sg = np.clip(prev.sigma[s] - 0.1 * g, -20, 20)
+    rr = ref[s, 2] if leader else np.clip(prev.r[s] - 10.0 * g, -50, 50)
+    taubar = P * (c * d) + lam * qd + (kf * te - gam * tl) - Psi @ th - sg - rr
+    al = np.clip(prev.alpha[s] + 0.1 * g @ taubar, 0.1, 20.0)
+    close = dict(rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(delta, d, **close)
+    np.testing.assert_allclose(ghat, g, **close)
+    np.testing.assert_allclose(prof.theta[s], th, **close)
+    np.testing.assert_allclose(prof.sigma[s], sg, **close)
+    if not leader:
+        np.testing.assert_allclose(prof.r[s], rr, **close)
+    np.testing.assert_allclose(prof.alpha[s], al, **close)
+    np.testing.assert_allclose(tau, te - al * taubar, **close)

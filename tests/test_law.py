@@ -16,17 +16,18 @@ BOUNDS = (0.1, 20.0, 20.0, 20.0, 50.0)
 
 def law_step(s, X, w, eps, prof, *, lead=None, ref=None, gains=None, rates=RATES, te=(0.0, 0.0)):
     """The compiled law (steps 2-9) at sample s for agent row 0 of X (1 + m, 3, 2)
-    with neighbours in rows 1..m; returns (tau, delta)."""
+    with neighbours in rows 1..m (their gamma_hat 0); returns (tau, delta)."""
     gains = gains if gains is not None else gains_array(split([1.0, 1.0], [15.5, 15.5], [7.5, 7.5]), [10.0, 10.0])
     Psi = np.zeros((2, 3))
     kernels.two_link_regressor(9.81, X[0, 0], X[0, 1], Psi)
-    tau, delta, dn = np.zeros(2), np.zeros(2), np.zeros(2)
-    r = np.array([rates["eta_alpha"], rates["eta_theta"], rates["eta_sigma"], rates["eta_r"], *BOUNDS, 1.0])
+    tau, delta, dn, ghat = np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2)
+    r = np.array([rates["eta_alpha"], rates["eta_theta"], rates["eta_sigma"], rates["eta_r"], *BOUNDS, 1.0, 0.0])
+    X = np.concatenate([X, np.zeros((len(X), 1, 2))], axis=1)
     kernels.law_sample(s, X, 0, np.arange(1, len(X), dtype=np.int64), np.asarray(w, dtype=float),
-                       np.asarray(eps, dtype=float).reshape(-1, 2),
+                       np.asarray(w, dtype=float), np.asarray(eps, dtype=float).reshape(-1, 2),
                        np.zeros(3) if lead is None else np.asarray(lead, dtype=float),
                        np.zeros((0, 3, 2)) if ref is None else ref, Psi, np.asarray(te, dtype=float), gains, r,
-                       prof.alpha, prof.theta, prof.sigma, prof.r, tau, delta, dn)
+                       prof.alpha, prof.theta, prof.sigma, prof.r, tau, delta, dn, ghat)
     return tau, delta
 
 
@@ -176,3 +177,18 @@ def test_the_compiled_filtfilt_gives_scipys_bits(case):
     out = np.empty_like(X)
     kernels.filtfilt_columns(b, a, lfilter_zi(b, a), X, out)
     np.testing.assert_array_equal(out.view(np.int64), filtfilt(b, a, X, axis=0).view(np.int64))
+
+
+def test_hold_start_gives_sample_0_the_profiles_of_sample_1():
+    rng = np.random.default_rng(3)
+    prof = Profiles(alpha=rng.normal(size=10), theta=rng.normal(size=(10, 3)), sigma=rng.normal(size=(10, 2)),
+                    r=rng.normal(size=(10, 2)))
+    before = prof.copy()
+    law.hold_start(prof, executed=5)
+    for name, arr in prof.arrays().items():
+        np.testing.assert_array_equal(arr[0], arr[1], err_msg=name)
+        np.testing.assert_array_equal(arr[1:], before.arrays()[name][1:], err_msg=name)
+    one = before.copy()
+    law.hold_start(one, executed=1)  # a trial of one sample: nothing learned at sample 1 to take
+    for name, arr in one.arrays().items():
+        np.testing.assert_array_equal(arr, before.arrays()[name], err_msg=name)

@@ -17,7 +17,7 @@ from dilic.protocol.messages import (
 )
 
 STATE = dict(v=PROTOCOL_VERSION, kind="state", experiment="paper", iteration=3, sample=17, agent=2,
-             q=[0.1, 0.2], qd=[-0.3, 0.4], tau_l=[0.0, 1.5])
+             q=[0.1, 0.2], qd=[-0.3, 0.4], tau_l=[0.0, 1.5], gamma_hat=[0.01, -0.02])
 
 
 def report(S_k=5, S=8):
@@ -89,14 +89,14 @@ def test_bad_state_payloads_are_refused_with_the_reason(payload, reason):
 def test_fast_state_path_agrees_with_the_schema(rng):
     """The written-out state checks give the pydantic schema's verdict on random payloads."""
     values = [0, 1, -1, 2, 1.5, "x", True, None, [0.1, 0.2], [1, 2], [math.nan, 0.0], [], [0.1, "a"], {"a": 1}]
-    fields = ["iteration", "sample", "agent", "experiment", "q", "qd", "tau_l"]
+    fields = ["iteration", "sample", "agent", "experiment", "q", "qd", "tau_l", "gamma_hat"]
     for _ in range(400):
         d = dict(STATE)
         for f in rng.choice(fields, size=int(rng.integers(1, 3)), replace=False):
             d[f] = values[int(rng.integers(len(values)))]
         try:
             schema = validate("state", dict(d))
-            ok = len(schema.q) == len(schema.qd) == len(schema.tau_l) >= 1
+            ok = len(schema.q) == len(schema.qd) == len(schema.tau_l) == len(schema.gamma_hat) >= 1
         except Exception:
             ok = False
         try:

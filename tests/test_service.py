@@ -216,7 +216,7 @@ def test_a_neighbours_first_state_of_a_trial_run_again_is_kept_when_it_comes_bef
         assert a.fetch_config(timeout=0.0) and a.last_iteration == 2
     c1 = agent_slice(exp, 1)  # agent 1's state at sample 0: the aligned initial state
     early = AgentState(experiment="paper", iteration=2, sample=0, agent=1, q=list(c1.initial_q),
-                       qd=list(c1.initial_qd), tau_l=[0.0, 0.0])
+                       qd=list(c1.initial_qd), tau_l=[0.0, 0.0], gamma_hat=[0.0, 0.0])
     agents[2]._on_state(keys.agent_state("paper", 1), early)
     assert (2, 0) in agents[2]._inbox and not agents[2].dropped
     co.start(2)

@@ -48,7 +48,9 @@ TEAMS = {
                         "--set", "edges=[[1, 2], [2, 3], [3, 4], [4, 1]]",
                         "--set", "agents=[{id=1, offset=[0.1, 0.1], arm={m=1.4, I=0.4}}, {id=2, offset=[0.2, 0.2]},"
                                  " {id=3, offset=[0.0, 0.3], arm={m=0.7, l=0.9, lc=0.45}}, {id=4, offset=[0.3, 0.0]}]",
-                        "--set", "gains.normalise=false", "--set", "gains.dt_ref=0", "--set", "gains.loop_gain=0", "--set", "gains.revert=false", "--set", "gains.backoff=1", "--set", "gains.P_final=30"],
+                        "--set", "gains.normalise=false", "--set", "gains.dt_ref=0", "--set", "gains.loop_gain=0", "--set", "gains.revert=false", "--set", "gains.backoff=1", "--set", "gains.P_final=30",
+                        "--set", "gains.estimate=false", "--set", "gains.hold_start=false",
+                        "--set", "gains.eta_theta=0.1", "--set", "gains.eta_sigma=0.1"],
 }
 
 

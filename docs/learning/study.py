@@ -49,7 +49,9 @@ VARIANTS: dict[str, list[str]] = {
 
 
 # the previous default: today's default without delta normalised, gains tied to dt, the loop-gain bound, revert and backoff
-PREVIOUS = ["gains.normalise=false", "gains.dt_ref=0", "gains.loop_gain=0", "gains.revert=false", "gains.backoff=1", "gains.P_final=30"]
+PREVIOUS = ["gains.normalise=false", "gains.dt_ref=0", "gains.loop_gain=0", "gains.revert=false", "gains.backoff=1",
+            "gains.estimate=false", "gains.hold_start=false", "gains.eta_theta=0.1", "gains.eta_sigma=0.1",
+            "gains.P_final=30"]
 
 
 def run(name: str) -> None:

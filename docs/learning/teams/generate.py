@@ -68,6 +68,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path(__file__).parent)
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
+    args.out.mkdir(parents=True, exist_ok=True)
     teams = [{"name": "paper", "iterations": 300}]
     teams += [team(kind, k, rng) for kind in KINDS for k in range(1, 5)]
     for n, data in enumerate(teams):
