@@ -142,6 +142,12 @@ class Gains(Strict):
     # never learns at sample 0 (gamma(0) = delta(0) = 0 from the aligned start), which
     # left a kick at the start of every trial. false: the paper's law.
     hold_start: bool = True
+    # After a trial longer than any before it, the samples beyond it (which no trial
+    # has reached: they hold the initial profiles) take the profiles of its last
+    # sample. Without it, each trial that ran further than the others before it had
+    # its error jump back near the first trial's at its end. false: the paper's law
+    # (profiles of samples never reached stay as they started).
+    extend: bool = True
 
     def P_at(self, k: int, n: int, dt: float | None = None) -> list[float]:
         """Diagonal of P at iteration k: P, moving linearly to P_final by k = 1 + P_ramp
@@ -382,6 +388,7 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["backoff"] = 1.0
         gains["estimate"] = False
         gains["hold_start"] = False
+        gains["extend"] = False
         for name, paper in PAPER_RATES.items():  # the paper's rates, unless the user chose others
             if gains.get(name, getattr(Gains(), name)) == getattr(Gains(), name):
                 gains[name] = paper

@@ -57,7 +57,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         leader=leader,
         **exp.gains.rates_at(exp.dt), normalise=exp.gains.normalise,
         loop_gain=exp.gains.loop_gain, revert=exp.gains.revert, estimate=exp.gains.estimate,
-        hold_start=exp.gains.hold_start,
+        hold_start=exp.gains.hold_start, extend=exp.gains.extend,
         bounds=exp.bounds, q_filter=exp.q_filter,
     )
 

@@ -23,6 +23,7 @@ class Profiles:
     theta: np.ndarray  # (S, p) dynamics parameters
     sigma: np.ndarray  # (S, n) disturbance
     r: np.ndarray  # (S, n) reference drive (followers only; stays 0 for a leader)
+    reach: int = 0  # samples executed by the longest trial these profiles learned from
 
     @classmethod
     def initial(cls, samples: int, n: int, p: int) -> Profiles:
@@ -37,7 +38,7 @@ class Profiles:
         return {"alpha": self.alpha, "theta": self.theta, "sigma": self.sigma, "r": self.r}
 
     def copy(self) -> Profiles:
-        return Profiles(**{k: v.copy() for k, v in self.arrays().items()})
+        return Profiles(**{k: v.copy() for k, v in self.arrays().items()}, reach=self.reach)
 
 
 def end_trial(profiles: Profiles, prev: Profiles, *, samples: int, written: int) -> None:
@@ -59,6 +60,20 @@ def hold_start(profiles: Profiles, executed: int) -> None:
     if executed > 1:
         for arr in profiles.arrays().values():
             arr[0] = arr[1]
+
+
+def extend(profiles: Profiles, executed: int) -> None:
+    """Samples beyond ``executed`` take the profiles of its last sample, in place
+    (``gains.extend``, after a trial longer than any before it).
+
+    Samples that no trial has reached still hold the initial profiles (no learned
+    dynamics, disturbance or reference drive): the first trial that runs into them
+    saw its error jump back towards the first trial's there. The nearest learned
+    sample is a better start: theta and alpha are constants of the arm, and sigma and
+    r change little from one sample to the next."""
+    if 0 < executed < len(profiles.alpha):
+        for arr in profiles.arrays().values():
+            arr[executed:] = arr[executed - 1]
 
 
 def load_q_filter() -> None:

@@ -24,7 +24,7 @@ from . import ends, kernels, tables
 from .bus import Bus
 from .errors import DilicError
 from .impedance import split
-from .law import Profiles, end_trial, hold_start, load_q_filter, q_filter
+from .law import Profiles, end_trial, extend, hold_start, load_q_filter, q_filter
 from .storage import Checkpoint, load_checkpoint, save_checkpoint
 
 log = logging.getLogger(__name__)
@@ -49,6 +49,9 @@ def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples:
     q_filter(prof, samples, c.q_filter.f_q, c.dt)
     if c.hold_start:
         hold_start(prof, samples)
+    if c.extend and samples > prev.reach:
+        extend(prof, samples)
+    prof.reach = max(prev.reach, samples)
     return prof
 
 

@@ -95,9 +95,11 @@ class Checkpoint:
 
 
 def save_checkpoint(path: str | Path, cp: Checkpoint) -> None:
-    arrays = {"iteration": np.array(cp.iteration), "run": np.array(cp.run), **cp.profiles.arrays()}
+    arrays = {"iteration": np.array(cp.iteration), "run": np.array(cp.run), **cp.profiles.arrays(),
+              "reach": np.array(cp.profiles.reach)}
     if cp.before is not None:
         arrays.update({f"before/{k}": v for k, v in cp.before.arrays().items()})
+        arrays["before/reach"] = np.array(cp.before.reach)
     save_npz(path, arrays, compress=False)
 
 
@@ -106,7 +108,10 @@ def load_checkpoint(path: str | Path) -> Checkpoint | None:
     try:
         with np.load(path) as z:
             def profiles(prefix: str) -> Profiles:
-                return Profiles(**{k: z[prefix + k].copy() for k in ("alpha", "theta", "sigma", "r")})
+                arrays = {k: z[prefix + k].copy() for k in ("alpha", "theta", "sigma", "r")}
+                # a checkpoint from before reach was kept: take every sample as reached
+                reach = int(z[prefix + "reach"]) if prefix + "reach" in z.files else len(arrays["alpha"])
+                return Profiles(**arrays, reach=reach)
 
             before = profiles("before/") if "before/alpha" in z.files else None
             return Checkpoint(iteration=int(z["iteration"]), run=str(z["run"]), profiles=profiles(""), before=before)

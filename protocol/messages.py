@@ -102,6 +102,7 @@ class AgentConfig:
     revert: bool = False  # after a trial that ended on a safety stop or divergence, keep the profiles before it
     estimate: bool = False  # learn from gamma_hat (the agent's estimate of its gamma_i) instead of c_i delta_i
     hold_start: bool = False  # after a trial, the profiles at sample 0 take the values at sample 1
+    extend: bool = False  # after a trial longer than any before, the samples beyond it take its last sample's profiles
     bounds: Bounds
     q_filter: QFilter
 

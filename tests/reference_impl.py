@@ -54,7 +54,7 @@ def Psi(q, qd, g=9.81):
 
 def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=10.0,
         eta_a=0.1, eta_th=0.1, eta_s=0.1, eta_r=10.0, normalise=False, loop_gain=None, qd_max=np.inf,
-        q_max=np.inf, revert=False, backoff=1.0, estimate=False, hold_start=False):
+        q_max=np.inf, revert=False, backoff=1.0, estimate=False, hold_start=False, extend=False):
     """Metrics per iteration (a list of per-agent dicts, and the team's S_k) for the
     drawn S_k list; P(k) is the gain. ``edges``: (i, j) or (i, j, a_ij).
 
@@ -67,7 +67,8 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
     ``estimate``: the updates learn from gamma_hat, a leader's own gamma, a follower's
     the mean (weights a_ij) of gamma_hat_j (of the previous sample) + (gamma_i - gamma_j)
     over its neighbours one hop nearer a leader. ``hold_start``: after a trial the
-    profiles of sample 0 are those of sample 1.
+    profiles of sample 0 are those of sample 1. ``extend``: after a trial longer than
+    every one before, the samples beyond it take the profiles of its last sample.
     """
     S = round(T / dt)
     A = np.zeros((N, N))
@@ -96,6 +97,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
     rr = np.zeros((N, S, 2))
     out = []
     scale = 1.0  # backoff ** (trials that ended on a safety stop)
+    reach = 0  # the longest trial so far (that learned)
     for k, S_k in enumerate(lengths, start=1):
         Pk = scale * P(k)
         KD, KP = 15.4 + 0.1 / k, 6.0 + 1.5 / k
@@ -187,6 +189,10 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
             if hold_start and S_k > 1:
                 for arr in new:
                     arr[:, 0] = arr[:, 1]
+            if extend and reach < S_k < S:
+                for arr in new:
+                    arr[:, S_k:] = arr[:, S_k - 1:S_k]
+            reach = max(reach, S_k)
         alpha, theta, sigma, rr = new
         rows = []
         for i in range(N):

@@ -192,3 +192,32 @@ def test_hold_start_gives_sample_0_the_profiles_of_sample_1():
     law.hold_start(one, executed=1)  # a trial of one sample: nothing learned at sample 1 to take
     for name, arr in one.arrays().items():
         np.testing.assert_array_equal(arr, before.arrays()[name], err_msg=name)
+
+
+def test_extend_gives_the_samples_no_trial_reached_the_profiles_of_the_last_one_that_ran():
+    rng = np.random.default_rng(4)
+    prof = Profiles(alpha=rng.normal(size=10), theta=rng.normal(size=(10, 3)), sigma=rng.normal(size=(10, 2)),
+                    r=rng.normal(size=(10, 2)))
+    before = prof.copy()
+    law.extend(prof, executed=6)
+    for name, arr in prof.arrays().items():
+        np.testing.assert_array_equal(arr[:6], before.arrays()[name][:6], err_msg=name)
+        for s in range(6, 10):
+            np.testing.assert_array_equal(arr[s], arr[5], err_msg=name)
+    full = before.copy()
+    law.extend(full, executed=10)  # a full trial leaves nothing beyond it
+    for name, arr in full.arrays().items():
+        np.testing.assert_array_equal(arr, before.arrays()[name], err_msg=name)
+
+
+def test_a_checkpoint_keeps_how_far_its_profiles_were_learned(tmp_path):
+    from dilic.agents.storage import Checkpoint, load_checkpoint, save_checkpoint
+
+    p = Profiles.initial(20, 2, 3)
+    p.reach = 13
+    before = Profiles.initial(20, 2, 3)
+    before.reach = 9
+    save_checkpoint(tmp_path / "cp.npz", Checkpoint(iteration=4, run="r", profiles=p, before=before))
+    got = load_checkpoint(tmp_path / "cp.npz")
+    assert (got.profiles.reach, got.before.reach) == (13, 9)
+    assert p.copy().reach == 13

@@ -32,7 +32,8 @@ def test_simulation_matches_independent_implementation(exact):
     arms = [(1.0, 1.0, 0.5, 0.5, 9.81)] * 2
     ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]], arms=arms, lengths=lengths,
               T=12.0, dt=0.002, P=lambda k: g.P_at(k, 2, exp.dt)[0], f_q=exp.q_filter.f_q, normalise=g.normalise,
-              loop_gain=g.loop_gain, estimate=g.estimate, hold_start=g.hold_start, **rates(g, exp.dt))
+              loop_gain=g.loop_gain, estimate=g.estimate, hold_start=g.hold_start, extend=g.extend,
+              **rates(g, exp.dt))
     for r in rows:
         want, S_k = ref[r["iteration"] - 1]
         assert r["samples"] == S_k
@@ -49,7 +50,8 @@ def test_trials_that_end_on_a_safety_stop_match_the_independent_implementation()
     ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]], arms=[(1.0, 1.0, 0.5, 0.5, 9.81)] * 2,
               lengths=drawn_lengths(exp), T=12.0, dt=exp.dt, P=lambda k: g.P_at(k, 2, exp.dt)[0],
               f_q=exp.q_filter.f_q, normalise=g.normalise, loop_gain=g.loop_gain, q_max=[[3.0, 3.0], [3.0, 0.78]],
-              revert=g.revert, backoff=g.backoff, estimate=g.estimate, hold_start=g.hold_start, **rates(g, exp.dt))
+              revert=g.revert, backoff=g.backoff, estimate=g.estimate, hold_start=g.hold_start, extend=g.extend,
+              **rates(g, exp.dt))
     assert all(S_k < exp.samples for _, S_k in ref)  # every trial was cut short
     assert all(r["status"].startswith("safety stop: agent 2, q2 = 0.78") for r in rows)
     for r in rows:
@@ -71,10 +73,10 @@ def test_a_team_whose_followers_are_one_to_three_hops_from_the_leader_matches_th
                              f"agents=[{agents}]", f"edges={[list(e) for e in edges]}", "leaders=[2]"])
     rows = simulate(experiment=exp)
     g = exp.gains
-    assert g.estimate and g.hold_start and g.normalise  # the default law
+    assert g.estimate and g.hold_start and g.extend and g.normalise  # the default law
     ref = run(N=5, edges=edges, leaders={2}, eps=offsets, arms=[(*a, 9.81) for a in arms], lengths=drawn_lengths(exp),
               T=3.0, dt=exp.dt, P=lambda k: g.P_at(k, 2, exp.dt)[0], f_q=exp.q_filter.f_q, normalise=g.normalise,
-              loop_gain=g.loop_gain, estimate=True, hold_start=True, **rates(g, exp.dt))
+              loop_gain=g.loop_gain, estimate=True, hold_start=True, extend=True, **rates(g, exp.dt))
     for r in rows:
         want, S_k = ref[r["iteration"] - 1]
         assert r["samples"] == S_k

@@ -24,16 +24,18 @@ HERE = Path(__file__).parent
 # suite that still missed a target with eta_theta = 0.5 (every one's worst agent a leader).
 TEAMS = ["00-paper", "03-line3-N2", "05-ring1-N8", "12-star4-N8", "16-tree4-N8", "18-complete2-N4",
          "08-ring4-N7", "10-star2-N8", "14-tree2-N5", "15-tree3-N6", "19-complete3-N4"]
-PREVIOUS = ["gains.estimate=false", "gains.hold_start=false", "gains.eta_theta=0.1", "gains.eta_sigma=0.1",
-            "gains.dt_ref=0.001"]
+PREVIOUS = ["gains.estimate=false", "gains.hold_start=false", "gains.extend=false", "gains.eta_theta=0.1",
+            "gains.eta_sigma=0.1", "gains.dt_ref=0.001"]
 VARIANTS = {  # name: settings on top of today's default; each row adds one change to the one above
     "previous default (learns from c_i delta)": PREVIOUS,
-    "+ learns from gamma_hat": ["gains.hold_start=false", "gains.eta_theta=0.1", "gains.eta_sigma=0.1",
-                                "gains.dt_ref=0.001"],
-    "+ rates not scaled by dt": ["gains.hold_start=false", "gains.eta_theta=0.1", "gains.eta_sigma=0.1"],
-    "+ hold_start": ["gains.eta_theta=0.1", "gains.eta_sigma=0.1"],
-    "+ eta_theta 0.5": ["gains.eta_sigma=0.1"],
-    "+ eta_sigma 1 (the default)": [],
+    "+ learns from gamma_hat": ["gains.hold_start=false", "gains.extend=false", "gains.eta_theta=0.1",
+                                "gains.eta_sigma=0.1", "gains.dt_ref=0.001"],
+    "+ rates not scaled by dt": ["gains.hold_start=false", "gains.extend=false", "gains.eta_theta=0.1",
+                                 "gains.eta_sigma=0.1"],
+    "+ hold_start": ["gains.extend=false", "gains.eta_theta=0.1", "gains.eta_sigma=0.1"],
+    "+ eta_theta 0.5": ["gains.extend=false", "gains.eta_sigma=0.1"],
+    "+ eta_sigma 1": ["gains.extend=false"],
+    "+ extend (the default)": [],
     "default, eta_theta 1": ["gains.eta_theta=1"],
     "default, eta_sigma 10": ["gains.eta_sigma=10"],
     "default, P 10 -> 30 over 20": ["gains.P_final=30", "gains.P_ramp=20"],
