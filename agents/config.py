@@ -371,6 +371,13 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
             data = tomllib.loads(p.read_text())
         except FileNotFoundError:
             raise ConfigError(f"{p}: no such configuration file") from None
+        except IsADirectoryError:
+            raise ConfigError(f"{p}: a folder, not an experiment file: give one .toml file "
+                              f"(`dilic sweep` runs every file of a folder)") from None
+        except PermissionError:
+            raise ConfigError(f"{p}: not readable (permission denied)") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"{p}: not a text file (an experiment is a TOML file)") from None
         except tomllib.TOMLDecodeError as err:
             raise ConfigError(f"{p}: not valid TOML ({err})") from None
     else:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as _dt
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -50,6 +51,21 @@ def load_experiment(config: Path | None, sets: list[str] | None, iterations: int
     except DilicError as err:
         fail(str(err))
         raise  # unreachable
+
+
+def results_folder(out: Path | None, name: str) -> Path:
+    """``out``, or a new default folder for ``name``, created now: a folder that
+    cannot be created is refused before anything starts."""
+    out = out or default_out(name)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        fail(f"--out {out}: a file of that name exists; give a folder")
+    except OSError as err:
+        fail(f"--out {out}: cannot create this folder ({err.strerror}); choose another")
+    if not os.access(out, os.W_OK):
+        fail(f"--out {out}: this folder is not writable; choose another")
+    return out
 
 
 def default_out(name: str) -> Path:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from . import config, lockdown, network, simulate, sweep
+from . import config, export, lockdown, network, simulate, sweep
 
 app = typer.Typer(
     help="Distributed iterative learning impedance control for a team of robot manipulators.",
@@ -13,6 +13,7 @@ app = typer.Typer(
 app.add_typer(config.app, name="config")
 app.registered_commands += simulate.app.registered_commands + network.app.registered_commands
 app.registered_commands += lockdown.app.registered_commands + sweep.app.registered_commands
+app.registered_commands += export.app.registered_commands
 
 
 if __name__ == "__main__":

@@ -23,8 +23,8 @@ from dilic.protocol import keys
 from dilic.protocol.messages import StopRequest
 
 from .common import (
-    ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, default_out, fail, finish_run,
-    load_experiment, trial_progress,
+    ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, err_console, fail, finish_run,
+    load_experiment, results_folder, trial_progress,
 )
 
 app = typer.Typer()
@@ -96,15 +96,23 @@ def _resume(folder: Path, **given):
         fail(str(err))
 
 
-def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None) -> None:
+def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None, command: str = "coordinator") -> None:
     from dilic.agents.node import CoordinatorNode
 
     node = CoordinatorNode(experiment=exp, bus=bus, out=out, resume=resume)
     if node.first > exp.iterations:
         console.print(f"{out} already holds all {exp.iterations} iterations: nothing to resume")
     else:
-        with trial_progress(exp.iterations, waiting="waiting for agents", done=node.first - 1) as on_trial:
-            node.run(join_timeout=join_timeout, on_trial=on_trial)
+        try:
+            with trial_progress(exp.iterations, waiting="waiting for agents", done=node.first - 1) as on_trial:
+                node.run(join_timeout=join_timeout, on_trial=on_trial)
+        except KeyboardInterrupt:
+            done = node.writer.recorded if node.writer is not None else 0
+            held = f"trials 1-{done} of {exp.iterations} are recorded" if done else "no trial was recorded"
+            how = " (with the same --listen / --connect)" if command == "coordinator" else ""
+            err_console.print(f"interrupted: {held} in {out}; continue with `dilic {command} --resume {out}`{how}",
+                              highlight=False)
+            raise typer.Exit(130) from None
     finish_run(out)
 
 
@@ -118,6 +126,7 @@ def coordinator(
 ) -> None:
     """Serve the agents their configuration, run the trials, write the results folder."""
     _logging(verbose)
+    _terminate_like_ctrl_c()
     writer = None
     if resume is not None:
         writer = _resume(resume, config=config, iterations=iterations, dt=dt, seed=seed, out=out, set_=set_,
@@ -127,7 +136,7 @@ def coordinator(
                       f"of {exp.iterations}; waiting for agents {[a.id for a in exp.agents]}")
     else:
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
-        out = out or default_out(exp.name)
+        out = results_folder(out, exp.name)
         console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
     with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout) as bus:
         try:
@@ -175,6 +184,7 @@ def run(
 ) -> None:
     """The coordinator here and one OS process per agent, over Zenoh on loopback."""
     _logging(verbose)
+    _terminate_like_ctrl_c()
     writer = None
     if resume is not None:  # the agents resume from the folder's checkpoints
         writer = _resume(resume, config=config, iterations=iterations, dt=dt, seed=seed, out=out, set_=set_,
@@ -182,7 +192,7 @@ def run(
         exp, out = writer.exp, resume
     else:
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
-        out = out or default_out(exp.name)
+        out = results_folder(out, exp.name)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     console.print(f"experiment [bold]{exp.name}[/]: coordinator on {endpoint}, {len(exp.agents)} agent processes -> {out}")
@@ -198,11 +208,20 @@ def run(
                 if verbose:
                     cmd.append("--verbose")
                 procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL))
-            _run_coordinator(exp, out, bus, join_timeout, resume=writer)
+            _run_coordinator(exp, out, bus, join_timeout, resume=writer, command="run")
         except DilicError as err:
             fail(str(err), code=1)
         finally:
             _cleanup(procs)
+
+
+def _terminate_like_ctrl_c() -> None:
+    """SIGTERM (`kill PID`, systemd stopping a unit) ends this command as Ctrl-C does:
+    the trial in progress is not recorded, and the agent processes it started end."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
 
 
 def _cleanup(procs: list[subprocess.Popen], grace: float = 5.0) -> None:

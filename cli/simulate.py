@@ -12,8 +12,8 @@ from dilic.agents.errors import DilicError
 from dilic.agents.simulate import ENGINES, simulate as run_simulation
 
 from .common import (
-    FAILING_EXIT, ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, default_out, fail,
-    finish_run, load_experiment, show_summary, trial_progress,
+    FAILING_EXIT, ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, fail,
+    finish_run, results_folder, load_experiment, show_summary, trial_progress,
 )
 
 app = typer.Typer()
@@ -35,7 +35,7 @@ def simulate(
     if engine not in ENGINES:
         fail(f"--engine {engine}: give one of {', '.join(ENGINES)}")
     exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
-    out = out or default_out(exp.name)
+    out = results_folder(out, exp.name)
     console.print(f"experiment [bold]{exp.name}[/]: {len(exp.agents)} agents, {exp.iterations} iterations, "
                   f"dt = {exp.dt} s, T = {exp.T} s -> {out}")
     try:

@@ -15,7 +15,7 @@ from dilic.agents import sweep as sweep_mod
 from dilic.agents.errors import DilicError
 from dilic.agents.storage import atomic_write_text
 
-from .common import console, default_out, fail
+from .common import console, fail, results_folder
 
 app = typer.Typer()
 
@@ -60,7 +60,7 @@ def sweep(
                     fail(f"{c}: no such configuration file or folder")
             points = sweep_mod.grid(configs=files, sets=list(set_ or []),
                                     seeds=sweep_mod.parse_seeds(seeds) if seeds else None, extra=list(fixed or []))
-            out = out or default_out("sweep")
+            out = results_folder(out, "sweep")
             if (out / "sweep.json").exists():
                 fail(f"{out} already holds a sweep; choose another --out, or continue it with --resume {out}")
     except DilicError as err:

@@ -97,3 +97,47 @@ def test_report_of_a_folder_that_is_not_a_run(tmp_path):
     res = runner.invoke(app, ["report", str(tmp_path)])
     assert res.exit_code == 2
     assert "config.toml: not found" in res.output and "a dilic results folder?" in res.output
+
+
+def test_a_folder_given_as_config_or_an_out_that_cannot_be_made_is_one_line_error_not_a_traceback(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "binary.toml").write_bytes(b"\xff\xfe\x00bad")
+    cases = [
+        (["simulate", str(tmp_path)], "a folder, not an experiment file"),
+        (["config", "show", str(tmp_path)], "a folder, not an experiment file"),
+        (["simulate", str(tmp_path / "binary.toml")], "not a text file"),
+        (["simulate", *SHORT, "--out", str(tmp_path / "afile" / "run")], "cannot create this folder"),
+        (["simulate", *SHORT, "--out", str(tmp_path / "afile")], "a file of that name exists"),
+        (["sweep", "--fix", "iterations=2", "--out", str(tmp_path / "afile")], "a file of that name exists"),
+    ]
+    for args, words in cases:
+        res = runner.invoke(app, args)
+        assert res.exit_code == 2, (args, res.output)
+        assert words in res.output and "Traceback" not in res.output, (args, res.output)
+        assert res.exception is None or isinstance(res.exception, SystemExit), (args, repr(res.exception))
+
+
+def test_export_writes_a_mat_file_that_scipy_reads_back_with_the_npz_numbers(tmp_path):
+    import numpy as np
+    from scipy.io import loadmat
+
+    from dilic.agents.results import read
+
+    out, mat = tmp_path / "run", tmp_path / "run.mat"
+    assert runner.invoke(app, ["simulate", *SHORT, "--out", str(out), "--no-plots"]).exit_code == 0
+    res = runner.invoke(app, ["export", str(out), "--mat", str(mat)])
+    assert res.exit_code == 0, res.output
+    m = loadmat(mat, simplify_cells=True)
+    r = read(out)
+    assert m["config"] == (out / "config.toml").read_text()
+    assert m["units"]["q"] == "rad" and m["units"]["gamma"] == "rad/s" and m["units"]["tau"] == "N m"
+    assert list(m["metrics"]["gamma_rms"]) == [row["gamma_rms"] for row in r.rows]
+    assert list(m["metrics"]["status"]) == [row["status"] for row in r.rows]
+    for k in r.iterations:
+        z, t = r.trial(k), m["trials"][f"k{k:04d}"]
+        np.testing.assert_array_equal(t["t"], z["t"])
+        for i in r.agents:
+            for name in ("q", "qd", "tau", "tau_l", "gamma", "delta", "theta"):
+                np.testing.assert_array_equal(t[f"agent{i}"][name], z[f"agent{i}/{name}"], err_msg=(k, i, name))
+    assert runner.invoke(app, ["export", str(tmp_path / "nothing"), "--mat", str(mat)]).exit_code == 2
+    assert runner.invoke(app, ["export", str(out), "--mat", str(tmp_path / "x.txt")]).exit_code == 2

@@ -160,12 +160,13 @@ def test_dilic_stop_ends_the_trial_for_everyone_and_the_next_trial_runs(procs, t
     assert all(r["status"] == "complete" and r["samples"] == "40000" for r in rows if r["iteration"] == "2")
 
 
-@pytest.mark.parametrize("to_group", [True, False], ids=["ctrl-c-in-a-terminal", "sigint-to-dilic-run-only"])
-def test_ctrl_c_on_dilic_run_ends_every_process(procs, tmp_path, to_group):
+@pytest.mark.parametrize("to_group, sig", [(True, "SIGINT"), (False, "SIGINT"), (False, "SIGTERM")],
+                         ids=["ctrl-c-in-a-terminal", "sigint-to-dilic-run-only", "kill-pid-of-dilic-run"])
+def test_ctrl_c_on_dilic_run_ends_every_process(procs, tmp_path, to_group, sig):
     import signal
 
     p = procs.start("run", "--iterations", "50", "--out", str(tmp_path / "run"), name="run")
     wait_until(lambda: (tmp_path / "run" / "metrics.csv").exists(), 120, "the first trial to finish")
-    (os.killpg if to_group else os.kill)(p.pid, signal.SIGINT)
+    (os.killpg if to_group else os.kill)(p.pid, getattr(signal, sig))
     procs.wait(p, 30)
     wait_until(lambda: no_process_left(p), 15, "every agent process to exit")

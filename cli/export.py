@@ -1,0 +1,36 @@
+"""`dilic export`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from dilic.agents import results as results_mod
+
+from .common import console, fail
+
+app = typer.Typer()
+
+
+@app.command()
+def export(
+    folder: Annotated[Path, typer.Argument(help="A results folder written by dilic simulate or dilic run.")],
+    mat: Annotated[Path, typer.Option("--mat", help="The MATLAB file to write (.mat, compressed).")],
+) -> None:
+    """Write a results folder as one MATLAB .mat file: per trial and agent t, q, q', tau_l,
+    tau, gamma, delta and the profiles, with the resolved configuration, the metrics and the units."""
+    from dilic.agents.export import write_mat
+
+    try:
+        res = results_mod.read(folder)
+    except (FileNotFoundError, ValueError) as err:
+        fail(str(err))
+    if mat.suffix != ".mat":
+        fail(f"--mat {mat}: give a file name ending in .mat")
+    try:
+        n = write_mat(res, mat)
+    except OSError as err:
+        fail(f"--mat {mat}: cannot write it ({err.strerror})")
+    console.print(f"{mat}: {len(res.rows)} metrics rows, the time series of {n} trials, config and units")
