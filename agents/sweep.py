@@ -173,6 +173,24 @@ def _trials_done(folder: Path) -> int:
         return 0
 
 
+def cache_is_warm() -> bool:
+    """numba's disk cache holds the entry kernels of the current kernels.py (their
+    index files, named by function and line, are newer than the source): parallel
+    points can all load them at once, with no warm-up here first."""
+    import sys as _sys
+
+    from . import kernels
+
+    src = Path(kernels.__file__)
+    tag = f"py{_sys.version_info.major}{_sys.version_info.minor}"
+    for fn in (kernels.team_trial, kernels.two_link_sample, kernels.filtfilt_columns, kernels.breach):
+        code = fn.py_func.__code__
+        index = src.parent / "__pycache__" / f"kernels.{code.co_name}-{code.co_firstlineno}.{tag}.nbi"
+        if not (index.exists() and index.stat().st_mtime >= src.stat().st_mtime):
+            return False
+    return True
+
+
 def warm_cache() -> None:
     """Compile the kernels once here, so that parallel points load them from the disk cache."""
     from .simulate import simulate
@@ -206,7 +224,7 @@ def run_sweep(*, points: list[Point], out: Path, jobs: int, keep_trials: int = 0
             shutil.rmtree(out / p.name, ignore_errors=True)  # a point cut short runs again from the start
             todo.append(p)
     running: dict[str, tuple[subprocess.Popen, float, Path]] = {}
-    warm = not todo
+    warm = not todo or cache_is_warm()
     try:
         while todo or running:
             # The first point starts at once; the others once this process has the

@@ -90,3 +90,10 @@ def test_the_cli_sweep_writes_its_summary_and_exits_non_zero_on_a_failing_point(
     assert "2 of 2 trials ended on a safety stop" in bad["reason"]
     assert (out / "comparison.png").stat().st_size > 0
     assert json.loads((out / "paper-dt=0.002" / "sweep-status.json").read_text())["status"] == "done"
+
+
+def test_once_the_kernels_are_compiled_a_sweep_needs_no_warm_up_before_its_parallel_points():
+    from dilic.agents.sweep import cache_is_warm, warm_cache
+
+    warm_cache()  # what a sweep does when the cache is cold
+    assert cache_is_warm()  # then every later sweep starts -j points at once
