@@ -26,9 +26,9 @@ err_console = Console(stderr=True, soft_wrap=True)
 
 ConfigArg = Annotated[Optional[Path], typer.Argument(help="Experiment TOML file; omitted: the paper's experiment.")]
 SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a field, e.g. --set gains.P=20 (repeatable).")]
-IterationsOpt = Annotated[Optional[int], typer.Option("--iterations", "-k", help="Number of trials.")]
-DtOpt = Annotated[Optional[float], typer.Option("--dt", help="Sample time [s].")]
-SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="Seed of the trial-length draws.")]
+IterationsOpt = Annotated[Optional[int], typer.Option("--iterations", "-k", help="Number of trials; default: the configuration's (50 for the paper).")]
+DtOpt = Annotated[Optional[float], typer.Option("--dt", help="Sample time \\[s]; default: the configuration's (0.001 for the paper).")]
+SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="Seed of the trial-length draws; default: the configuration's (0 for the paper).")]
 ExactOpt = Annotated[bool, typer.Option("--exact-law", help="The paper's law exactly: no Q-filter, constant P.")]
 OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Results folder; default runs/<timestamp>-<name>/.")]
 

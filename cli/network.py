@@ -122,7 +122,7 @@ def coordinator(
     out: OutOpt = None, set_: SetOpt = None, exact_law: ExactOpt = False, listen: ListenOpt = None, connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None, join_timeout: JoinOpt = 120.0,
     resume: ResumeOpt = None,
-    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
 ) -> None:
     """Serve the agents their configuration, run the trials, write the results folder."""
     _logging(verbose)
@@ -152,7 +152,7 @@ def agent(
     zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None, join_timeout: JoinOpt = 120.0,
     checkpoint: Annotated[Optional[Path], typer.Option(help="File for this agent's learned profiles, resumed from after a restart of the same run; default ~/.local/state/dilic/<experiment>/agent-<id>.npz.")] = None,
     watchdog: Annotated[float, typer.Option(help="Seconds without a neighbour's state before the trial is ended early.")] = 1.0,
-    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
 ) -> None:
     """Run one manipulator; it gets its configuration from the coordinator."""
     from dilic.agents.node import default_checkpoint, run_agent
@@ -180,7 +180,7 @@ def run(
     config: ConfigArg = None, iterations: IterationsOpt = None, dt: DtOpt = None, seed: SeedOpt = None,
     out: OutOpt = None, set_: SetOpt = None, exact_law: ExactOpt = False, join_timeout: JoinOpt = 60.0,
     resume: ResumeOpt = None,
-    verbose: Annotated[bool, typer.Option("--verbose", "-v")] = False,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
 ) -> None:
     """The coordinator here and one OS process per agent, over Zenoh on loopback."""
     _logging(verbose)

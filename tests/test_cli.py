@@ -141,3 +141,12 @@ def test_export_writes_a_mat_file_that_scipy_reads_back_with_the_npz_numbers(tmp
                 np.testing.assert_array_equal(t[f"agent{i}"][name], z[f"agent{i}/{name}"], err_msg=(k, i, name))
     assert runner.invoke(app, ["export", str(tmp_path / "nothing"), "--mat", str(mat)]).exit_code == 2
     assert runner.invoke(app, ["export", str(out), "--mat", str(tmp_path / "x.txt")]).exit_code == 2
+
+
+def test_version_and_help_text_that_reads_right():
+    res = runner.invoke(app, ["--version"])
+    assert res.exit_code == 0 and res.output.startswith("dilic ") and "protocol 3" in res.output, res.output
+    res = runner.invoke(app, ["simulate", "--help"], env={"COLUMNS": "200"})
+    assert "Sample time [s]" in res.output, res.output  # rich once ate "[s]" as markup
+    res = runner.invoke(app, ["run", "--help"], env={"COLUMNS": "200"})
+    assert "Log every join" in res.output, res.output
