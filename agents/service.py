@@ -112,6 +112,7 @@ class AgentService:
         self.ended = False  # the coordinator declared the experiment over
         self._progress = 0.0  # monotonic time of the last trial start or step (watchdog)
         self.dropped: dict[str, int] = defaultdict(int)  # refused messages, by reason
+        self.stragglers = 0  # neighbours' states that came after their trial ended here (expected)
         # states of neighbours, by (iteration, sample), arriving before we need them
         self._inbox: dict[tuple[int, int], dict[int, AgentState]] = defaultdict(dict)
         self._state_key = keys.agent_state(experiment, agent)
@@ -386,7 +387,12 @@ class AgentService:
             c, iteration=t.iteration, samples=keep, status=status, base=t.base, traj=t.traj, profiles=self.profiles))
 
     def _drop(self, reason: str, quiet: bool = False) -> None:
-        if not quiet and not self.dropped[reason]:
+        """Refuse a message, counted by reason; ``quiet``: an expected one (a neighbour's
+        last states of a trial that ended early here), counted apart, not a refusal."""
+        if quiet:
+            self.stragglers += 1
+            return
+        if not self.dropped[reason]:
             log.warning("agent %d: refused a message (%s); counting further ones silently", self.id, reason)
         self.dropped[reason] += 1
 

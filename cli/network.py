@@ -96,7 +96,8 @@ def _resume(folder: Path, **given):
         fail(str(err))
 
 
-def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None, command: str = "coordinator") -> None:
+def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None, command: str = "coordinator",
+                     plots: bool = True) -> None:
     from dilic.agents.node import CoordinatorNode
 
     node = CoordinatorNode(experiment=exp, bus=bus, out=out, resume=resume)
@@ -113,7 +114,7 @@ def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None, comm
             err_console.print(f"interrupted: {held} in {out}; continue with `dilic {command} --resume {out}`{how}",
                               highlight=False)
             raise typer.Exit(130) from None
-    finish_run(out)
+    finish_run(out, plots)
 
 
 @app.command()
@@ -123,6 +124,7 @@ def coordinator(
     zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None, join_timeout: JoinOpt = 120.0,
     resume: ResumeOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
+    plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True,
 ) -> None:
     """Serve the agents their configuration, run the trials, write the results folder."""
     _logging(verbose)
@@ -140,7 +142,7 @@ def coordinator(
         console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
     with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout) as bus:
         try:
-            _run_coordinator(exp, out, bus, join_timeout, resume=writer)
+            _run_coordinator(exp, out, bus, join_timeout, resume=writer, plots=plots)
         except DilicError as err:
             fail(str(err), code=1)
 
@@ -167,6 +169,9 @@ def agent(
             fail(str(err), code=1)
     if svc.dropped:
         console.print(f"agent {id}: refused messages: {dict(svc.dropped)}")
+    if svc.stragglers and verbose:
+        console.print(f"agent {id}: {svc.stragglers} neighbour states came after their trial had ended here "
+                      "(expected after an early end; ignored)")
 
 
 def free_port() -> int:
@@ -181,6 +186,7 @@ def run(
     out: OutOpt = None, set_: SetOpt = None, exact_law: ExactOpt = False, join_timeout: JoinOpt = 60.0,
     resume: ResumeOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
+    plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True,
 ) -> None:
     """The coordinator here and one OS process per agent, over Zenoh on loopback."""
     _logging(verbose)
@@ -208,7 +214,7 @@ def run(
                 if verbose:
                     cmd.append("--verbose")
                 procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL))
-            _run_coordinator(exp, out, bus, join_timeout, resume=writer, command="run")
+            _run_coordinator(exp, out, bus, join_timeout, resume=writer, command="run", plots=plots)
         except DilicError as err:
             fail(str(err), code=1)
         finally:

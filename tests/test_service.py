@@ -223,3 +223,32 @@ def test_a_neighbours_first_state_of_a_trial_run_again_is_kept_when_it_comes_bef
     bus.poll()
     assert co.complete()
     assert {r["status"] for r in co.result().rows(exp.dt)} == {"complete"}
+
+
+def test_a_neighbours_late_state_of_the_trial_that_just_ended_is_not_a_refusal():
+    # Over a network a neighbour's last states of a trial that ended early here can still
+    # arrive: expected, counted apart, and not shown as refused (issue 11's "reads like an error")
+    from dilic.agents.coordinator import Coordinator
+    from dilic.agents.service import AgentService
+    from dilic.protocol import keys
+
+    exp = experiment("iterations=1", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
+    bus = InMemoryBus()
+    co = Coordinator(experiment=exp, bus=bus)
+    co.serve()
+    agents = {i: AgentService(agent=i, experiment="paper", bus=bus) for i in (1, 2)}
+    for a in agents.values():
+        assert a.fetch_config(timeout=0.0)
+    co.start(1)
+    bus.poll()
+    assert co.complete() and agents[2].last_iteration == 1
+    late = AgentState(experiment="paper", iteration=1, sample=499, agent=1, q=[0.1, 0.2], qd=[0.0, 0.0],
+                      tau_l=[0.0, 0.0], gamma_hat=[0.0, 0.0])
+    agents[2]._on_state(keys.agent_state("paper", 1), late)
+    assert agents[2].stragglers == 1 and not agents[2].dropped and agents[2].status().refused == 0
+    # a state of an older trial still is a refusal
+    older = AgentState(experiment="paper", iteration=1, sample=3, agent=1, q=[0.1, 0.2], qd=[0.0, 0.0],
+                       tau_l=[0.0, 0.0], gamma_hat=[0.0, 0.0])
+    agents[2].last_iteration = 2
+    agents[2]._on_state(keys.agent_state("paper", 1), older)
+    assert agents[2].dropped == {"state of a finished trial": 1}

@@ -62,8 +62,10 @@ def trial_files(folder):
 def test_dilic_run_writes_the_numbers_of_dilic_simulate(team, procs, tmp_path):
     args = TEAMS[team]
     out = tmp_path / "run"
-    p = procs.start("run", *args, "--out", str(out), name="run")
+    no_plots = ["--no-plots"] if team == "line5" else []  # run takes simulate's --no-plots too
+    p = procs.start("run", *args, *no_plots, "--out", str(out), name="run")
     assert procs.wait(p, 180) == (3 if team == "ring4-breaching" else 0), procs.log(p)
+    assert (out / "plots").exists() != bool(no_plots)
     assert (out / "metrics.csv").read_text() == sim_metrics(args, tmp_path)
     assert trial_files(out) == trial_files(tmp_path / "sim")  # trajectories, gamma and profiles, bit for bit
     if team == "ring4-breaching":
