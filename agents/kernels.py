@@ -217,7 +217,7 @@ def two_link_sample(s, X, me, nbr, w, wg, eps, lead, ref, tab, gains, rates, arm
     """One whole sample of one agent with the paper's arm: the law (steps 2-9), the
     plant's RK4 step and the filter's (step 10). Writes traj[s] (5, n) = q, q',
     tau_l at t_s, tau, delta, and the next q, q', tau_l and gamma_hat into ``out`` (4, n);
-    ``work`` (3, 3) is scratch (Psi, then c_i delta)."""
+    ``work`` (3, 3) is scratch (Psi, then what the updates learn from)."""
     q, qd, row = X[me, 0], X[me, 1], traj[s]
     for j in range(q.shape[0]):
         row[0, j], row[1, j], row[2, j] = q[j], qd[j], X[me, 2, j]

@@ -249,8 +249,10 @@ class AgentService:
         else:
             running = self.last_iteration + (0 if self._unconfirmed else 1)
         if msg.iteration < running:
-            # a neighbour's last states of a trial that ended early here: expected, not an error
-            self._drop("state of a finished trial", quiet=msg.iteration == self.last_iteration)
+            if msg.iteration == self.last_iteration:
+                self.stragglers += 1  # a neighbour's last states of a trial that ended early here: expected
+            else:
+                self._drop("state of a finished trial")
             return
         # Lock-step bounds what a neighbour can send: it needs our state s to step s,
         # so it is at most one sample ahead of us, and in a trial we have not started
@@ -386,12 +388,8 @@ class AgentService:
         self.bus.publish(keys.agent_report(self.experiment, self.id), trial_report(
             c, iteration=t.iteration, samples=keep, status=status, base=t.base, traj=t.traj, profiles=self.profiles))
 
-    def _drop(self, reason: str, quiet: bool = False) -> None:
-        """Refuse a message, counted by reason; ``quiet``: an expected one (a neighbour's
-        last states of a trial that ended early here), counted apart, not a refusal."""
-        if quiet:
-            self.stragglers += 1
-            return
+    def _drop(self, reason: str) -> None:
+        """Refuse a message, counted by reason (logged the first time)."""
         if not self.dropped[reason]:
             log.warning("agent %d: refused a message (%s); counting further ones silently", self.id, reason)
         self.dropped[reason] += 1

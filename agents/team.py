@@ -114,7 +114,7 @@ class TeamEngine:
         end = self._end
         for i, m in enumerate(ms):
             c = m.config
-            p = learned_profiles(c, Profiles(**{k: v[i].copy() for k, v in prof.items()}, reach=prev[i].reach), prev[i],
+            p = learned_profiles(c, Profiles(**{k: v[i].copy() for k, v in prof.items()}), prev[i],
                                  samples=end.samples, written=written, status=end.status)
             m.profiles, m.last_iteration = p, start.iteration
             if m.checkpoint is not None:

@@ -179,10 +179,14 @@ def test_the_compiled_filtfilt_gives_scipys_bits(case):
     np.testing.assert_array_equal(out.view(np.int64), filtfilt(b, a, X, axis=0).view(np.int64))
 
 
+def random_profiles(seed: int, S: int = 10) -> Profiles:
+    rng = np.random.default_rng(seed)
+    return Profiles(alpha=rng.normal(size=S), theta=rng.normal(size=(S, 3)), sigma=rng.normal(size=(S, 2)),
+                    r=rng.normal(size=(S, 2)))
+
+
 def test_hold_start_gives_sample_0_the_profiles_of_sample_1():
-    rng = np.random.default_rng(3)
-    prof = Profiles(alpha=rng.normal(size=10), theta=rng.normal(size=(10, 3)), sigma=rng.normal(size=(10, 2)),
-                    r=rng.normal(size=(10, 2)))
+    prof = random_profiles(3)
     before = prof.copy()
     law.hold_start(prof, executed=5)
     for name, arr in prof.arrays().items():
@@ -195,9 +199,7 @@ def test_hold_start_gives_sample_0_the_profiles_of_sample_1():
 
 
 def test_extend_gives_the_samples_no_trial_reached_the_profiles_of_the_last_one_that_ran():
-    rng = np.random.default_rng(4)
-    prof = Profiles(alpha=rng.normal(size=10), theta=rng.normal(size=(10, 3)), sigma=rng.normal(size=(10, 2)),
-                    r=rng.normal(size=(10, 2)))
+    prof = random_profiles(4)
     before = prof.copy()
     law.extend(prof, executed=6)
     for name, arr in prof.arrays().items():
