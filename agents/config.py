@@ -20,7 +20,6 @@ from . import trial_length as tl
 from .errors import ConfigError
 from .graph import Graph, make_graph
 from .impedance import ImpedanceGains, split
-from .plant import N_JOINTS
 from .signals import JointSignal, Signal, Sinusoid
 
 
@@ -33,26 +32,60 @@ def _sin(amplitude: float, freq_hz: float, fn: str = "sin") -> Sinusoid:
 
 
 class Arm(Strict):
-    """Parameters of one planar 2-link arm (the paper's model)."""
+    """One arm: the controller's model of it and the plant that runs it (docs/plants.md)."""
 
-    model: Literal["two_link"] = "two_link"  # the plant model; only the paper's for now
-    m: float = Field(default=1.0, gt=0)  # link mass [kg]
-    l: float = Field(default=1.0, gt=0)  # link length [m]
-    lc: float = Field(default=0.5, gt=0)  # joint to centre of mass [m]
-    I: float = Field(default=0.5, gt=0)  # link inertia about its centre of mass [kg m^2]
-    g: float = 9.81  # gravity [m/s^2]
+    # The controller's model: "two_link", the paper's planar arm (the parameters
+    # below), or "urdf", any serial arm of a URDF file, through Pinocchio.
+    model: Literal["two_link", "urdf"] = "two_link"
+    m: float = Field(default=1.0, gt=0)  # two_link: link mass [kg]
+    l: float = Field(default=1.0, gt=0)  # two_link: link length [m]
+    lc: float = Field(default=0.5, gt=0)  # two_link: joint to centre of mass [m]
+    I: float = Field(default=0.5, gt=0)  # two_link: link inertia about its centre of mass [kg m^2]
+    g: float = 9.81  # two_link: gravity [m/s^2] (a URDF arm: Pinocchio's, 9.81 along -z)
+    # urdf: the file (relative to the configuration file; "example-robot-data:<path>"
+    # names a file of that package), and the joints to use, in the URDF's order
+    # (omitted: every movable joint; the others are locked at their neutral position)
+    urdf: str | None = None
+    joints: list[str] | None = None
+    # The plant: "model", the model's own dynamics integrated by RK4 (the paper's
+    # simulation), or "mujoco", MuJoCo's physics from an MJCF file (mjcf, relative to
+    # the configuration file), with joints of the model's names, in the same order.
+    plant: Literal["model", "mujoco"] = "model"
+    mjcf: str | None = None
     # Joint limits: a state beyond them ends the trial for the team, as a safety
-    # stop (the paper's runs stay below 1 rad and 1 rad/s).
-    q_min: list[float] = [-math.pi, -math.pi]  # lowest joint angles [rad]
-    q_max: list[float] = [math.pi, math.pi]  # highest joint angles [rad]
-    qd_max: list[float] = [10.0, 10.0]  # highest joint speeds |q'| [rad/s]
+    # stop (the paper's runs stay below 1 rad and 1 rad/s). Omitted: the URDF's
+    # limits for a urdf arm; -pi, pi and 10 rad/s for the two-link arm.
+    q_min: list[float] | None = None  # lowest joint angles [rad]
+    q_max: list[float] | None = None  # highest joint angles [rad]
+    qd_max: list[float] | None = None  # highest joint speeds |q'| [rad/s]
 
     @model_validator(mode="after")
     def _limits(self) -> Arm:
-        for fld in ("q_min", "q_max", "qd_max"):
+        from . import arms
+
+        if self.model == "two_link":
+            if self.urdf is not None or self.joints is not None:
+                raise ValueError("urdf and joints are for model = \"urdf\"; set model = \"urdf\" or remove them")
+            n, defaults = 2, ([-math.pi] * 2, [math.pi] * 2, [10.0] * 2)
+        else:
+            if self.urdf is None:
+                raise ValueError("model = \"urdf\" needs urdf = \"<file>\" (relative to the configuration file)")
+            model = arms.UrdfModel(arms.read_model_file(self.urdf, "urdf"), _tuple(self.joints))
+            n, defaults = model.n, model.limits()
+        if self.plant == "mujoco":
+            if self.mjcf is None:
+                raise ValueError("plant = \"mujoco\" needs mjcf = \"<file>\", the arm's MuJoCo model")
+            joints = arms.TWO_LINK_JOINTS if self.model == "two_link" else model.joints
+            arms.check_mujoco(arms.read_model_file(self.mjcf, "mjcf"), joints)
+        elif self.mjcf is not None:
+            raise ValueError("mjcf is for plant = \"mujoco\"; set plant = \"mujoco\" or remove it")
+        for fld, default in zip(("q_min", "q_max", "qd_max"), defaults):
             v = getattr(self, fld)
-            if len(v) != N_JOINTS:
-                raise ValueError(f"{fld} has {len(v)} entries; the arms have n = {N_JOINTS} joints, give {N_JOINTS}")
+            if v is None:
+                object.__setattr__(self, fld, list(default))
+                continue
+            if len(v) != n:
+                raise ValueError(f"{fld} has {len(v)} entries; the arm has n = {n} joints, give {n}")
             if not all(math.isfinite(x) for x in v):
                 raise ValueError(f"{fld} = {v}: give finite limits (a very large one, e.g. 1e300, is no limit)")
         for j, (lo, hi) in enumerate(zip(self.q_min, self.q_max)):
@@ -62,13 +95,23 @@ class Arm(Strict):
             raise ValueError(f"qd_max = {self.qd_max}: give speed limits > 0")
         return self
 
+    @property
+    def n(self) -> int:
+        return len(self.q_min)
+
+
+def _tuple(v: list[str] | None) -> tuple[str, ...] | None:
+    return tuple(v) if v is not None else None
+
 
 class AgentSpec(Strict):
     """One manipulator of the team."""
 
     id: int = Field(ge=1)  # agent id, from 1
     offset: list[float]  # formation offset eps_i0 (n,) [rad]
-    arm: Arm = Arm()  # arm parameters
+    # Its arm; omitted: the experiment's [arm]. Fields given here override the
+    # experiment's one by one (e.g. other joint limits for one agent).
+    arm: Arm | None = None
     interaction_force: Signal | None = None  # tau_e,i(t) [N m]; omitted = the experiment's
     disturbance: Signal | None = None  # d_i(t) [N m]; omitted = the experiment's
 
@@ -200,6 +243,7 @@ class Experiment(Strict):
     """One experiment. Every default is the paper's (ALGORITHM.md)."""
 
     name: str = Field(default="paper", pattern=r"^[A-Za-z0-9_\-]+$")  # key-expression-safe name
+    arm: Arm = Arm()  # every agent's arm, unless an agent gives its own
     agents: list[AgentSpec] = Field(default_factory=_paper_agents)  # the team
     edges: list[tuple[int, int, float]] = [(1, 2, 1.0)]  # undirected edges [i, j] or [i, j, a_ij]
     leaders: list[int] = [1]  # agents that know the reference (l_i = 1)
@@ -223,6 +267,28 @@ class Experiment(Strict):
     iterations: int = Field(default=50, ge=1)  # number of trials
     seed: int = Field(default=0, ge=0)  # seed of the trial-length draws
 
+    @model_validator(mode="before")
+    @classmethod
+    def _agents_arms(cls, data: Any) -> Any:
+        # each agent's arm: the experiment's, with the fields the agent gives on top
+        if not isinstance(data, dict) or not isinstance(data.get("agents"), list):
+            return data
+        team = data.get("arm", {})
+        team = team.model_dump(exclude_none=True) if isinstance(team, Arm) else team
+        if not isinstance(team, dict):
+            return data
+        agents = []
+        for a in data["agents"]:
+            if isinstance(a, dict) and isinstance(a.get("arm"), dict):
+                own = a["arm"]
+                if own.get("model", team.get("model", "two_link")) != team.get("model", "two_link"):
+                    merged = own  # another model: nothing of the team's arm applies
+                else:
+                    merged = {**team, **own}
+                a = {**a, "arm": merged}
+            agents.append(a)
+        return {**data, "agents": agents}
+
     @field_validator("edges", mode="before")
     @classmethod
     def _edge_weights(cls, v: Any) -> Any:
@@ -239,7 +305,12 @@ class Experiment(Strict):
 
     @property
     def n(self) -> int:
-        return N_JOINTS
+        """Joints of every arm of the team."""
+        return self.arm.n
+
+    def arm_of(self, i: int) -> Arm:
+        """Agent i's arm."""
+        return self.agent(i).arm or self.arm
 
     @property
     def samples(self) -> int:
@@ -264,7 +335,11 @@ class Experiment(Strict):
 
 
 def _check_experiment(e: Experiment) -> None:
-    n = N_JOINTS
+    n = e.n
+    for idx, a in enumerate(e.agents):
+        if a.arm is not None and a.arm.n != n:
+            raise ValueError(f"agents[{idx}].arm has {a.arm.n} joints, the experiment's arm {n}: every arm of a "
+                             f"team has the same joints (the law compares q_i with q_j)")
     if not (e.dt > 0 and math.isfinite(e.dt)):
         raise ValueError(f"dt = {e.dt}: the sample time must be > 0 (seconds), e.g. dt = 0.001")
     S = round(e.T / e.dt)
@@ -281,7 +356,7 @@ def _check_experiment(e: Experiment) -> None:
     q0, q0d = e.reference.value(0.0, 0), e.reference.value(0.0, 1)
     for idx, a in enumerate(e.agents):
         length(f"agents[{idx}].offset", a.offset)
-        arm = a.arm
+        arm = e.arm_of(a.id)
         for j in range(n):
             start = q0[j] + a.offset[j]  # the aligned initial state (A3)
             if not arm.q_min[j] <= start <= arm.q_max[j] or abs(q0d[j]) > arm.qd_max[j]:
@@ -384,6 +459,7 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         data = Experiment().model_dump(mode="json", exclude_none=True)
     for item in overrides or []:
         apply_override(data, item)
+    _resolve_files(data, Path(path).parent if path is not None else Path.cwd())
     if exact:
         gains = data.setdefault("gains", {})
         gains["P_final"] = gains.get("P", Gains().P)
@@ -401,6 +477,20 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
                 gains[name] = paper
         data["q_filter"] = {"f_q": 0.0}
     return parse(data)
+
+
+def _resolve_files(data: dict[str, Any], base: Path) -> None:
+    """The arms' URDF and MJCF paths, relative to ``base`` (the configuration file's
+    folder), made absolute in place: the experiment then means the same files from
+    any working directory (and its saved config.toml too)."""
+    from . import arms
+
+    tables = [data.get("arm")] + [a.get("arm") for a in data.get("agents", []) if isinstance(a, dict)]
+    for t in tables:
+        if isinstance(t, dict):
+            for key in ("urdf", "mjcf"):
+                if isinstance(t.get(key), str):
+                    t[key] = arms.resolve(t[key], base)
 
 
 _INDEX = re.compile(r"^\d+$")

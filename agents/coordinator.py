@@ -13,12 +13,12 @@ import numpy as np
 
 from dilic.protocol import keys
 from dilic.protocol.messages import (
-    AgentConfig, AgentReport, End, Halted, LeaderSlice, Message, NeighbourSlice, TrialEnd, TrialStart, TrialStop,
+    AgentConfig, AgentReport, ArmSlice, End, Halted, LeaderSlice, Message, NeighbourSlice, TrialEnd, TrialStart, TrialStop,
 )
 
-from . import ends
+from . import arms, ends
 from .bus import Bus
-from .config import Experiment
+from .config import Arm, Experiment
 from .metrics import impedance_error, reference_table, trial_metrics
 from .trial_length import draw_length, samples_of
 
@@ -29,6 +29,21 @@ def config_run_id(exp: Experiment) -> str:
     """A run identity that depends only on the experiment (the in-process simulation:
     the same configuration gives the same bytes everywhere, checkpoints included)."""
     return "sim-" + hashlib.sha256(exp.to_toml().encode()).hexdigest()[:16]
+
+
+def arm_slice(arm: Arm) -> ArmSlice:
+    """What an agent needs of its arm: the model files as text, and for a URDF arm
+    the regressor's base-parameter columns chosen here (every agent then learns the
+    same theta, whatever its linear algebra library would pick)."""
+    urdf, columns = "", []
+    if arm.model == "urdf":
+        urdf = arms.read_model_file(arm.urdf, "arm.urdf")
+        columns = [int(c) for c in arms.UrdfModel(urdf, tuple(arm.joints) if arm.joints else None).columns]
+    return ArmSlice(
+        model=arm.model, plant=arm.plant, q_min=arm.q_min, q_max=arm.q_max, qd_max=arm.qd_max,
+        m=arm.m, l=arm.l, lc=arm.lc, I=arm.I, g=arm.g, urdf=urdf, joints=arm.joints, columns=columns,
+        mjcf=arms.read_model_file(arm.mjcf, "arm.mjcf") if arm.plant == "mujoco" else "",
+    )
 
 
 def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
@@ -44,7 +59,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
     if i in graph.leaders:
         leader = LeaderSlice(weight=1.0, eps=spec.offset, reference=exp.reference)
     return AgentConfig(
-        experiment=exp.name, run=run, agent=i, dt=exp.dt, samples=exp.samples, arm=spec.arm,
+        experiment=exp.name, run=run, agent=i, dt=exp.dt, samples=exp.samples, arm=arm_slice(exp.arm_of(i)),
         # The plant starts aligned (A3): the robot is placed at q_0(0) + eps_i0. This is
         # the plant's initial condition; the controller never reads it.
         initial_q=[a + b for a, b in zip(q0, spec.offset)], initial_qd=q0d,
@@ -109,13 +124,14 @@ class Coordinator:
         self._running: TrialStart | None = None
         self._length = 0.0
         self.configured: set[int] = set()  # agents that asked for their slice
+        self.slices = {i: agent_slice(experiment, i, run=run) for i in self.ids}  # served by serve()
         bus.subscribe(keys.agents_halted(experiment.name), self._on_halted)
         bus.subscribe(keys.agent_reports(experiment.name), self._on_report)
 
     def serve(self, busy: Callable[[int], bool] = lambda i: False) -> None:
         """Answer every agent's request for its configuration slice; an id for which
         ``busy(id)`` holds (a process with that id is alive) is told to go away."""
-        slices = {i: agent_slice(self.exp, i, run=self.run) for i in self.ids}
+        slices = self.slices
 
         def respond(key: str, payload: Message | None) -> Message | None:
             i = keys.agent_id(key)
@@ -269,9 +285,10 @@ class Coordinator:
         # Its trajectory and this trial's learning died with it; it resumes from its
         # checkpoint of the trial before.
         n, empty = self.exp.n, np.zeros((0, self.exp.n))
+        p = arms.params(self.slices[i].arm)
         return AgentReport(
             experiment=self.exp.name, iteration=self._running.iteration, agent=i,
             samples=0, status=self._end.status, base=self._running.iteration - 1,
             q=empty, qd=empty, tau_l=empty, tau=empty, delta=empty,
-            alpha=np.zeros(0), theta=np.zeros((0, 3)), sigma=np.zeros((0, n)), r=np.zeros((0, n)),
+            alpha=np.zeros(0), theta=np.zeros((0, p)), sigma=np.zeros((0, n)), r=np.zeros((0, n)),
         )

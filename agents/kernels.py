@@ -8,7 +8,9 @@ order, no fastmath: the two drivers give the same bits, and so do plain Python
 floats evaluating the same expressions (``tests/test_kernels.py``).
 
 The law is written for any n joints and p regressor parameters; only
-:func:`two_link_regressor` and :func:`two_link_rk4` know the paper's arm.
+:func:`two_link_regressor` and :func:`two_link_rk4` know the paper's arm. Another
+arm's agent calls :func:`law_filter_sample` with the regressor of its model and
+steps its plant itself (``dilic.agents.arms``): the same law, the same bits.
 
 Array layouts (float64 unless said):
 
@@ -228,6 +230,22 @@ def two_link_sample(s, X, me, nbr, w, wg, eps, lead, ref, tab, gains, rates, arm
     law_sample(s, X, me, nbr, w, wg, eps, lead, ref, Psi, tab[2 * s, 0], gains, rates,
                alpha, theta, sigma, r, row[3], row[4], work[2, :2], out[3])
     _rk4_trig(arm, dt, s, q, qd, row[3], tab, out[0], out[1], math.cos(q[1]), s2, c12, c1)
+    filter_rk4(gains, dt, s, X[me, 2], tab, out[2])
+
+
+@njit(**_JIT)
+def law_filter_sample(s, X, me, nbr, w, wg, eps, lead, ref, tab, gains, rates, dt, Psi, alpha, theta, sigma, r, traj,
+                      out, dn):
+    """The law (steps 2-9) and the filter's RK4 step of one agent at sample s, for any
+    arm: ``Psi`` (n, p) is its regressor at its own (q, q'), computed by its model; the
+    plant's step is the caller's (``dilic.agents.arms``). Writes traj[s] as
+    :func:`two_link_sample`, the next tau_l and gamma_hat into out[2] and out[3];
+    ``dn`` (n,) is scratch."""
+    q, qd, row = X[me, 0], X[me, 1], traj[s]
+    for j in range(q.shape[0]):
+        row[0, j], row[1, j], row[2, j] = q[j], qd[j], X[me, 2, j]
+    law_sample(s, X, me, nbr, w, wg, eps, lead, ref, Psi, tab[2 * s, 0], gains, rates,
+               alpha, theta, sigma, r, row[3], row[4], dn, out[3])
     filter_rk4(gains, dt, s, X[me, 2], tab, out[2])
 
 

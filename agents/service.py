@@ -20,7 +20,7 @@ from dilic.protocol.messages import (
     AgentConfig, AgentReport, AgentState, End, Halted, Message, Status, TrialEnd, TrialStart, TrialStop,
 )
 
-from . import ends, kernels, tables
+from . import arms, ends, kernels, tables
 from .bus import Bus
 from .errors import DilicError
 from .impedance import split
@@ -28,8 +28,6 @@ from .law import Profiles, end_trial, extend, hold_start, load_q_filter, q_filte
 from .storage import Checkpoint, load_checkpoint, save_checkpoint
 
 log = logging.getLogger(__name__)
-
-N_PARAMS = 3  # p of the paper's arm
 
 
 def resumable(saved: Checkpoint, c: AgentConfig) -> bool:
@@ -143,7 +141,10 @@ class AgentService:
         if c.q_filter.f_q > 0:
             load_q_filter()
         n = tb.n
-        self.profiles = Profiles.initial(S, n, N_PARAMS)
+        self.model, self.plant = arms.build(c.arm, c.dt, tb.tab)
+        # the paper's arm simulated by its own model: one compiled call per sample
+        self._fused = c.arm.model == "two_link" and c.arm.plant == "model"
+        self.profiles = Profiles.initial(S, n, self.model.p)
         if self.checkpoint is not None:
             saved = load_checkpoint(self.checkpoint)
             if saved is not None:
@@ -156,6 +157,7 @@ class AgentService:
         self._nbr = np.arange(1, 1 + len(tb.neighbours), dtype=np.int64)  # rows of X
         self._row = {j: 1 + k for k, j in enumerate(tb.neighbours)}
         self._out, self._work = np.zeros((4, n)), np.zeros((3, 3))
+        self._Psi, self._dn = np.zeros((n, self.model.p)), np.zeros(n)
         self._n = n
         self.neighbour_ids = set(tb.neighbours)
         self._state_keys = {keys.agent_state(self.experiment, j): j for j in tb.neighbours}
@@ -343,8 +345,15 @@ class AgentService:
             if m:
                 for j, msg in got.items():
                     X[row[j]] = (msg.q, msg.qd, msg.tau_l, msg.gamma_hat)
-            step(s, X, 0, self._nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains, t.rates, tb.arm, tb.dt,
-                 prof.alpha, prof.theta, prof.sigma, prof.r, t.traj, out, self._work)
+            if self._fused:
+                step(s, X, 0, self._nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains, t.rates, tb.arm,
+                     tb.dt, prof.alpha, prof.theta, prof.sigma, prof.r, t.traj, out, self._work)
+            else:
+                self.model.regressor(X[0, 0], X[0, 1], self._Psi)
+                kernels.law_filter_sample(s, X, 0, self._nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains,
+                                          t.rates, tb.dt, self._Psi, prof.alpha, prof.theta, prof.sigma, prof.r,
+                                          t.traj, out, self._dn)
+                self.plant.step(s, X[0, 0], X[0, 1], t.traj[s, 3], out[0], out[1])
             inbox.pop((t.iteration, s), None)
             t.written = s + 1
             self._progress = time.monotonic()

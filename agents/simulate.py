@@ -12,16 +12,16 @@ from .coordinator import Coordinator, TrialResult, config_run_id
 from .errors import DilicError
 from .results import ResultsWriter, checkpoint_file
 from .service import AgentService
-from .team import TeamEngine
+from .team import TeamEngine, uncompiled
 
 
-ENGINES = ("team", "services")
+ENGINES = ("auto", "team", "services")
 
 
 def simulate(
     *, experiment: Experiment, out: Path | None = None,
     on_trial: Callable[[TrialResult, list[dict]], None] | None = None,
-    bus: InMemoryBus | None = None, engine: str = "team",
+    bus: InMemoryBus | None = None, engine: str = "auto",
     stop_at: Callable[[int], int | None] | None = None, keep_trials: int = 1,
 ) -> list[dict]:
     """Run every iteration of ``experiment``; returns the metrics rows.
@@ -31,12 +31,15 @@ def simulate(
     each trial. ``bus`` lets a caller watch the messages (``InMemoryBus(log=[])``).
     ``engine``: ``team``, every agent in one compiled loop, or ``services``, one
     agent service each on the in-memory bus (the code of a distributed run); both
-    write the same bytes. ``stop_at(k)``: a sample at which to stop trial k (the
+    write the same bytes. ``auto``: the team engine when it can run every arm (the
+    paper's two-link arm on its own model), else the services. ``stop_at(k)``: a sample at which to stop trial k (the
     test form of ``dilic stop --at-sample``), or None. ``keep_trials``: see
     :class:`ResultsWriter`.
     """
     if engine not in ENGINES:
         raise DilicError(f"engine {engine!r}: give one of {', '.join(ENGINES)}")
+    if engine == "auto":
+        engine = "services" if uncompiled(experiment) else "team"
     bus = bus if bus is not None else InMemoryBus()
     run = config_run_id(experiment)
     writer = ResultsWriter(out, experiment, run, keep_trials=keep_trials) if out is not None else None

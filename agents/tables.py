@@ -10,6 +10,7 @@ import numpy as np
 
 from dilic.protocol.messages import AgentConfig
 
+from . import arms
 from .impedance import ImpedanceGains
 
 
@@ -28,7 +29,7 @@ class AgentTables:
     lead: np.ndarray  # (1 + n,) [l_i, eps_i0]; zeros for a follower
     reference: tuple[np.ndarray, np.ndarray, np.ndarray] | None  # a leader's q_0, q_0', q_0'' at t_s, each (S, n)
     tab: np.ndarray  # (2S + 1, 2, n) tau_e and d - tau_e at t_h = h dt / 2 [N m]
-    arm: np.ndarray  # (6,) two-link constants
+    arm: np.ndarray  # (6,) two-link constants (zeros for another arm)
     rates: np.ndarray  # (11,) learning rates, bounds, the scale of delta, and 1 to learn from gamma_hat
     q_min: np.ndarray  # (n,) joint limits [rad]
     q_max: np.ndarray
@@ -73,8 +74,7 @@ def build(c: AgentConfig) -> AgentTables:
     dist = c.disturbance.array(times)  # the plant's only
     tab = np.ascontiguousarray(np.stack([tau_e, dist - tau_e], axis=1))
     a = c.arm
-    arm = np.array([a.m * a.lc * a.lc + a.I, a.m * a.l * a.lc, a.m * a.l * a.l, (a.m * a.lc + a.m * a.l) * a.g,
-                    a.m * a.lc * a.g, a.g])
+    arm = arms.two_link_constants(a) if a.model == "two_link" else np.zeros(6)
     reference, lead = None, np.zeros(1 + n)
     if c.leader is not None:
         ts = np.array([s * dt for s in range(S)])

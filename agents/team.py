@@ -6,7 +6,7 @@ tables, and speaks to the same :class:`Coordinator` with the same messages
 (Halted, then AgentReport), so the results folder is byte for byte the one the
 agent services write, while a sample of the whole team costs one compiled call
 instead of a message per agent. Only for the arms whose model is compiled (the
-paper's 2-link arm).
+paper's 2-link arm on its own model); any other arm runs in the services engine.
 """
 
 from __future__ import annotations
@@ -19,13 +19,21 @@ import numpy as np
 from dilic.protocol import keys
 from dilic.protocol.messages import AgentConfig, Halted, Message, TrialEnd, TrialStart
 
-from . import ends, kernels, tables
+from . import arms, ends, kernels, tables
 from .bus import InMemoryBus
+from .config import Experiment
 from .coordinator import Coordinator
+from .errors import DilicError
 from .impedance import split
 from .law import Profiles, load_q_filter
-from .service import N_PARAMS, learned_profiles, resumable, trial_report
+from .service import learned_profiles, resumable, trial_report
 from .storage import Checkpoint, load_checkpoint, save_checkpoint
+
+
+def uncompiled(exp: Experiment) -> list[int]:
+    """Agents whose arm the team engine cannot run: any but the paper's two-link arm
+    simulated by its own model (the one whose plant is compiled)."""
+    return [a.id for a in exp.agents if (exp.arm_of(a.id).model, exp.arm_of(a.id).plant) != ("two_link", "model")]
 
 
 @dataclass
@@ -44,12 +52,18 @@ class TeamEngine:
     def __init__(self, *, coordinator: Coordinator, bus: InMemoryBus, checkpoints: dict[int, Path] | None = None) -> None:
         self.co, self.bus = coordinator, bus
         exp = coordinator.exp
+        if uncompiled(exp):
+            arm = exp.arm_of(uncompiled(exp)[0])
+            raise DilicError(
+                f"the team engine runs only the paper's two-link arm on its own model; agents {uncompiled(exp)} have "
+                f"model = {arm.model!r}, plant = {arm.plant!r} (a model or plant called from Python each sample): "
+                f"run them with --engine services (the default for such arms)")
         self.members: list[_Member] = []
         for a in exp.agents:
             c = bus.request(keys.agent_config(exp.name, a.id))
             tb = tables.build(c)
             cp = (checkpoints or {}).get(a.id)
-            m = _Member(config=c, tables=tb, checkpoint=cp, profiles=Profiles.initial(c.samples, tb.n, N_PARAMS))
+            m = _Member(config=c, tables=tb, checkpoint=cp, profiles=Profiles.initial(c.samples, tb.n, arms.TwoLinkModel.p))
             saved = load_checkpoint(cp) if cp is not None else None
             if saved is not None and resumable(saved, c):
                 m.profiles, m.before, m.last_iteration = saved.profiles, saved.before, saved.iteration

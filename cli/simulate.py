@@ -25,8 +25,9 @@ def simulate(
     out: OutOpt = None, set_: SetOpt = None, exact_law: ExactOpt = False,
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True,
     engine: Annotated[str, typer.Option(
-        help="team: every agent in one compiled loop (fast); services: one agent service each on an "
-             "in-memory bus (the code of a distributed run). Both write the same bytes.")] = "team",
+        help="team: every agent in one compiled loop (fast, the paper's two-link arm only); services: one agent "
+             "service each on an in-memory bus (the code of a distributed run; any arm). Both write the same "
+             "bytes. auto: team when it can run every arm.")] = "auto",
     keep_trials: Annotated[int, typer.Option(
         min=0, help="Keep the time series (trials/*.npz) of every N-th trial, the first and the last among "
                     "them; 0: none. Metrics are kept for every trial.")] = 1,

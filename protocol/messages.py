@@ -9,18 +9,19 @@ wire is validated, strictly, by :func:`validate` (the codec calls it).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BeforeValidator, ConfigDict, Field, TypeAdapter
 
-from dilic.agents.config import Arm, Bounds, QFilter
+from dilic.agents.config import Bounds, QFilter
 from dilic.agents.signals import Signal
 
 # 2: a trial ends in two steps (Halted, then TrialEnd), one length for the team;
-# 3: a state carries the sender's gamma_hat, a neighbour slice says whether j is nearer a leader
-PROTOCOL_VERSION = 3
+# 3: a state carries the sender's gamma_hat, a neighbour slice says whether j is nearer a leader;
+# 4: the arm of a slice is an ArmSlice (any model, its URDF and MJCF as text)
+PROTOCOL_VERSION = 4
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -51,6 +52,28 @@ Positive = Annotated[float, Field(gt=0)]
 
 _CONFIG = ConfigDict(extra="forbid", arbitrary_types_allowed=True, strict=False)
 _message = dataclass(slots=True, kw_only=True)
+
+
+@_message
+class ArmSlice:
+    """An agent's arm: the controller's model and the plant, with the model files'
+    text (an agent on another host needs no copy of them)."""
+
+    __pydantic_config__ = _CONFIG
+    model: Literal["two_link", "urdf"]
+    plant: Literal["model", "mujoco"]
+    q_min: FloatVec  # joint limits (n,) [rad]: beyond them, a safety stop
+    q_max: FloatVec
+    qd_max: FloatVec  # (n,) [rad/s]
+    m: float = 1.0  # two_link parameters (ALGORITHM.md section 2)
+    l: float = 1.0
+    lc: float = 0.5
+    I: float = 0.5
+    g: float = 9.81
+    urdf: str = ""  # urdf: the URDF file's text
+    joints: list[str] | None = None  # urdf: the joints used, None for all
+    columns: list[int] = field(default_factory=list)  # urdf: the regressor's base-parameter columns
+    mjcf: str = ""  # mujoco: the MJCF file's text
 
 
 @_message
@@ -86,7 +109,7 @@ class AgentConfig:
     agent: Id
     dt: Positive  # sample time [s]
     samples: Id  # S, samples of the nominal trial
-    arm: Arm  # plant parameters
+    arm: ArmSlice  # the controller's model of its arm, and the plant
     initial_q: FloatVec  # the plant's start pose q_i(0) (n,) [rad] (assumption A3)
     initial_qd: FloatVec  # the plant's start velocity (n,) [rad/s]
     interaction_force: Signal  # tau_e,i(t) [N m], measured by the controller

@@ -1,0 +1,329 @@
+"""Arm models and plants: what the law knows of its arm, and the arm it drives.
+
+Two objects per agent (``docs/plants.md`` says what each call must do):
+
+- an :class:`ArmModel`, the controller's knowledge: n joints, p parameters, and
+  the regressor Psi(q, q') (n, p) with C(q, q') q' + G(q) = Psi theta (the
+  paper's property P2). The law learns theta; it never reads M(q).
+- a :class:`Plant`, the arm itself: given the torque of sample s, it returns the
+  measured (q, q') at t_{s+1}. A simulated plant integrates a model; a hardware
+  adapter sends the torque and reads the encoders.
+
+Models: ``two_link`` (the paper's, compiled in ``kernels``) and ``urdf`` (any
+serial arm, through Pinocchio). Plants: ``model`` (the model's own dynamics,
+RK4 over the step, as the paper) and ``mujoco`` (MuJoCo's physics, a plant that
+is not the controller's model). Pinocchio and MuJoCo are imported only when an
+arm needs them.
+"""
+
+from __future__ import annotations
+
+import functools
+import sysconfig
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from . import kernels
+from .errors import ConfigError
+
+# A URDF path that starts with this prefix names a file of the installed
+# example-robot-data package (its robots/ folder), e.g. the Franka Panda's
+# "example-robot-data:panda_description/urdf/panda.urdf".
+ROBOTS_PREFIX = "example-robot-data:"
+
+TWO_LINK_JOINTS = ("joint1", "joint2")
+
+
+class ArmModel(Protocol):
+    """What the law knows of its arm."""
+
+    n: int  # joints
+    p: int  # parameters: the length of theta
+    joints: tuple[str, ...]  # joint names, in the order of q
+
+    def regressor(self, q: np.ndarray, qd: np.ndarray, Psi: np.ndarray) -> None:
+        """Write Psi(q, q') (n, p), with C(q, q') q' + G(q) = Psi theta, into ``Psi``."""
+
+
+class Plant(Protocol):
+    """The arm the agent drives, one sample at a time."""
+
+    n: int
+
+    def step(self, s: int, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, qn: np.ndarray, qdn: np.ndarray) -> None:
+        """Apply ``tau`` (n,) [N m] over [t_s, t_{s+1}) and write the measured q [rad] and
+        q' [rad/s] at t_{s+1} into ``qn`` and ``qdn``. (q, q') is the state measured at
+        t_s (a simulated plant integrates from it; a hardware adapter may ignore it)."""
+
+
+# the paper's two-link arm (compiled)
+
+
+class TwoLinkModel:
+    """The paper's planar 2-link arm (ALGORITHM.md section 2); theta = [b, m lc + m l, m lc]."""
+
+    n, p, joints = 2, 3, TWO_LINK_JOINTS
+
+    def __init__(self, g: float, theta: list[float] | None = None) -> None:
+        self.g = g
+        self.theta = np.array(theta if theta is not None else [np.nan] * 3)
+
+    def regressor(self, q, qd, Psi) -> None:
+        kernels.two_link_regressor(self.g, q, qd, Psi)
+
+
+class TwoLinkPlant:
+    """The paper's arm integrated by RK4 over the step (the same compiled code as the
+    fused per-sample kernel, so the same bits)."""
+
+    n = 2
+
+    def __init__(self, constants: np.ndarray, dt: float, tab: np.ndarray) -> None:
+        self.arm, self.dt, self.tab = constants, dt, tab
+
+    def step(self, s, q, qd, tau, qn, qdn) -> None:
+        kernels.two_link_rk4(self.arm, self.dt, s, q, qd, tau, self.tab, qn, qdn)
+
+
+def two_link_constants(arm) -> np.ndarray:
+    """(6,) a, b, m l^2, (m lc + m l) g, m lc g, g of a ``two_link`` arm, for the kernels."""
+    a = arm
+    return np.array([a.m * a.lc * a.lc + a.I, a.m * a.l * a.lc, a.m * a.l * a.l, (a.m * a.lc + a.m * a.l) * a.g,
+                     a.m * a.lc * a.g, a.g])
+
+
+# any serial arm, from a URDF (Pinocchio)
+
+
+def resolve(path: str, base: Path | None) -> str:
+    """A model file named in a configuration, as an absolute path: relative paths are
+    relative to ``base`` (the configuration file's folder), and the prefix
+    ``example-robot-data:`` names a file of that installed package."""
+    if path.startswith(ROBOTS_PREFIX):
+        root = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share" / "example-robot-data" / "robots"
+        return str(root / path[len(ROBOTS_PREFIX):])
+    p = Path(path).expanduser()
+    if not p.is_absolute() and base is not None:
+        p = base / p
+    return str(p.resolve())
+
+
+def read_model_file(path: str, field: str) -> str:
+    """The text of a URDF or MJCF file, or a ConfigError naming ``field`` and the fix."""
+    try:
+        return Path(path).read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{field}: {path}: no such file; give the path of the arm's file "
+                          f"(relative to the configuration file)") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{field}: {path} is a folder; give the arm's file") from None
+    except (PermissionError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{field}: {path} cannot be read as text ({err})") from None
+
+
+def _pinocchio():
+    try:
+        import pinocchio
+    except ImportError:
+        raise ConfigError("arm.model = \"urdf\" needs Pinocchio: pip install pin (make install brings it)") from None
+    return pinocchio
+
+
+@functools.lru_cache(maxsize=32)
+def _urdf_model(text: str, joints: tuple[str, ...] | None):
+    """The Pinocchio model of a URDF's text, reduced to ``joints`` (the others locked at
+    their neutral position); raises ConfigError naming what is wrong."""
+    pin = _pinocchio()
+    try:
+        model = pin.buildModelFromXML(text)
+    except (RuntimeError, ValueError) as err:
+        raise ConfigError(f"arm.urdf: not a URDF Pinocchio can read ({str(err).strip() or type(err).__name__})") from None
+    names = [model.names[i] for i in range(1, model.njoints)]
+    if not names:
+        raise ConfigError("arm.urdf: the URDF has no movable joint")
+    if joints is not None:
+        unknown = [j for j in joints if j not in names]
+        if unknown:
+            raise ConfigError(f"arm.joints: {unknown} name no joint of the URDF; its movable joints are {names}")
+        if not joints:
+            raise ConfigError(f"arm.joints is empty; name joints of the URDF: {names}")
+        if list(joints) != [j for j in names if j in joints]:
+            raise ConfigError(f"arm.joints: list them in the URDF's order, {[j for j in names if j in joints]}")
+        lock = [model.getJointId(j) for j in names if j not in joints]
+        if lock:
+            model = pin.buildReducedModel(model, lock, pin.neutral(model))
+        names = list(joints)
+    if model.nq != model.nv:
+        raise ConfigError(f"arm.urdf: joints {names} include a continuous (unbounded) joint, whose position "
+                          f"Pinocchio keeps as (cos, sin); give it limits (type=\"revolute\") or leave it out "
+                          f"with arm.joints")
+    return model, tuple(names)
+
+
+def base_columns(model, pin, samples: int = 64, seed: int = 0) -> tuple[list[int], np.ndarray]:
+    """The columns of Pinocchio's joint-torque regressor (at q'' = 0: C q' + G only) that
+    form a set of identifiable base parameters, and the matrix beta with which the
+    others are combinations of them: Y_dep = Y_base beta at every (q, q').
+
+    The full regressor has 10 columns per link (m, m c, the inertia tensor), most of
+    which never act on C q' + G, or act only together; with them the law would learn
+    a theta whose entries mean nothing alone and drift along the null space. Column
+    selection by QR with pivoting on regressors stacked at random states, as in
+    base-parameter identification (Gautier and Khalil)."""
+    from scipy import linalg
+
+    rng = np.random.default_rng(seed)
+    n = model.nv
+    data = model.createData()
+    lo = np.where(np.isfinite(model.lowerPositionLimit), model.lowerPositionLimit, -np.pi)
+    hi = np.where(np.isfinite(model.upperPositionLimit), model.upperPositionLimit, np.pi)
+    Y = np.vstack([pin.computeJointTorqueRegressor(model, data, rng.uniform(lo, hi), rng.uniform(-2, 2, n),
+                                                   np.zeros(n)).copy() for _ in range(samples)])
+    scale = np.abs(Y).max(axis=0)
+    _, R, perm = linalg.qr(Y, mode="economic", pivoting=True)
+    d = np.abs(np.diag(R))
+    rank = int(np.sum(d > 1e-9 * d[0])) if d.size and d[0] > 0 else 0
+    cols = sorted(int(c) for c in perm[:rank])
+    dep = [c for c in range(Y.shape[1]) if c not in cols and scale[c] > 0]
+    beta = np.zeros((len(cols), Y.shape[1]))
+    if dep:
+        sol = linalg.lstsq(Y[:, cols], Y[:, dep])[0]
+        beta[:, dep] = sol
+    for k, c in enumerate(cols):
+        beta[k, c] = 1.0
+    return cols, beta
+
+
+class UrdfModel:
+    """A serial arm from a URDF, through Pinocchio: its regressor of C q' + G reduced to
+    base parameters (:func:`base_columns`); ``theta`` is the URDF's own value of them."""
+
+    def __init__(self, text: str, joints: tuple[str, ...] | None = None, columns: list[int] | None = None) -> None:
+        pin = _pinocchio()
+        self._pin = pin
+        self.model, self.joints = _urdf_model(text, joints)
+        self.data = self.model.createData()
+        self.n = self.model.nv
+        cols, beta = base_columns(self.model, pin)
+        self.columns = np.array(columns if columns is not None else cols, dtype=np.int64)
+        self.p = len(self.columns)
+        pi = np.concatenate([self.model.inertias[i].toDynamicParameters() for i in range(1, self.model.njoints)])
+        self.theta = beta @ pi if columns is None or list(columns) == cols else np.full(self.p, np.nan)
+        self._zero = np.zeros(self.n)
+
+    def regressor(self, q, qd, Psi) -> None:
+        Y = self._pin.computeJointTorqueRegressor(self.model, self.data, q, qd, self._zero)
+        Psi[:] = Y[:, self.columns]
+
+    def limits(self) -> tuple[list[float], list[float], list[float]]:
+        """q_min, q_max [rad] and speed limits [rad/s] of the URDF (its own where finite
+        and given, else -pi, pi and 10 rad/s)."""
+        m = self.model
+        lo = [float(x) if np.isfinite(x) else -np.pi for x in m.lowerPositionLimit]
+        hi = [float(x) if np.isfinite(x) else np.pi for x in m.upperPositionLimit]
+        v = [float(x) if np.isfinite(x) and x > 0 else 10.0 for x in m.velocityLimit]
+        return lo, hi, v
+
+
+class UrdfPlant:
+    """A URDF arm's own dynamics, RK4 over the step with tau held, its accelerations
+    from Pinocchio's ABA, and the net external torque at t, t + dt/2 and t + dt (the
+    same scheme as the paper's arm)."""
+
+    def __init__(self, model: UrdfModel, dt: float, tab: np.ndarray) -> None:
+        self.n, self.dt, self.tab = model.n, dt, tab
+        self._aba, self._m, self._d = model._pin.aba, model.model, model.model.createData()
+
+    def step(self, s, q, qd, tau, qn, qdn) -> None:
+        dt, h, aba, m, d = self.dt, 0.5 * self.dt, self._aba, self._m, self._d
+        n0, nh, n1 = self.tab[2 * s, 1], self.tab[2 * s + 1, 1], self.tab[2 * s + 2, 1]
+        a = aba(m, d, q, qd, tau + n0)
+        v2 = qd + h * a
+        b = aba(m, d, q + h * qd, v2, tau + nh)
+        v3 = qd + h * b
+        c = aba(m, d, q + h * v2, v3, tau + nh)
+        v4 = qd + dt * c
+        e = aba(m, d, q + dt * v3, v4, tau + n1)
+        k = dt / 6.0
+        qn[:] = q + k * (qd + 2.0 * v2 + 2.0 * v3 + v4)
+        qdn[:] = qd + k * (a + 2.0 * b + 2.0 * c + e)
+
+
+# MuJoCo as the plant
+
+
+def _mujoco():
+    try:
+        import mujoco
+    except ImportError:
+        raise ConfigError("arm.plant = \"mujoco\" needs MuJoCo: pip install mujoco (make install brings it)") from None
+    return mujoco
+
+
+def _mujoco_model(text: str, joints: tuple[str, ...]):
+    mujoco = _mujoco()
+    try:
+        model = mujoco.MjModel.from_xml_string(text)
+    except ValueError as err:
+        raise ConfigError(f"arm.mjcf: not a model MuJoCo can load ({str(err).strip()})") from None
+    names = tuple(model.joint(i).name for i in range(model.njnt))
+    if names != joints:
+        raise ConfigError(f"arm.mjcf: the MuJoCo model's joints {list(names)} are not the arm's {list(joints)} "
+                          f"(same names, same order, no other joint)")
+    if model.nq != len(joints) or model.nv != len(joints):
+        raise ConfigError(f"arm.mjcf: joints {list(joints)} must be hinges or slides (one position and one "
+                          f"speed each); the model has nq = {model.nq}, nv = {model.nv}")
+    return model
+
+
+@functools.lru_cache(maxsize=32)
+def check_mujoco(text: str, joints: tuple[str, ...]) -> None:
+    """Refuse a MuJoCo model that cannot be this arm's plant (ConfigError)."""
+    _mujoco_model(text, joints)
+
+
+class MujocoPlant:
+    """MuJoCo's physics as the plant: the model's own integrator (``<option integrator>``)
+    at timestep dt, the torque and the net external torque at t_s applied as joint
+    forces (``qfrc_applied``) held over the step."""
+
+    def __init__(self, text: str, joints: tuple[str, ...], dt: float, tab: np.ndarray) -> None:
+        mujoco = _mujoco()
+        self._step = mujoco.mj_step
+        self.model = m = _mujoco_model(text, joints)
+        m.opt.timestep = dt
+        self.data = mujoco.MjData(m)
+        self.n, self.tab = len(joints), tab
+
+    def step(self, s, q, qd, tau, qn, qdn) -> None:
+        d = self.data
+        d.qpos[:] = q
+        d.qvel[:] = qd
+        d.qfrc_applied[:] = tau + self.tab[2 * s, 1]
+        self._step(self.model, d)
+        qn[:] = d.qpos
+        qdn[:] = d.qvel
+
+
+# what an agent builds from its slice
+
+
+def params(arm) -> int:
+    """p, the length of theta, of an arm slice (``protocol.messages.ArmSlice``)."""
+    return TwoLinkModel.p if arm.model == "two_link" else len(arm.columns)
+
+
+def build(arm, dt: float, tab: np.ndarray) -> tuple[ArmModel, Plant]:
+    """The model and the plant of an arm slice (``protocol.messages.ArmSlice``), with the
+    net external torque ``tab`` (2S+1, 2, n) of the agent's tables."""
+    if arm.model == "two_link":
+        model = TwoLinkModel(arm.g, [arm.m * arm.l * arm.lc, arm.m * arm.lc + arm.m * arm.l, arm.m * arm.lc])
+        plant = TwoLinkPlant(two_link_constants(arm), dt, tab)
+    else:
+        model = UrdfModel(arm.urdf, tuple(arm.joints) if arm.joints else None, columns=list(arm.columns))
+        plant = UrdfPlant(model, dt, tab)
+    if arm.plant == "mujoco":
+        plant = MujocoPlant(arm.mjcf, model.joints, dt, tab)
+    return model, plant
