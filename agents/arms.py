@@ -200,7 +200,8 @@ class UrdfModel:
     """A serial arm from a URDF, through Pinocchio: its regressor of C q' + G reduced to
     base parameters (:func:`base_columns`); ``theta`` is the URDF's own value of them."""
 
-    def __init__(self, text: str, joints: tuple[str, ...] | None = None, columns: list[int] | None = None) -> None:
+    def __init__(self, text: str, joints: tuple[str, ...] | None = None, columns: list[int] | None = None,
+                 column_scale: list[float] | None = None) -> None:
         pin = _pinocchio()
         self._pin = pin
         self.model, self.joints = _urdf_model(text, joints)
@@ -210,12 +211,33 @@ class UrdfModel:
         self.columns = np.array(columns if columns is not None else cols, dtype=np.int64)
         self.p = len(self.columns)
         pi = np.concatenate([self.model.inertias[i].toDynamicParameters() for i in range(1, self.model.njoints)])
-        self.theta = beta @ pi if columns is None or list(columns) == cols else np.full(self.p, np.nan)
+        # the law's theta: the base parameters times their column scales
+        self.scale = np.array(column_scale if column_scale else [1.0] * self.p, dtype=np.float64)
+        self._inv = 1.0 / self.scale
+        theta = beta @ pi if columns is None or list(columns) == cols else np.full(self.p, np.nan)
+        self.theta = theta * self.scale
         self._zero = np.zeros(self.n)
 
     def regressor(self, q, qd, Psi) -> None:
         Y = self._pin.computeJointTorqueRegressor(self.model, self.data, q, qd, self._zero)
-        Psi[:] = Y[:, self.columns]
+        np.multiply(Y[:, self.columns], self._inv, out=Psi)
+
+    def column_scale(self, D: list[float], samples: int = 256, seed: int = 1) -> list[float]:
+        """Scales for the regressor's columns such that each column of D^-1 Psi has an rms
+        of 10 sqrt(n / p) over random states: each row of the law's regressor then has
+        a norm of about 10, as the paper's (g cos q terms), whatever the arm's link
+        sizes, and the learning rate eta_theta means the same on every arm."""
+        rng = np.random.default_rng(seed)
+        lo, hi, _ = self.limits()
+        inv_d = 1.0 / np.asarray(D, dtype=np.float64)
+        acc = np.zeros(self.p)
+        for _ in range(samples):
+            Y = self._pin.computeJointTorqueRegressor(self.model, self.data, rng.uniform(lo, hi),
+                                                      rng.uniform(-1, 1, self.n), self._zero)
+            acc += ((Y[:, self.columns] * inv_d[:, None]) ** 2).sum(axis=0)
+        rms = np.sqrt(acc / samples)
+        target = 10.0 * np.sqrt(self.n / self.p)
+        return [float(r / target) if r > 0 else 1.0 for r in rms]
 
     def limits(self) -> tuple[list[float], list[float], list[float]]:
         """q_min, q_max [rad] and speed limits [rad/s] of the URDF (its own where finite
@@ -315,6 +337,19 @@ def params(arm) -> int:
     return TwoLinkModel.p if arm.model == "two_link" else len(arm.columns)
 
 
+def inertia_diagonal(arm, q: list[float]) -> list[float]:
+    """The diagonal of M(q) [kg m^2] of an arm slice's model at pose ``q`` (``gains.input_scale
+    = "inertia"``)."""
+    if arm.model == "two_link":
+        from .plant import TwoLink, mass_matrix
+
+        M = mass_matrix(TwoLink(m=arm.m, l=arm.l, lc=arm.lc, I=arm.I, g=arm.g), list(q))
+        return [M[0][0], M[1][1]]
+    model = UrdfModel(arm.urdf, tuple(arm.joints) if arm.joints else None, columns=list(arm.columns))
+    M = model._pin.crba(model.model, model.data, np.asarray(q, dtype=np.float64))
+    return [float(x) for x in np.diag(M)]
+
+
 def build(arm, dt: float, tab: np.ndarray) -> tuple[ArmModel, Plant]:
     """The model and the plant of an arm slice (``protocol.messages.ArmSlice``), with the
     net external torque ``tab`` (2S+1, 2, n) of the agent's tables."""
@@ -322,7 +357,8 @@ def build(arm, dt: float, tab: np.ndarray) -> tuple[ArmModel, Plant]:
         model = TwoLinkModel(arm.g, [arm.m * arm.l * arm.lc, arm.m * arm.lc + arm.m * arm.l, arm.m * arm.lc])
         plant = TwoLinkPlant(two_link_constants(arm), dt, tab)
     else:
-        model = UrdfModel(arm.urdf, tuple(arm.joints) if arm.joints else None, columns=list(arm.columns))
+        model = UrdfModel(arm.urdf, tuple(arm.joints) if arm.joints else None, columns=list(arm.columns),
+                          column_scale=list(arm.column_scale))
         plant = UrdfPlant(model, dt, tab)
     if arm.plant == "mujoco":
         plant = MujocoPlant(arm.mjcf, model.joints, dt, tab)

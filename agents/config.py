@@ -192,6 +192,14 @@ class Gains(Strict):
     # (profiles of samples never reached stay as they started).
     extend: bool = True
 
+    # The input scale D: the law drives the arm through D^-1 (its torque is D times the
+    # paper's and its regressor D^-1 Psi), a change of torque units per joint. The law's
+    # gains assume an inertia near 1 kg m^2 at every joint, as the paper's arm has; a
+    # Panda's wrist has 0.007. "inertia": D = the diagonal of the model's M(q) at the
+    # agent's start pose; "unit": D = 1, the paper's law; or (n,) values [kg m^2].
+    # Omitted: "inertia" for a urdf arm, "unit" for the two-link arm (docs/plants.md).
+    input_scale: Literal["unit", "inertia"] | list[float] | None = None
+
     def P_at(self, k: int, n: int, dt: float | None = None) -> list[float]:
         """Diagonal of P at iteration k: P, moving linearly to P_final by k = 1 + P_ramp
         (scaled by dt_ref / dt when dt is longer than dt_ref)."""
@@ -375,6 +383,10 @@ def _check_experiment(e: Experiment) -> None:
         term = getattr(e.impedance, fld)
         length(f"impedance.{fld}.value", term.value)
         length(f"impedance.{fld}.per_k", term.per_k)
+    if isinstance(e.gains.input_scale, list):
+        length("gains.input_scale", e.gains.input_scale)
+        if not all(x > 0 and math.isfinite(x) for x in e.gains.input_scale):
+            raise ValueError(f"gains.input_scale = {e.gains.input_scale}: give values > 0 [kg m^2]")
     for fld in ("P", "P_final"):
         v = getattr(e.gains, fld)
         if isinstance(v, list):
@@ -472,6 +484,7 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["estimate"] = False
         gains["hold_start"] = False
         gains["extend"] = False
+        gains["input_scale"] = "unit"
         for name, paper in PAPER_RATES.items():  # the paper's rates, unless the user chose others
             if gains.get(name, getattr(Gains(), name)) == getattr(Gains(), name):
                 gains[name] = paper

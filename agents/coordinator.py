@@ -58,11 +58,21 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
     leader = None
     if i in graph.leaders:
         leader = LeaderSlice(weight=1.0, eps=spec.offset, reference=exp.reference)
+    arm = arm_slice(exp.arm_of(i))
+    start = [a + b for a, b in zip(q0, spec.offset)]
+    scale = exp.gains.input_scale
+    if scale is None:
+        scale = "inertia" if arm.model == "urdf" else "unit"
+    if scale == "inertia":
+        scale = arms.inertia_diagonal(arm, start)
+    if arm.model == "urdf":
+        model = arms.UrdfModel(arm.urdf, tuple(arm.joints) if arm.joints else None, columns=list(arm.columns))
+        arm.column_scale = model.column_scale([1.0] * model.n if scale == "unit" else scale)
     return AgentConfig(
-        experiment=exp.name, run=run, agent=i, dt=exp.dt, samples=exp.samples, arm=arm_slice(exp.arm_of(i)),
+        experiment=exp.name, run=run, agent=i, dt=exp.dt, samples=exp.samples, arm=arm,
         # The plant starts aligned (A3): the robot is placed at q_0(0) + eps_i0. This is
         # the plant's initial condition; the controller never reads it.
-        initial_q=[a + b for a, b in zip(q0, spec.offset)], initial_qd=q0d,
+        initial_q=start, initial_qd=q0d,
         interaction_force=spec.interaction_force or exp.interaction_force,
         disturbance=spec.disturbance or exp.disturbance,
         neighbours=[
@@ -73,6 +83,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         **exp.gains.rates_at(exp.dt), normalise=exp.gains.normalise,
         loop_gain=exp.gains.loop_gain, revert=exp.gains.revert, estimate=exp.gains.estimate,
         hold_start=exp.gains.hold_start, extend=exp.gains.extend,
+        input_scale=None if scale == "unit" else scale,
         bounds=exp.bounds, q_filter=exp.q_filter,
     )
 

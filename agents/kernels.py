@@ -26,7 +26,9 @@ Array layouts (float64 unless said):
     ref    (S, 3, n)  a leader's q_0(t_s), q_0'(t_s), r_i(t_s); (0, 3, n) for a follower
     tab    (2S+1, 2, n) per half-sample t_h = h dt / 2: the measured tau_e and the
                       plant's net external torque d - tau_e
-    gains  (4, n)     Lambda, Gamma, K_F, P (diagonals)
+    gains  (5, n)     Lambda, Gamma, K_F, P (diagonals), and the input scale D: the law
+                      sees the arm through D^-1 (its torque is D times the paper's,
+                      its regressor D^-1 Psi); D = 1 is the paper's law
     rates  (11,)      eta_alpha, eta_theta, eta_sigma, eta_r, alpha_min, alpha_max,
                       theta bound, sigma bound, r bound, the scale c_i of delta in
                       the law (1 for the paper's law; 1 / (d_i + l_i) normalised),
@@ -75,7 +77,7 @@ def law_sample(s, X, me, nbr, w, wg, eps, lead, ref, Psi, te, gains, rates, alph
     estimate lags gamma_i by one sample per hop.
     """
     n, p = Psi.shape
-    lam, gam, kf, P = gains[0], gains[1], gains[2], gains[3]
+    lam, gam, kf, P, D = gains[0], gains[1], gains[2], gains[3], gains[4]
     e_a, e_th, e_sg, e_r = rates[0], rates[1], rates[2], rates[3]
     a_lo, a_hi, b_th, b_sg, b_r, c = rates[4], rates[5], rates[6], rates[7], rates[8], rates[9]
     q, qd, tl = X[me, 0], X[me, 1], X[me, 2]
@@ -100,11 +102,12 @@ def law_sample(s, X, me, nbr, w, wg, eps, lead, ref, Psi, te, gains, rates, alph
             ghat[j] = num / den if den > 0.0 else 0.0
         delta[j] = d
         dn[j] = ghat[j] if use_ghat else c * d
-    # 3. theta = sat(theta_prev - eta_theta Psi^T delta)
+    # 3. theta = sat(theta_prev - eta_theta Psi^T delta), Psi seen through D^-1 (a
+    #    division by D = 1 changes no bit)
     for k in range(p):
-        acc = Psi[0, k] * dn[0]
+        acc = Psi[0, k] / D[0] * dn[0]
         for i in range(1, n):
-            acc += Psi[i, k] * dn[i]
+            acc += Psi[i, k] / D[i] * dn[i]
         theta[s, k] = _clip(theta[s, k] - e_th * acc, -b_th, b_th)
     # 4.-5. sigma = sat(sigma_prev - eta_sigma delta); rho = r_i(t) or the learned r
     for j in range(n):
@@ -115,9 +118,9 @@ def law_sample(s, X, me, nbr, w, wg, eps, lead, ref, Psi, te, gains, rates, alph
     #    tau_l' = K_F tau_e - Gamma tau_l (tau holds taubar until step 9)
     dtb = 0.0
     for j in range(n):
-        pt = Psi[j, 0] * theta[s, 0]
+        pt = Psi[j, 0] / D[j] * theta[s, 0]
         for k in range(1, p):
-            pt += Psi[j, k] * theta[s, k]
+            pt += Psi[j, k] / D[j] * theta[s, k]
         rho = ref[s, 2, j] if leader else r[s, j]
         b = P[j] * (c * delta[j]) + lam[j] * qd[j] + (kf[j] * te[j] - gam[j] * tl[j]) - pt - sigma[s, j] - rho
         tau[j] = b
@@ -125,9 +128,9 @@ def law_sample(s, X, me, nbr, w, wg, eps, lead, ref, Psi, te, gains, rates, alph
     # 7.-8. alpha = clip(alpha_prev + eta_alpha delta^T taubar)
     a = _clip(alpha[s] + e_a * dtb, a_lo, a_hi)
     alpha[s] = a
-    # 9. tau = tau_e - alpha taubar
+    # 9. tau = tau_e - alpha D taubar
     for j in range(n):
-        tau[j] = te[j] - a * tau[j]
+        tau[j] = te[j] - a * tau[j] * D[j]
 
 
 @njit(**_JIT)
@@ -286,7 +289,7 @@ def team_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains, rate
     for s in range(samples):
         for i in range(N):
             a, b = ptr[i], ptr[i + 1]
-            two_link_sample(s, X, i, nbr[a:b], w[a:b], wg[a:b], eps[a:b], lead[i], ref[i], tab[i], gains, rates[i], arm[i], dt,
+            two_link_sample(s, X, i, nbr[a:b], w[a:b], wg[a:b], eps[a:b], lead[i], ref[i], tab[i], gains[i], rates[i], arm[i], dt,
                             alpha[i], theta[i], sigma[i], r[i], traj[i], Xn[i], work)
         stop = False
         for i in range(N):

@@ -203,7 +203,7 @@ class AgentService:
         X[0] = tb.x0  # every trial starts from the aligned initial state (A3), tau_l(0) = 0
         self.trial = _Trial(
             iteration=msg.iteration, samples=S_k, base=self.last_iteration,
-            gains=tables.gains_array(gains, msg.P), rates=tables.trial_rates(c, tb, gains, msg.P), ref=tb.ref(gains),
+            gains=tables.gains_array(gains, msg.P, c.input_scale), rates=tables.trial_rates(c, tb, gains, msg.P), ref=tb.ref(gains),
             prev=self.profiles, prof=self.profiles.copy(), X=X, traj=np.zeros((S_k, 5, tb.n)), stop_at=S_k,
         )
         for stale in [k for k in self._inbox if k[0] < msg.iteration]:

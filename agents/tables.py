@@ -49,9 +49,10 @@ class AgentTables:
         return np.ascontiguousarray(np.stack([q0, q0d, q0dd + np.asarray(gains.lam) * q0d], axis=1))
 
 
-def gains_array(gains: ImpedanceGains, P: list[float]) -> np.ndarray:
-    """(4, n) Lambda, Gamma, K_F, P of one iteration."""
-    return np.array([gains.lam, gains.gam, gains.kf, P], dtype=np.float64)
+def gains_array(gains: ImpedanceGains, P: list[float], scale: list[float] | None = None) -> np.ndarray:
+    """(5, n) Lambda, Gamma, K_F, P of one iteration and the input scale D (1: the paper's law)."""
+    return np.array([gains.lam, gains.gam, gains.kf, P, scale if scale is not None else [1.0] * len(P)],
+                    dtype=np.float64)
 
 
 def trial_rates(c: AgentConfig, tb: AgentTables, gains: ImpedanceGains, P: list[float]) -> np.ndarray:

@@ -73,6 +73,7 @@ class ArmSlice:
     urdf: str = ""  # urdf: the URDF file's text
     joints: list[str] | None = None  # urdf: the joints used, None for all
     columns: list[int] = field(default_factory=list)  # urdf: the regressor's base-parameter columns
+    column_scale: FloatVec = field(default_factory=list)  # urdf: the law's regressor is Psi[:, columns] / column_scale
     mjcf: str = ""  # mujoco: the MJCF file's text
 
 
@@ -126,6 +127,7 @@ class AgentConfig:
     estimate: bool = False  # learn from gamma_hat (the agent's estimate of its gamma_i) instead of c_i delta_i
     hold_start: bool = False  # after a trial, the profiles at sample 0 take the values at sample 1
     extend: bool = False  # after a trial longer than any before, the samples beyond it take its last sample's profiles
+    input_scale: FloatVec | None = None  # D (n,): the law's torque is D times the paper's; None: 1
     bounds: Bounds
     q_filter: QFilter
 

@@ -1,0 +1,241 @@
+"""Arms beyond the paper's: URDF models through Pinocchio, MuJoCo as the plant, and the
+seam that lets the agent step any of them (docs/plants.md)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dilic.agents import arms, config, kernels, tables
+from dilic.agents.coordinator import agent_slice
+from dilic.agents.errors import ConfigError, DilicError
+from dilic.agents.impedance import split
+from dilic.agents.law import Profiles
+from dilic.agents.simulate import simulate
+
+pin = pytest.importorskip("pinocchio")
+mujoco = pytest.importorskip("mujoco")
+
+ROOT = Path(__file__).parent.parent
+EXAMPLES = ROOT / "examples"
+THREE_LINK = (EXAMPLES / "arms" / "three_link.urdf").read_text()
+PANDA_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+PANDA = Path(arms.resolve("example-robot-data:panda_description/urdf/panda.urdf", None)).read_text()
+# short trials: the examples' numbers in seconds, not minutes
+SHORT = ["T=1.0", 'trial_length={kind="uniform", low=0.5, high=1.0}']
+
+
+def urdf_models():
+    return [arms.UrdfModel(THREE_LINK), arms.UrdfModel(PANDA, PANDA_JOINTS)]
+
+
+@pytest.mark.parametrize("model", urdf_models(), ids=["three_link", "panda"])
+def test_the_base_parameter_regressor_gives_coriolis_plus_gravity(model, rng):
+    Psi = np.zeros((model.n, model.p))
+    lo, hi, _ = model.limits()
+    for _ in range(50):
+        q, qd = rng.uniform(lo, hi), rng.uniform(-2, 2, model.n)
+        model.regressor(q, qd, Psi)
+        np.testing.assert_allclose(Psi @ model.theta, pin.nonLinearEffects(model.model, model.data, q, qd),
+                                   rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("model", urdf_models(), ids=["three_link", "panda"])
+def test_the_base_parameters_are_as_many_as_the_regressor_has_independent_columns(model, rng):
+    # stacked full regressors at random states have the rank p of the base parameters
+    Y = np.vstack([pin.computeJointTorqueRegressor(model.model, model.data, rng.uniform(-1, 1, model.n),
+                                                   rng.uniform(-2, 2, model.n), np.zeros(model.n))
+                   for _ in range(40)])
+    assert np.linalg.matrix_rank(Y) == model.p < Y.shape[1]
+    assert np.linalg.matrix_rank(Y[:, model.columns]) == model.p
+
+
+def test_scaled_columns_scale_theta_and_keep_psi_theta(rng):
+    plain = arms.UrdfModel(PANDA, PANDA_JOINTS)
+    scale = plain.column_scale([0.5] * 7)
+    scaled = arms.UrdfModel(PANDA, PANDA_JOINTS, columns=list(plain.columns), column_scale=scale)
+    np.testing.assert_allclose(scaled.theta, plain.theta * np.array(scale), rtol=1e-12)
+    P1, P2 = np.zeros((7, plain.p)), np.zeros((7, plain.p))
+    q, qd = rng.uniform(-1, 1, 7), rng.uniform(-1, 1, 7)
+    plain.regressor(q, qd, P1)
+    scaled.regressor(q, qd, P2)
+    np.testing.assert_allclose(P2 @ scaled.theta, P1 @ plain.theta, rtol=1e-10, atol=1e-12)
+
+
+def test_the_urdf_plant_is_rk4_of_the_urdf_dynamics(rng):
+    model = arms.UrdfModel(THREE_LINK)
+    dt, S = 0.001, 3
+    tab = rng.uniform(-1, 1, (2 * S + 1, 2, 3))
+    plant = arms.UrdfPlant(model, dt, tab)
+
+    def acc(q, v, u):  # M^-1 (u - C q' - G), written independently of ABA
+        M = pin.crba(model.model, model.data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        return np.linalg.solve(M, u - pin.nonLinearEffects(model.model, model.data, q, v))
+
+    q, v, tau = rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3), rng.uniform(-5, 5, 3)
+    s, h = 1, dt / 2
+    k1q, k1v = v, acc(q, v, tau + tab[2 * s, 1])
+    k2q, k2v = v + h * k1v, acc(q + h * k1q, v + h * k1v, tau + tab[2 * s + 1, 1])
+    k3q, k3v = v + h * k2v, acc(q + h * k2q, v + h * k2v, tau + tab[2 * s + 1, 1])
+    k4q, k4v = v + dt * k3v, acc(q + dt * k3q, v + dt * k3v, tau + tab[2 * s + 2, 1])
+    qn, vn = np.zeros(3), np.zeros(3)
+    plant.step(s, q, v, tau, qn, vn)
+    np.testing.assert_allclose(qn, q + dt / 6 * (k1q + 2 * k2q + 2 * k3q + k4q), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(vn, v + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v), rtol=0, atol=1e-11)
+
+
+def test_the_paper_arm_through_the_seam_gives_the_fused_kernel_bits(rng):
+    """The generic per-sample path (model regressor, compiled law, plant step) with the
+    two-link arm is the fused two-link kernel, bit for bit."""
+    e = config.load(None, ["agents=[{id=1, offset=[0.1, 0.1]}, {id=2, offset=[0.2, 0.2]}, {id=3, offset=[0.0, 0.3]}]",
+                           "edges=[[1, 2], [2, 3]]", "T=0.05", "trial_length={kind=\"fixed\"}"])
+    for i in (1, 3):
+        c = agent_slice(e, i)
+        tb = tables.build(c)
+        model, plant = arms.build(c.arm, c.dt, tb.tab)
+        g = tables.gains_array(split([1.0, 1.0], [15.5, 15.5], [7.5, 7.5]), [10.0, 10.0])
+        m = len(tb.neighbours)
+        for s in range(0, 40, 7):
+            X = rng.uniform(-1, 1, (1 + m, 4, 2))
+            prof = [Profiles.initial(tb.samples, 2, 3) for _ in range(2)]
+            for p in prof:  # the same random previous profiles for both paths
+                r = np.random.default_rng(s)
+                for arr in p.arrays().values():
+                    arr[:] = r.uniform(-1, 1, arr.shape)
+            traj, out = [np.zeros((tb.samples, 5, 2)) for _ in range(2)], [np.zeros((4, 2)) for _ in range(2)]
+            nbr, ref = np.arange(1, 1 + m, dtype=np.int64), tb.ref(split([1.0, 1.0], [15.5, 15.5], [7.5, 7.5]))
+            kernels.two_link_sample(s, X, 0, nbr, tb.w, tb.wg, tb.eps, tb.lead, ref, tb.tab, g, tb.rates, tb.arm, tb.dt,
+                                    *prof[0].arrays().values(), traj[0], out[0], np.zeros((3, 3)))
+            Psi = np.zeros((2, 3))
+            model.regressor(X[0, 0], X[0, 1], Psi)
+            kernels.law_filter_sample(s, X, 0, nbr, tb.w, tb.wg, tb.eps, tb.lead, ref, tb.tab, g, tb.rates, tb.dt, Psi,
+                                      *prof[1].arrays().values(), traj[1], out[1], np.zeros(2))
+            plant.step(s, X[0, 0], X[0, 1], traj[1][s, 3], out[1][0], out[1][1])
+            assert out[0].tobytes() == out[1].tobytes()
+            assert traj[0].tobytes() == traj[1].tobytes()
+            for a, b in zip(prof[0].arrays().values(), prof[1].arrays().values()):
+                assert a.tobytes() == b.tobytes()
+
+
+def test_the_mujoco_two_link_has_the_papers_coriolis_and_gravity_and_a_larger_m11(rng):
+    from dilic.agents.plant import TwoLink, coriolis, gravity, mass_matrix
+
+    m = mujoco.MjModel.from_xml_path(str(EXAMPLES / "arms" / "two_link.xml"))
+    d = mujoco.MjData(m)
+    arm = TwoLink()
+    for _ in range(20):
+        q, v = rng.uniform(-2, 2, 2), rng.uniform(-2, 2, 2)
+        d.qpos[:], d.qvel[:] = q, v
+        mujoco.mj_forward(m, d)
+        np.testing.assert_allclose(d.qfrc_bias, np.array(coriolis(arm, list(q), list(v))) @ v
+                                   + np.array(gravity(arm, list(q))), rtol=1e-9, atol=1e-9)
+        M = np.zeros((2, 2))
+        mujoco.mj_fullM(m, d, M)
+        np.testing.assert_allclose(M - np.array(mass_matrix(arm, list(q))), [[arm.a, 0], [0, 0]], atol=1e-9)
+
+
+def test_the_mujoco_plant_holds_the_arm_still_under_its_gravity_torque():
+    text = (EXAMPLES / "arms" / "two_link.xml").read_text()
+    plant = arms.MujocoPlant(text, arms.TWO_LINK_JOINTS, 0.001, np.zeros((21, 2, 2)))
+    from dilic.agents.plant import TwoLink, gravity
+
+    q, v = np.array([0.3, 0.5]), np.zeros(2)
+    qn, vn = np.zeros(2), np.zeros(2)
+    for s in range(10):
+        plant.step(s, q, v, np.array(gravity(TwoLink(), list(q))), qn, vn)
+        q, v = qn.copy(), vn.copy()
+    np.testing.assert_allclose(q, [0.3, 0.5], atol=1e-9)
+
+
+# the examples
+
+
+def example(name: str, *overrides: str) -> config.Experiment:
+    return config.load(EXAMPLES / f"{name}.toml", [*SHORT, *overrides])
+
+
+@pytest.mark.parametrize("name", ["three_link", "panda", "paper_mujoco"])
+def test_each_example_runs_its_trials_to_the_end_and_learns(name):
+    rows = simulate(experiment=example(name, "iterations=4"))
+    assert {r["status"] for r in rows} == {"complete"}
+    first = {r["agent"]: r["gamma_rms"] for r in rows if r["iteration"] == 1}
+    last = {r["agent"]: r["gamma_rms"] for r in rows if r["iteration"] == 4}
+    assert all(last[i] < 0.5 * first[i] for i in first), (first, last)
+
+
+def test_an_example_reads_its_arm_files_from_any_working_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    e = config.load(EXAMPLES / "three_link.toml")
+    assert e.n == 3 and Path(e.arm.urdf) == EXAMPLES / "arms" / "three_link.urdf"
+
+
+def test_the_team_engine_says_why_it_cannot_run_a_urdf_arm():
+    with pytest.raises(DilicError, match="--engine services"):
+        simulate(experiment=example("three_link", "iterations=1"), engine="team")
+
+
+def test_the_slice_carries_the_urdf_text_and_its_columns():
+    e = example("three_link")
+    c = agent_slice(e, 2)
+    assert c.arm.urdf == THREE_LINK and c.arm.columns == [int(x) for x in arms.UrdfModel(THREE_LINK).columns]
+    assert len(c.input_scale) == 3 and len(c.arm.column_scale) == len(c.arm.columns)
+
+
+def test_the_exact_law_drives_a_urdf_arm_with_unit_scale():
+    e = config.load(EXAMPLES / "three_link.toml", SHORT, exact=True)
+    assert agent_slice(e, 1).input_scale is None
+
+
+# bad input, refused before anything starts
+
+
+def write(tmp_path, urdf: str | None = THREE_LINK, **arm: str) -> Path:
+    if urdf is not None:
+        (tmp_path / "arm.urdf").write_text(urdf)
+    src = (EXAMPLES / "three_link.toml").read_text().replace('urdf = "arms/three_link.urdf"', 'urdf = "arm.urdf"')
+    for k, v in arm.items():
+        src = src.replace("[arm]\n", f"[arm]\n{k} = {v}\n")
+    (tmp_path / "e.toml").write_text(src)
+    return tmp_path / "e.toml"
+
+
+@pytest.mark.parametrize("case, words", [
+    ("missing", ["arm.urdf", "no such file"]),
+    ("malformed", ["arm.urdf", "not a URDF"]),
+    ("joints", ["arm.joints", "['elbow']", "name no joint", "joint1"]),
+    ("order", ["arm.joints", "URDF's order"]),
+    ("offsets", ["agents[0].offset has 2 entries", "n = 3"]),
+    ("limits", ["q_max has 2 entries", "give 3"]),
+    ("mujoco-joints", ["arm.mjcf", "['joint1', 'joint2']", "['joint1', 'joint2', 'joint3']"]),
+    ("mujoco-missing", ["needs mjcf"]),
+    ("two-link-urdf", ["urdf and joints are for model = \"urdf\""]),
+])
+def test_a_bad_arm_is_refused_naming_the_field_and_the_fix(case, words, tmp_path):
+    if case == "missing":
+        path = write(tmp_path, urdf=None)
+    elif case == "malformed":
+        path = write(tmp_path, urdf="<robot name='x'><link name='a'></robot")
+    elif case == "joints":
+        path = write(tmp_path, joints='["elbow"]')
+    elif case == "order":
+        path = write(tmp_path, joints='["joint2", "joint1"]')
+    elif case == "offsets":
+        path = write(tmp_path)
+        path.write_text(path.read_text().replace("offset = [0.1, 0.1, 0.1]", "offset = [0.1, 0.1]"))
+    elif case == "limits":
+        path = write(tmp_path, q_max="[1.0, 1.0]")
+    elif case == "mujoco-joints":
+        (tmp_path / "two.xml").write_text((EXAMPLES / "arms" / "two_link.xml").read_text())
+        path = write(tmp_path, plant='"mujoco"', mjcf='"two.xml"')
+    elif case == "mujoco-missing":
+        path = write(tmp_path, plant='"mujoco"')
+    else:
+        path = write(tmp_path, model='"two_link"')
+        path.write_text(path.read_text().replace('model = "urdf"\n', ""))
+    with pytest.raises(ConfigError) as err:
+        config.load(path)
+    for w in words:
+        assert w in str(err.value), str(err.value)
