@@ -219,8 +219,8 @@ class UrdfModel:
         self._zero = np.zeros(self.n)
 
     def regressor(self, q, qd, Psi) -> None:
-        Y = self._pin.computeJointTorqueRegressor(self.model, self.data, q, qd, self._zero)
-        np.multiply(Y[:, self.columns], self._inv, out=Psi)
+        kernels.take_columns(self._pin.computeJointTorqueRegressor(self.model, self.data, q, qd, self._zero),
+                             self.columns, self._inv, Psi)
 
     def column_scale(self, D: list[float], samples: int = 256, seed: int = 1) -> list[float]:
         """Scales for the regressor's columns such that each column of D^-1 Psi has an rms
@@ -257,20 +257,21 @@ class UrdfPlant:
     def __init__(self, model: UrdfModel, dt: float, tab: np.ndarray) -> None:
         self.n, self.dt, self.tab = model.n, dt, tab
         self._aba, self._m, self._d = model._pin.aba, model.model, model.model.createData()
+        self._qs, self._vs, self._us = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)
 
     def step(self, s, q, qd, tau, qn, qdn) -> None:
-        dt, h, aba, m, d = self.dt, 0.5 * self.dt, self._aba, self._m, self._d
-        n0, nh, n1 = self.tab[2 * s, 1], self.tab[2 * s + 1, 1], self.tab[2 * s + 2, 1]
-        a = aba(m, d, q, qd, tau + n0)
-        v2 = qd + h * a
-        b = aba(m, d, q + h * qd, v2, tau + nh)
-        v3 = qd + h * b
-        c = aba(m, d, q + h * v2, v3, tau + nh)
-        v4 = qd + dt * c
-        e = aba(m, d, q + dt * v3, v4, tau + n1)
-        k = dt / 6.0
-        qn[:] = q + k * (qd + 2.0 * v2 + 2.0 * v3 + v4)
-        qdn[:] = qd + k * (a + 2.0 * b + 2.0 * c + e)
+        # the stage arithmetic compiled (kernels.rk4_stage), the accelerations from ABA
+        dt, aba, m, d, tab = self.dt, self._aba, self._m, self._d, self.tab
+        qs, vs, us, stage = self._qs, self._vs, self._us, kernels.rk4_stage
+        stage(-1, dt, q, qd, qd, tau, tab[2 * s, 1], qs, vs, us)
+        a1 = aba(m, d, qs, vs, us)
+        stage(0, dt, q, qd, a1, tau, tab[2 * s + 1, 1], qs, vs, us)
+        a2 = aba(m, d, qs, vs, us)
+        stage(1, dt, q, qd, a2, tau, tab[2 * s + 1, 1], qs, vs, us)
+        a3 = aba(m, d, qs, vs, us)
+        stage(2, dt, q, qd, a3, tau, tab[2 * s + 2, 1], qs, vs, us)
+        a4 = aba(m, d, qs, vs, us)
+        kernels.rk4_combine(dt, q, qd, a1, a2, a3, a4, qn, qdn)
 
 
 # MuJoCo as the plant
@@ -316,17 +317,15 @@ class MujocoPlant:
         self._step = mujoco.mj_step
         self.model = m = _mujoco_model(text, joints)
         m.opt.timestep = dt
-        self.data = mujoco.MjData(m)
+        self.data = d = mujoco.MjData(m)
         self.n, self.tab = len(joints), tab
+        # views of MjData's own buffers, taken once (each attribute access makes a new one)
+        self._qpos, self._qvel, self._qfrc = d.qpos, d.qvel, d.qfrc_applied
 
     def step(self, s, q, qd, tau, qn, qdn) -> None:
-        d = self.data
-        d.qpos[:] = q
-        d.qvel[:] = qd
-        d.qfrc_applied[:] = tau + self.tab[2 * s, 1]
-        self._step(self.model, d)
-        qn[:] = d.qpos
-        qdn[:] = d.qvel
+        kernels.mujoco_in(q, qd, tau, self.tab[2 * s, 1], self._qpos, self._qvel, self._qfrc)
+        self._step(self.model, self.data)
+        kernels.mujoco_out(self._qpos, self._qvel, qn, qdn)
 
 
 # what an agent builds from its slice
@@ -362,4 +361,25 @@ def build(arm, dt: float, tab: np.ndarray) -> tuple[ArmModel, Plant]:
         plant = UrdfPlant(model, dt, tab)
     if arm.plant == "mujoco":
         plant = MujocoPlant(arm.mjcf, model.joints, dt, tab)
+    elif arm.plant == "adapter":
+        plant = adapter_plant(arm.adapter, model.joints, dt, np.ascontiguousarray(tab[:, 1]))
     return model, plant
+
+
+def adapter_plant(spec: str, joints: tuple[str, ...], dt: float, net: np.ndarray) -> Plant:
+    """Your plant: ``factory(joints, dt, net)`` of ``spec`` = "module:factory", imported here
+    (on the agent's host). ``net`` (2S+1, n) is the simulated net external torque
+    d - tau_e at t_h = h dt / 2 (a simulated plant applies it; a real arm feels its own)."""
+    import importlib
+
+    module, _, name = spec.partition(":")
+    try:
+        factory = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as err:
+        raise ConfigError(f"arm.adapter = {spec!r}: cannot import it on this host ({err}); install the module "
+                          f"that holds the adapter, or check its name") from None
+    plant = factory(joints, dt, net)
+    if getattr(plant, "n", None) != len(joints) or not callable(getattr(plant, "step", None)):
+        raise ConfigError(f"arm.adapter = {spec!r}: its factory returned {type(plant).__name__}, not a plant "
+                          f"with n = {len(joints)} and step(s, q, qd, tau, qn, qdn) (docs/plants.md)")
+    return plant

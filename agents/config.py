@@ -48,10 +48,13 @@ class Arm(Strict):
     urdf: str | None = None
     joints: list[str] | None = None
     # The plant: "model", the model's own dynamics integrated by RK4 (the paper's
-    # simulation), or "mujoco", MuJoCo's physics from an MJCF file (mjcf, relative to
-    # the configuration file), with joints of the model's names, in the same order.
-    plant: Literal["model", "mujoco"] = "model"
+    # simulation); "mujoco", MuJoCo's physics from an MJCF file (mjcf, relative to
+    # the configuration file), with joints of the model's names, in the same order;
+    # or "adapter", your own (a hardware arm): adapter = "module:factory", imported
+    # on the agent's host (docs/plants.md says what it must implement).
+    plant: Literal["model", "mujoco", "adapter"] = "model"
     mjcf: str | None = None
+    adapter: str | None = None
     # Joint limits: a state beyond them ends the trial for the team, as a safety
     # stop (the paper's runs stay below 1 rad and 1 rad/s). Omitted: the URDF's
     # limits for a urdf arm; -pi, pi and 10 rad/s for the two-link arm.
@@ -79,6 +82,12 @@ class Arm(Strict):
             arms.check_mujoco(arms.read_model_file(self.mjcf, "mjcf"), joints)
         elif self.mjcf is not None:
             raise ValueError("mjcf is for plant = \"mujoco\"; set plant = \"mujoco\" or remove it")
+        if self.plant == "adapter":
+            if not (self.adapter and re.fullmatch(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*", self.adapter)):
+                raise ValueError(f"plant = \"adapter\" needs adapter = \"module:factory\" (got {self.adapter!r}), "
+                                 f"e.g. adapter = \"my_lab.panda:connect\"")
+        elif self.adapter is not None:
+            raise ValueError("adapter is for plant = \"adapter\"; set plant = \"adapter\" or remove it")
         for fld, default in zip(("q_min", "q_max", "qd_max"), defaults):
             v = getattr(self, fld)
             if v is None:

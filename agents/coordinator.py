@@ -42,7 +42,7 @@ def arm_slice(arm: Arm) -> ArmSlice:
     return ArmSlice(
         model=arm.model, plant=arm.plant, q_min=arm.q_min, q_max=arm.q_max, qd_max=arm.qd_max,
         m=arm.m, l=arm.l, lc=arm.lc, I=arm.I, g=arm.g, urdf=urdf, joints=arm.joints, columns=columns,
-        mjcf=arms.read_model_file(arm.mjcf, "arm.mjcf") if arm.plant == "mujoco" else "",
+        mjcf=arms.read_model_file(arm.mjcf, "arm.mjcf") if arm.plant == "mujoco" else "", adapter=arm.adapter or "",
     )
 
 

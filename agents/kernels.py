@@ -252,6 +252,54 @@ def law_filter_sample(s, X, me, nbr, w, wg, eps, lead, ref, tab, gains, rates, d
     filter_rk4(gains, dt, s, X[me, 2], tab, out[2])
 
 
+@njit(**_JIT)
+def rk4_stage(k, dt, q, qd, acc, tau, net, qs, vs, us):
+    """The state and net torque of RK4 stage k + 1 (k = 0, 1, 2, from stage k's
+    acceleration ``acc``) of a plant whose accelerations come from elsewhere (a URDF
+    arm's ABA), with tau held and the net external torque ``net`` of that stage;
+    stage k = -1 writes stage 1's (the state itself). ``qs``, ``vs`` hold stage k's state
+    on entry (k >= 0) and stage k + 1's on return; ``us`` its torque."""
+    h = dt if k == 2 else 0.5 * dt
+    for j in range(q.shape[0]):
+        if k < 0:
+            qs[j], vs[j] = q[j], qd[j]
+        else:
+            # position stages: k1 = v, k2 = v + h a1, k3 = v + h a2 (the previous stage's velocity)
+            qs[j], vs[j] = q[j] + h * vs[j], qd[j] + h * acc[j]
+        us[j] = tau[j] + net[j]
+
+
+@njit(**_JIT)
+def rk4_combine(dt, q, qd, a1, a2, a3, a4, qn, qdn):
+    """The RK4 step from its four stage accelerations, in the order of :func:`_rk4_trig`."""
+    h, k = 0.5 * dt, dt / 6.0
+    for j in range(q.shape[0]):
+        v = qd[j]
+        qn[j] = q[j] + k * (v + 2.0 * (v + h * a1[j]) + 2.0 * (v + h * a2[j]) + (v + dt * a3[j]))
+        qdn[j] = v + k * (a1[j] + 2.0 * a2[j] + 2.0 * a3[j] + a4[j])
+
+
+@njit(**_JIT)
+def take_columns(Y, cols, inv, Psi):
+    """Psi = Y[:, cols] * inv (the base-parameter columns of a regressor, scaled)."""
+    for i in range(Psi.shape[0]):
+        for k in range(cols.shape[0]):
+            Psi[i, k] = Y[i, cols[k]] * inv[k]
+
+
+@njit(**_JIT)
+def mujoco_in(q, qd, tau, net, qpos, qvel, qfrc):
+    """A MuJoCo plant's inputs: the measured state, and tau + the net external torque."""
+    for j in range(q.shape[0]):
+        qpos[j], qvel[j], qfrc[j] = q[j], qd[j], tau[j] + net[j]
+
+
+@njit(**_JIT)
+def mujoco_out(qpos, qvel, qn, qdn):
+    for j in range(qn.shape[0]):
+        qn[j], qdn[j] = qpos[j], qvel[j]
+
+
 @njit(inline="always", **_JIT)
 def breach(q, qd, tau, q_min, q_max, qd_max):
     """0 if the next state is finite and inside the joint limits, 1 if it (or the

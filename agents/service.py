@@ -337,6 +337,7 @@ class AgentService:
         tb, inbox, row, out = self.tables, self._inbox, self._row, self._out
         m = len(tb.neighbours)
         X, prof, step, breach = t.X, t.prof, kernels.two_link_sample, kernels.breach
+        q, qd = X[0, 0], X[0, 1]  # own state at t_s: views, valid for the whole trial
         while t.s < t.stop_at or (t.probe and t.s == t.stop_at):
             got = inbox.get((t.iteration, t.s))
             if m and (got is None or len(got) < m):
@@ -349,11 +350,11 @@ class AgentService:
                 step(s, X, 0, self._nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains, t.rates, tb.arm,
                      tb.dt, prof.alpha, prof.theta, prof.sigma, prof.r, t.traj, out, self._work)
             else:
-                self.model.regressor(X[0, 0], X[0, 1], self._Psi)
+                self.model.regressor(q, qd, self._Psi)
                 kernels.law_filter_sample(s, X, 0, self._nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains,
                                           t.rates, tb.dt, self._Psi, prof.alpha, prof.theta, prof.sigma, prof.r,
                                           t.traj, out, self._dn)
-                self.plant.step(s, X[0, 0], X[0, 1], t.traj[s, 3], out[0], out[1])
+                self.plant.step(s, q, qd, t.traj[s, 3], out[0], out[1])
             inbox.pop((t.iteration, s), None)
             t.written = s + 1
             self._progress = time.monotonic()

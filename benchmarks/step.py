@@ -16,7 +16,11 @@ Prints:
     ratios compare like with like on this noisy machine;
   * the compiled per-sample call the agent service makes (law, plant, filter);
   * the paper's experiment (--paper-iterations, dt = 1 ms, its random trial
-    lengths, no results folder) wall time with each engine.
+    lengths, no results folder) wall time with each engine;
+  * the arms of examples/ (services engine, full trials, as the paper's above):
+    us per agent-step of the paper's pair (built-in plant, fused kernel), the same
+    pair with MuJoCo as the plant, the 3-link URDF pair and the Panda pair; and the
+    plant's step alone, built-in against MuJoCo.
 Record the figures in docs/benchmarks.md with the configuration printed.
 """
 
@@ -49,6 +53,36 @@ def engine_figures(engine: str, iterations: int) -> tuple[float, float]:
     trials = np.diff(marks[1:])  # trial 2 on: no set-up in them
     steps = exp.samples * len(exp.agents)
     return float(trials.min() / steps * 1e6), float(np.median(trials) / steps * 1e6)
+
+
+def arm_figures(name: str | None, iterations: int, *overrides: str) -> float:
+    """us per agent-step (best of trials 2-K) of an example's pair in the services engine, full trials."""
+    from dilic.agents import config
+    from dilic.agents.simulate import simulate
+
+    path = ROOT / "examples" / f"{name}.toml" if name else None
+    exp = config.load(path, [f"iterations={iterations}", 'trial_length={kind="fixed"}', *overrides])
+    marks = [time.perf_counter()]
+    simulate(experiment=exp, engine="services", on_trial=lambda r, rows: marks.append(time.perf_counter()))
+    return float(np.diff(marks[1:]).min() / (exp.samples * len(exp.agents)) * 1e6)
+
+
+def plant_step(repeat: int) -> tuple[float, float]:
+    """us per step of the built-in two-link plant and of MuJoCo's (examples/arms/two_link.xml)."""
+    from dilic.agents import arms, config, tables
+    from dilic.agents.coordinator import agent_slice
+
+    out = []
+    for name in (None, "paper_mujoco"):
+        exp = config.load(ROOT / "examples" / f"{name}.toml" if name else None)
+        c = agent_slice(exp, 1)
+        tb = tables.build(c)
+        _, plant = arms.build(c.arm, c.dt, tb.tab)
+        q, qd, tau, qn, qdn = np.array([0.3, 0.5]), np.array([0.1, 0.2]), np.array([1.0, 2.0]), np.zeros(2), np.zeros(2)
+        step = plant.step
+        plant.step(0, q, qd, tau, qn, qdn)
+        out.append(min(timeit.repeat(lambda: step(5, q, qd, tau, qn, qdn), number=repeat, repeat=5)) / repeat * 1e6)
+    return out[0], out[1]
 
 
 def loop_alone(iterations: int) -> float:
@@ -156,7 +190,10 @@ def main() -> None:
     ap.add_argument("--paper-iterations", type=int, default=50)
     ap.add_argument("--baseline", default="813f347", help="the commit whose plain-float path is measured too")
     ap.add_argument("--repeat", type=int, default=100000, help="calls of the per-sample kernel")
+    ap.add_argument("--arms-only", action="store_true", help="only the figures of the arms of examples/")
     args = ap.parse_args()
+    if args.arms_only:
+        return arms_section(args)
     import numba
 
     print(f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}, "
@@ -183,6 +220,27 @@ def main() -> None:
     for engine in ("team", "services"):
         print(f"paper experiment, {args.paper_iterations} iterations, dt = 1 ms, no results folder, "
               f"{engine} engine: {paper_wall(engine, args.paper_iterations):.2f} s")
+    arms_section(args)
+
+
+def arms_section(args) -> None:
+    print(f"arms of examples/, services engine, {args.iterations} full trials of 12000 samples, 2 agents, "
+          f"us per agent-step (best of trials 2-{args.iterations}):")
+    figures = {}
+    for label, name in (("paper's pair, built-in plant", None), ("paper's pair, MuJoCo plant", "paper_mujoco"),
+                        ("3-link URDF pair", "three_link"), ("Panda pair (7 joints)", "panda")):
+        figures[name] = arm_figures(name, args.iterations)
+        print(f"  {label:30s} {figures[name]:6.2f}")
+    with tempfile.TemporaryDirectory() as tmp:  # the same MJCF with MuJoCo's RK4 integrator
+        rk4 = Path(tmp) / "two_link_rk4.xml"
+        rk4.write_text((ROOT / "examples" / "arms" / "two_link.xml").read_text().replace(
+            'integrator="implicitfast"', 'integrator="RK4"'))
+        figures["rk4"] = arm_figures("paper_mujoco", args.iterations, f'arm.mjcf="{rk4}"')
+    print(f"  {'paper, MuJoCo plant, RK4':30s} {figures['rk4']:6.2f}")
+    print(f"  MuJoCo / built-in: {figures['paper_mujoco'] / figures[None]:.2f}x (implicitfast, the example's), "
+          f"{figures['rk4'] / figures[None]:.2f}x (RK4)")
+    own, mj = plant_step(args.repeat)
+    print(f"plant step alone: built-in {own:.2f} us, MuJoCo {mj:.2f} us ({mj / own:.1f}x)")
 
 
 if __name__ == "__main__":

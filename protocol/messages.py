@@ -61,7 +61,7 @@ class ArmSlice:
 
     __pydantic_config__ = _CONFIG
     model: Literal["two_link", "urdf"]
-    plant: Literal["model", "mujoco"]
+    plant: Literal["model", "mujoco", "adapter"]
     q_min: FloatVec  # joint limits (n,) [rad]: beyond them, a safety stop
     q_max: FloatVec
     qd_max: FloatVec  # (n,) [rad/s]
@@ -75,6 +75,7 @@ class ArmSlice:
     columns: list[int] = field(default_factory=list)  # urdf: the regressor's base-parameter columns
     column_scale: FloatVec = field(default_factory=list)  # urdf: the law's regressor is Psi[:, columns] / column_scale
     mjcf: str = ""  # mujoco: the MJCF file's text
+    adapter: str = ""  # adapter: "module:factory", imported on the agent's host
 
 
 @_message

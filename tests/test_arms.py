@@ -239,3 +239,18 @@ def test_a_bad_arm_is_refused_naming_the_field_and_the_fix(case, words, tmp_path
         config.load(path)
     for w in words:
         assert w in str(err.value), str(err.value)
+
+
+def test_a_plant_adapter_of_the_paper_arm_gives_the_built_in_bytes(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(EXAMPLES / "adapters"))
+    over = ["iterations=2", *SHORT]
+    simulate(experiment=config.load(None, over), out=tmp_path / "own", engine="services")
+    simulate(experiment=config.load(None, [*over, 'arm.plant="adapter"', 'arm.adapter="plain_floats:connect"']),
+             out=tmp_path / "adapter")
+    assert (tmp_path / "own" / "metrics.csv").read_text() == (tmp_path / "adapter" / "metrics.csv").read_text()
+
+
+def test_an_adapter_that_cannot_be_imported_is_named():
+    e = config.load(None, ['arm.plant="adapter"', 'arm.adapter="no_such_lab.arm:connect"'])
+    with pytest.raises(ConfigError, match="no_such_lab.arm:connect.*cannot import it on this host"):
+        simulate(experiment=e)

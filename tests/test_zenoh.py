@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from .conftest import simulated_metrics
+from .conftest import cli_overrides, simulated_metrics
 from .procs import Procs, free_port, wait_until
 
 pytestmark = pytest.mark.integration
@@ -172,3 +172,22 @@ def test_ctrl_c_on_dilic_run_ends_every_process(procs, tmp_path, to_group, sig):
     (os.killpg if to_group else os.kill)(p.pid, getattr(signal, sig))
     procs.wait(p, 30)
     wait_until(lambda: no_process_left(p), 15, "every agent process to exit")
+
+
+EXAMPLES = ["three_link", "panda", "paper_mujoco"]
+
+
+@pytest.mark.parametrize("name", EXAMPLES)
+def test_dilic_run_of_an_example_writes_the_numbers_of_dilic_simulate(name, procs, tmp_path):
+    from pathlib import Path
+
+    from dilic.agents import config
+    from dilic.agents.simulate import simulate
+
+    path = Path(__file__).parent.parent / "examples" / f"{name}.toml"
+    args = ["--iterations", "2", "--set", "T=1.0", "--set", 'trial_length={kind="uniform", low=0.5, high=1.0}']
+    p = procs.start("run", str(path), *args, "--no-plots", "--out", str(tmp_path / "run"), name="run")
+    assert procs.wait(p, 180) == 0, procs.log(p)
+    simulate(experiment=config.load(path, cli_overrides(args)), out=tmp_path / "sim")
+    assert (tmp_path / "run" / "metrics.csv").read_text() == (tmp_path / "sim" / "metrics.csv").read_text()
+    assert trial_files(tmp_path / "run") == trial_files(tmp_path / "sim")

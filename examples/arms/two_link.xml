@@ -4,11 +4,13 @@
      The rigid-body dynamics of these links differ from the paper's model in one term:
      M11 here is m lc^2 + I = 0.75 kg m^2 larger (the paper's M leaves out link 1's own
      inertia about joint 1); C q' + G are the same. No contacts, no joint limits (the
-     agent's safety stop is the limit), RK4 as the paper's simulation. dilic sets the
+     agent's safety stop is the limit), MuJoCo's recommended integrator implicitfast
+     (with RK4, as the paper's simulation, an agent-step costs 1.3x more and the
+     learning is the same to three digits: docs/benchmarks.md). dilic sets the
      timestep to the experiment's dt. -->
 <mujoco model="two_link">
   <compiler angle="radian"/>
-  <option timestep="0.001" integrator="RK4" gravity="0 0 -9.81">
+  <option timestep="0.001" integrator="implicitfast" gravity="0 0 -9.81">
     <flag contact="disable"/>
   </option>
   <worldbody>
