@@ -60,7 +60,7 @@ def test_one_sample_of_the_compiled_kernel_is_the_plain_float_law_bit_for_bit(ca
     kernels.two_link_sample(
         s, X, 0, np.arange(1, 1 + m), np.array([lk.weight for lk in links]), wg,
         np.array([lk.eps for lk in links]).reshape(m, 2), np.array([1.0, *lead.eps]) if leader else np.zeros(3),
-        np.ascontiguousarray(ref), tab, np.array([gains.lam, gains.gam, gains.kf, P]),
+        np.ascontiguousarray(ref), tab, np.array([gains.lam, gains.gam, gains.kf, P, [1.0] * len(P)]),
         np.array([params.eta_alpha, params.eta_theta, params.eta_sigma, params.eta_r, params.alpha_min,
                   params.alpha_max, params.theta_bound, params.sigma_bound, params.r_bound, 1.0, 0.0]),
         armv, dt, prof.alpha, prof.theta, prof.sigma, prof.r, traj, out, np.zeros((3, 3)))
@@ -91,7 +91,8 @@ def gamma_hat(X, links, wg, lead, s, lam):
 @pytest.mark.parametrize("case", range(40))
 def test_learning_from_gamma_hat_is_the_law_with_gamma_hat_in_place_of_c_delta(case):
     """rates[10] = 1: steps 3-5 and 7 take gamma_hat where the paper's law takes
-    c_i delta; the feedback P c_i delta of step 6 is unchanged."""
+    c_i delta; the feedback P c_i delta of step 6 is unchanged. Every other case has
+    an input scale D: the torque is D times the law's, the regressor D^-1 Psi."""
     rng = np.random.default_rng(1000 + case)
     S, n, m = 20, 2, int(rng.integers(1, 4))
     leader = bool(rng.integers(0, 2))
@@ -106,11 +107,12 @@ def test_learning_from_gamma_hat_is_the_law_with_gamma_hat_in_place_of_c_delta(c
     c = 1.0 / (w.sum() + lead[0])
     rates = np.array([0.1, 0.1, 0.1, 10.0, 0.1, 20.0, 20.0, 20.0, 50.0, c, 1.0])
     Psi, te = rng.normal(size=(n, 3)), rng.normal(size=n)
+    D = rng.uniform(0.01, 3.0, n) if case % 2 else np.ones(n)
     prev = Profiles(alpha=rng.uniform(0.5, 2, S), theta=rng.normal(size=(S, 3)), sigma=rng.normal(size=(S, n)),
                     r=rng.normal(size=(S, n)))
     s = int(rng.integers(0, S))
     prof, tau, delta, dn, ghat = prev.copy(), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
-    kernels.law_sample(s, X, 0, np.arange(1, 1 + m), w, wg, eps, lead, ref, Psi, te, np.array([lam, gam, kf, P]), rates,
+    kernels.law_sample(s, X, 0, np.arange(1, 1 + m), w, wg, eps, lead, ref, Psi, te, np.array([lam, gam, kf, P, D]), rates,
                        prof.alpha, prof.theta, prof.sigma, prof.r, tau, delta, dn, ghat)
 
     q, qd, tl = X[0, 0], X[0, 1], X[0, 2]
@@ -121,6 +123,7 @@ def test_learning_from_gamma_hat_is_the_law_with_gamma_hat_in_place_of_c_delta(c
         d, g = d + own, own
     else:
         g = sum(wk * (X[1 + k, 3] + z[k]) for k, wk in enumerate(wg)) / wg.sum()
+    Psi = Psi / D[:, None]  # the regressor the law sees
     th = np.clip(prev.theta[s] - 0.1 * Psi.T @ g, -20, 20)
     sg = np.clip(prev.sigma[s] - 0.1 * g, -20, 20)
     rr = ref[s, 2] if leader else np.clip(prev.r[s] - 10.0 * g, -50, 50)
@@ -134,4 +137,4 @@ def test_learning_from_gamma_hat_is_the_law_with_gamma_hat_in_place_of_c_delta(c
     if not leader:
         np.testing.assert_allclose(prof.r[s], rr, **close)
     np.testing.assert_allclose(prof.alpha[s], al, **close)
-    np.testing.assert_allclose(tau, te - al * taubar, **close)
+    np.testing.assert_allclose(tau, te - al * D * taubar, **close)
