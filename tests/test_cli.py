@@ -6,6 +6,7 @@ from typer.testing import CliRunner
 
 from dilic.agents import config
 from dilic.cli.main import app
+from dilic.protocol.messages import PROTOCOL_VERSION
 
 runner = CliRunner()
 SHORT = ["--iterations", "2", "--dt", "0.002", "--set", "T=2.0", "--set", 'trial_length={kind="uniform", low=1.0, high=2.0}']
@@ -145,7 +146,7 @@ def test_export_writes_a_mat_file_that_scipy_reads_back_with_the_npz_numbers(tmp
 
 def test_version_and_help_text_that_reads_right():
     res = runner.invoke(app, ["--version"])
-    assert res.exit_code == 0 and res.output.startswith("dilic ") and "protocol 3" in res.output, res.output
+    assert res.exit_code == 0 and res.output.startswith("dilic ") and f"protocol {PROTOCOL_VERSION}" in res.output, res.output
     res = runner.invoke(app, ["simulate", "--help"], env={"COLUMNS": "200"})
     assert "Sample time [s]" in res.output, res.output  # rich once ate "[s]" as markup
     res = runner.invoke(app, ["run", "--help"], env={"COLUMNS": "200"})
