@@ -49,7 +49,8 @@ class Arm(Strict):
     joints: list[str] | None = None
     # The plant: "model", the model's own dynamics integrated by RK4 (the paper's
     # simulation); "mujoco", MuJoCo's physics from an MJCF file (mjcf, relative to
-    # the configuration file), with joints of the model's names, in the same order;
+    # the configuration file; omitted for a urdf arm: MuJoCo reads the same URDF),
+    # with joints of the model's names, in the same order;
     # or "adapter", your own (a hardware arm): adapter = "module:factory", imported
     # on the agent's host (docs/plants.md says what it must implement).
     plant: Literal["model", "mujoco", "adapter"] = "model"
@@ -76,6 +77,8 @@ class Arm(Strict):
             model = arms.UrdfModel(arms.read_model_file(self.urdf, "urdf"), _tuple(self.joints))
             n, defaults = model.n, model.limits()
         if self.plant == "mujoco":
+            if self.mjcf is None and self.model == "urdf":
+                object.__setattr__(self, "mjcf", self.urdf)  # MuJoCo reads the same URDF
             if self.mjcf is None:
                 raise ValueError("plant = \"mujoco\" needs mjcf = \"<file>\", the arm's MuJoCo model")
             joints = arms.TWO_LINK_JOINTS if self.model == "two_link" else model.joints

@@ -166,6 +166,15 @@ def test_each_example_runs_its_trials_to_the_end_and_learns(name):
     assert all(last[i] < 0.5 * first[i] for i in first), (first, last)
 
 
+def test_mujoco_runs_a_urdf_arm_from_the_same_urdf():
+    e = example("three_link", "iterations=3", 'arm.plant="mujoco"')
+    assert e.arm.mjcf == e.arm.urdf
+    rows = simulate(experiment=e)
+    assert {r["status"] for r in rows} == {"complete"}
+    assert all(r["gamma_rms"] < 0.5 * f["gamma_rms"] for r in rows if r["iteration"] == 3
+               for f in rows if f["iteration"] == 1 and f["agent"] == r["agent"])
+
+
 def test_an_example_reads_its_arm_files_from_any_working_directory(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     e = config.load(EXAMPLES / "three_link.toml")
@@ -230,8 +239,9 @@ def test_a_bad_arm_is_refused_naming_the_field_and_the_fix(case, words, tmp_path
     elif case == "mujoco-joints":
         (tmp_path / "two.xml").write_text((EXAMPLES / "arms" / "two_link.xml").read_text())
         path = write(tmp_path, plant='"mujoco"', mjcf='"two.xml"')
-    elif case == "mujoco-missing":
-        path = write(tmp_path, plant='"mujoco"')
+    elif case == "mujoco-missing":  # the two-link arm has no file MuJoCo could read
+        path = tmp_path / "e.toml"
+        path.write_text('[arm]\nplant = "mujoco"\n')
     else:
         path = write(tmp_path, model='"two_link"')
         path.write_text(path.read_text().replace('model = "urdf"\n', ""))
