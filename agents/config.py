@@ -447,8 +447,6 @@ def parse(data: dict[str, Any]) -> Experiment:
         return Experiment.model_validate(data)
     except ValidationError as err:
         raise ConfigError(_describe(err)) from None
-    except ConfigError:
-        raise
 
 
 # The rates of ALGORITHM.md section 5 where the default differs from them.
@@ -551,7 +549,3 @@ def apply_override(data: dict[str, Any], item: str) -> None:
             if isinstance(node, dict) and part not in node:
                 node[part] = {}
             node = node[part]
-
-
-def defaults_toml() -> str:
-    return Experiment().to_toml()

@@ -350,11 +350,20 @@ class AgentService:
                 step(s, X, 0, self._nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains, t.rates, tb.arm,
                      tb.dt, prof.alpha, prof.theta, prof.sigma, prof.r, t.traj, out, self._work)
             else:
-                self.model.regressor(q, qd, self._Psi)
-                kernels.law_filter_sample(s, X, 0, self._nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains,
-                                          t.rates, tb.dt, self._Psi, prof.alpha, prof.theta, prof.sigma, prof.r,
-                                          t.traj, out, self._dn)
-                self.plant.step(s, q, qd, t.traj[s, 3], out[0], out[1])
+                try:
+                    self.model.regressor(q, qd, self._Psi)
+                    kernels.law_filter_sample(s, X, 0, self._nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab,
+                                              t.gains, t.rates, tb.dt, self._Psi, prof.alpha, prof.theta, prof.sigma,
+                                              prof.r, t.traj, out, self._dn)
+                    self.plant.step(s, q, qd, t.traj[s, 3], out[0], out[1])
+                except Exception as err:
+                    # a model or plant (an adapter: a robot's driver) that fails ends the
+                    # trial here for the team, saying why, as a breach would; learning
+                    # takes the s samples before it
+                    log.exception("agent %d: sample %d of trial %d failed", self.id, s, t.iteration)
+                    t.written = s + 1
+                    self._halt(ends.status(ends.ERROR, f"agent {self.id} at sample {s}: {type(err).__name__}: {err}"))
+                    return
             inbox.pop((t.iteration, s), None)
             t.written = s + 1
             self._progress = time.monotonic()

@@ -68,10 +68,6 @@ class Signal(BaseModel):
         return out
 
 
-def zero_signal(n: int) -> Signal:
-    return Signal(joints=[JointSignal() for _ in range(n)])
-
-
 @njit(cache=True, nogil=True, error_model="numpy")
 def _joint_table(times, start, terms, out):
     # _joint_value for every t: the same operations in the same order

@@ -90,7 +90,6 @@ class ZenohBus(Bus):
         self.refused: Counter[str] = Counter()  # payloads that did not decode, by reason
         self._count_lock = threading.Lock()
         self._closed = False
-        self.errors = 0  # handler exceptions (logged)
 
     # Bus
 
@@ -128,7 +127,6 @@ class ZenohBus(Bus):
             except Exception:
                 # a handler's bug must not kill zenoh's callback thread silently
                 log.exception("handling a message on %s", key)
-                self.errors += 1
 
     def idle(self, timeout: float) -> None:
         if self.direct:

@@ -264,3 +264,40 @@ def test_an_adapter_that_cannot_be_imported_is_named():
     e = config.load(None, ['arm.plant="adapter"', 'arm.adapter="no_such_lab.arm:connect"'])
     with pytest.raises(ConfigError, match="no_such_lab.arm:connect.*cannot import it on this host"):
         simulate(experiment=e)
+
+
+class _FailingArm:
+    """The paper's arm (the built-in plant) whose driver fails at one sample of one trial."""
+
+    armed = True  # fail once, in the first arm made (agent 1's)
+
+    def __init__(self, joints, dt, net):
+        import numpy as np
+
+        from dilic.agents import arms as a
+        from dilic.agents.config import Arm
+
+        self.n, self.fails = 2, type(self).armed
+        type(self).armed = False
+        self._own = a.TwoLinkPlant(a.two_link_constants(Arm()), dt, np.stack([np.zeros_like(net), net], axis=1))
+
+    def step(self, s, q, qd, tau, qn, qdn):
+        if s == 300 and self.fails:  # sample 300 of the first trial
+            self.fails = False
+            raise RuntimeError("the robot's driver lost its connection")
+        self._own.step(s, q, qd, tau, qn, qdn)
+
+
+def failing_arm(joints, dt, net):
+    return _FailingArm(joints, dt, net)
+
+
+def test_a_plant_that_raises_ends_the_trial_as_an_error_naming_it_and_learning_goes_on():
+    e = config.load(None, ["iterations=2", *SHORT, 'arm.plant="adapter"', 'arm.adapter="tests.test_arms:failing_arm"'])
+    _FailingArm.armed = True
+    rows = simulate(experiment=e)
+    first = [r for r in rows if r["iteration"] == 1]
+    assert {r["status"] for r in first} == {
+        "error: agent 1 at sample 300: RuntimeError: the robot's driver lost its connection"}
+    assert {r["samples"] for r in first} == {300}
+    assert {r["status"] for r in rows if r["iteration"] == 2} == {"complete"}
