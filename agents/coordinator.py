@@ -13,7 +13,8 @@ import numpy as np
 
 from dilic.protocol import keys
 from dilic.protocol.messages import (
-    AgentConfig, AgentReport, ArmSlice, End, Halted, LeaderSlice, Message, NeighbourSlice, TrialEnd, TrialStart, TrialStop,
+    AgentConfig, AgentReport, ArmSlice, Bounds, End, Halted, LeaderSlice, Message, NeighbourSlice, QFilter, TrialEnd,
+    TrialStart, TrialStop,
 )
 
 from . import arms, ends
@@ -84,7 +85,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         loop_gain=exp.gains.loop_gain, revert=exp.gains.revert, estimate=exp.gains.estimate,
         hold_start=exp.gains.hold_start, extend=exp.gains.extend,
         input_scale=None if scale == "unit" else scale,
-        bounds=exp.bounds, q_filter=exp.q_filter,
+        bounds=Bounds(**exp.bounds.model_dump()), q_filter=QFilter(f_q=exp.q_filter.f_q),
     )
 
 

@@ -15,7 +15,6 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BeforeValidator, ConfigDict, Field, TypeAdapter
 
-from dilic.agents.config import Bounds, QFilter
 from dilic.agents.signals import Signal
 
 # 2: a trial ends in two steps (Halted, then TrialEnd), one length for the team;
@@ -55,6 +54,26 @@ _message = dataclass(slots=True, kw_only=True)
 
 
 @_message
+class Bounds:
+    """Saturation bounds of the learned profiles (the paper's P(.))."""
+
+    __pydantic_config__ = _CONFIG
+    alpha_min: Positive
+    alpha_max: Positive
+    theta: Positive
+    sigma: Positive
+    r: Positive
+
+
+@_message
+class QFilter:
+    """The zero-phase low-pass of the profiles between trials."""
+
+    __pydantic_config__ = _CONFIG
+    f_q: float  # cut-off [Hz]; 0: off
+
+
+@_message
 class ArmSlice:
     """An agent's arm: the controller's model and the plant, with the model files'
     text (an agent on another host needs no copy of them)."""
@@ -73,7 +92,7 @@ class ArmSlice:
     urdf: str = ""  # urdf: the URDF file's text
     joints: list[str] | None = None  # urdf: the joints used, None for all
     columns: list[int] = field(default_factory=list)  # urdf: the regressor's base-parameter columns
-    column_scale: FloatVec = field(default_factory=list)  # urdf: the law's regressor is Psi[:, columns] / column_scale
+    column_scale: FloatVec = field(default_factory=list)  # urdf:: the law's regressor is Psi[:, columns] / column_scale
     mjcf: str = ""  # mujoco: the MJCF file's text
     adapter: str = ""  # adapter: "module:factory", imported on the agent's host
 

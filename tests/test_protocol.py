@@ -123,3 +123,15 @@ def test_keys():
     assert keys.agent_id("dilic/paper/agent/12/report") == 12
     assert keys.agent_id("dilic/paper/alive/agent/7") == 7
     assert keys.agent_id("dilic/paper/trial/start") is None
+
+
+def test_the_wire_schema_changes_only_with_the_protocol_version():
+    from dilic.protocol.messages import PROTOCOL_VERSION
+
+    from .schema_snapshot import fingerprint, recorded
+
+    known = recorded().get(str(PROTOCOL_VERSION))
+    assert known is not None, (f"protocol {PROTOCOL_VERSION} has no recorded schema: "
+                               f"run .venv/bin/python -m tests.schema_snapshot")
+    assert fingerprint() == known, ("a message's schema changed, but PROTOCOL_VERSION did not: bump it "
+                                    "(protocol/messages.py), then run .venv/bin/python -m tests.schema_snapshot")
