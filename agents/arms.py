@@ -13,25 +13,19 @@ Models: ``two_link`` (the paper's, compiled in ``kernels``) and ``urdf`` (any
 serial arm, through Pinocchio). Plants: ``model`` (the model's own dynamics,
 RK4 over the step, as the paper) and ``mujoco`` (MuJoCo's physics, a plant that
 is not the controller's model). Pinocchio and MuJoCo are imported only when an
-arm needs them.
+arm needs them. No file is read here: the models come as text
+(``dilic.agents.model_files`` finds and reads the files of a configuration).
 """
 
 from __future__ import annotations
 
 import functools
-import sysconfig
-from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 
 from . import kernels
 from .errors import ConfigError
-
-# A URDF path that starts with this prefix names a file of the installed
-# example-robot-data package (its robots/ folder), e.g. the Franka Panda's
-# "example-robot-data:panda_description/urdf/panda.urdf".
-ROBOTS_PREFIX = "example-robot-data:"
 
 TWO_LINK_JOINTS = ("joint1", "joint2")
 
@@ -95,32 +89,6 @@ def two_link_constants(arm) -> np.ndarray:
 
 
 # any serial arm, from a URDF (Pinocchio)
-
-
-def resolve(path: str, base: Path | None) -> str:
-    """A model file named in a configuration, as an absolute path: relative paths are
-    relative to ``base`` (the configuration file's folder), and the prefix
-    ``example-robot-data:`` names a file of that installed package."""
-    if path.startswith(ROBOTS_PREFIX):
-        root = Path(sysconfig.get_paths()["purelib"]) / "cmeel.prefix" / "share" / "example-robot-data" / "robots"
-        return str(root / path[len(ROBOTS_PREFIX):])
-    p = Path(path).expanduser()
-    if not p.is_absolute() and base is not None:
-        p = base / p
-    return str(p.resolve())
-
-
-def read_model_file(path: str, field: str) -> str:
-    """The text of a URDF or MJCF file, or a ConfigError naming ``field`` and the fix."""
-    try:
-        return Path(path).read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"{field}: {path}: no such file; give the path of the arm's file "
-                          f"(relative to the configuration file)") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{field}: {path} is a folder; give the arm's file") from None
-    except (PermissionError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{field}: {path} cannot be read as text ({err})") from None
 
 
 def _pinocchio():

@@ -65,7 +65,7 @@ class Arm(Strict):
 
     @model_validator(mode="after")
     def _limits(self) -> Arm:
-        from . import arms
+        from . import arms, model_files
 
         if self.model == "two_link":
             if self.urdf is not None or self.joints is not None:
@@ -74,7 +74,7 @@ class Arm(Strict):
         else:
             if self.urdf is None:
                 raise ValueError("model = \"urdf\" needs urdf = \"<file>\" (relative to the configuration file)")
-            model = arms.UrdfModel(arms.read_model_file(self.urdf, "urdf"), _tuple(self.joints))
+            model = arms.UrdfModel(model_files.read(self.urdf, "urdf"), _tuple(self.joints))
             n, defaults = model.n, model.limits()
         if self.plant == "mujoco":
             if self.mjcf is None and self.model == "urdf":
@@ -82,7 +82,7 @@ class Arm(Strict):
             if self.mjcf is None:
                 raise ValueError("plant = \"mujoco\" needs mjcf = \"<file>\", the arm's MuJoCo model")
             joints = arms.TWO_LINK_JOINTS if self.model == "two_link" else model.joints
-            arms.check_mujoco(arms.read_model_file(self.mjcf, "mjcf"), joints)
+            arms.check_mujoco(model_files.read(self.mjcf, "mjcf"), joints)
         elif self.mjcf is not None:
             raise ValueError("mjcf is for plant = \"mujoco\"; set plant = \"mujoco\" or remove it")
         if self.plant == "adapter":
@@ -506,14 +506,14 @@ def _resolve_files(data: dict[str, Any], base: Path) -> None:
     """The arms' URDF and MJCF paths, relative to ``base`` (the configuration file's
     folder), made absolute in place: the experiment then means the same files from
     any working directory (and its saved config.toml too)."""
-    from . import arms
+    from . import model_files
 
     tables = [data.get("arm")] + [a.get("arm") for a in data.get("agents", []) if isinstance(a, dict)]
     for t in tables:
         if isinstance(t, dict):
             for key in ("urdf", "mjcf"):
                 if isinstance(t.get(key), str):
-                    t[key] = arms.resolve(t[key], base)
+                    t[key] = model_files.resolve(t[key], base)
 
 
 _INDEX = re.compile(r"^\d+$")

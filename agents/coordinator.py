@@ -17,7 +17,7 @@ from dilic.protocol.messages import (
     TrialStart, TrialStop,
 )
 
-from . import arms, ends
+from . import arms, ends, model_files
 from .bus import Bus
 from .config import Arm, Experiment
 from .metrics import impedance_error, reference_table, trial_metrics
@@ -38,12 +38,12 @@ def arm_slice(arm: Arm) -> ArmSlice:
     same theta, whatever its linear algebra library would pick)."""
     urdf, columns = "", []
     if arm.model == "urdf":
-        urdf = arms.read_model_file(arm.urdf, "arm.urdf")
+        urdf = model_files.read(arm.urdf, "arm.urdf")
         columns = [int(c) for c in arms.UrdfModel(urdf, tuple(arm.joints) if arm.joints else None).columns]
     return ArmSlice(
         model=arm.model, plant=arm.plant, q_min=arm.q_min, q_max=arm.q_max, qd_max=arm.qd_max,
         m=arm.m, l=arm.l, lc=arm.lc, I=arm.I, g=arm.g, urdf=urdf, joints=arm.joints, columns=columns,
-        mjcf=arms.read_model_file(arm.mjcf, "arm.mjcf") if arm.plant == "mujoco" else "", adapter=arm.adapter or "",
+        mjcf=model_files.read(arm.mjcf, "arm.mjcf") if arm.plant == "mujoco" else "", adapter=arm.adapter or "",
     )
 
 

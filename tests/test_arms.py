@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dilic.agents import arms, config, kernels, tables
+from dilic.agents import arms, config, kernels, model_files, tables
 from dilic.agents.coordinator import agent_slice
 from dilic.agents.errors import ConfigError, DilicError
 from dilic.agents.impedance import split
@@ -22,7 +22,7 @@ ROOT = Path(__file__).parent.parent
 EXAMPLES = ROOT / "examples"
 THREE_LINK = (EXAMPLES / "arms" / "three_link.urdf").read_text()
 PANDA_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
-PANDA = Path(arms.resolve("example-robot-data:panda_description/urdf/panda.urdf", None)).read_text()
+PANDA = Path(model_files.resolve("example-robot-data:panda_description/urdf/panda.urdf", None)).read_text()
 # short trials: the examples' numbers in seconds, not minutes
 SHORT = ["T=1.0", 'trial_length={kind="uniform", low=0.5, high=1.0}']
 
