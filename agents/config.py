@@ -16,11 +16,11 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from . import tomlout
-from . import trial_length as tl
+from .core import trial_length as tl
 from .errors import ConfigError
-from .graph import Graph, make_graph
-from .impedance import ImpedanceGains, split
-from .signals import JointSignal, Signal, Sinusoid
+from .core.graph import Graph, make_graph
+from .core.impedance import ImpedanceGains, split
+from .core.signals import JointSignal, Signal, Sinusoid
 
 
 class Strict(BaseModel):
@@ -65,7 +65,8 @@ class Arm(Strict):
 
     @model_validator(mode="after")
     def _limits(self) -> Arm:
-        from . import arms, model_files
+        from . import model_files
+        from .core import arms
 
         if self.model == "two_link":
             if self.urdf is not None or self.joints is not None:

@@ -7,7 +7,6 @@ from __future__ import annotations
 import hashlib
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -17,11 +16,12 @@ from dilic.protocol.messages import (
     TrialStart, TrialStop,
 )
 
-from . import arms, ends, model_files
+from . import model_files
+from .core import arms, ends
 from .bus import Bus
 from .config import Arm, Experiment
-from .metrics import impedance_error, reference_table, trial_metrics
-from .trial_length import draw_length, samples_of
+from .core.metrics import AgentResult, TrialResult, impedance_error, reference_table, trial_metrics
+from .core.trial_length import draw_length, samples_of
 
 log = logging.getLogger(__name__)
 
@@ -87,33 +87,6 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         input_scale=None if scale == "unit" else scale,
         bounds=Bounds(**exp.bounds.model_dump()), q_filter=QFilter(f_q=exp.q_filter.f_q),
     )
-
-
-@dataclass
-class AgentResult:
-    """One agent's trial as the coordinator records it."""
-
-    report: AgentReport
-    gamma: np.ndarray  # (S_k, n) impedance error at t_s
-    metrics: dict[str, float]  # section 8
-
-
-@dataclass
-class TrialResult:
-    iteration: int
-    samples: int  # S_k drawn
-    trial_length: float  # T_k drawn [s]
-    agents: dict[int, AgentResult]
-    executed: int  # S_k of the team: the last sample every agent completed, plus one
-    status: str  # "complete", or why the trial ended early (dilic.agents.ends)
-
-    def rows(self, dt: float) -> list[dict]:
-        """The metrics.csv rows of this trial, one per agent (columns: metrics.COLUMNS)."""
-        return [
-            {"iteration": self.iteration, "agent": i, "samples": self.executed,
-             "trial_length": self.executed * dt, **a.metrics, "status": self.status}
-            for i, a in sorted(self.agents.items())
-        ]
 
 
 class Coordinator:

@@ -20,7 +20,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from . import ends  # noqa: E402
+from .core import ends  # noqa: E402
 from .results import Results, early_ends, trial_file  # noqa: E402
 from .storage import atomic_write_bytes  # noqa: E402
 

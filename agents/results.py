@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import ends
+from .core import ends
 from .config import Experiment, parse
 from .errors import ConfigError
-from .coordinator import TrialResult
-from .metrics import COLUMNS, sample_times
+from .core.metrics import TrialResult
+from .core.metrics import COLUMNS, sample_times
 from .storage import Manifest, atomic_write_text, save_npz
 
 

@@ -20,11 +20,11 @@ from dilic.protocol.messages import (
     AgentConfig, AgentReport, AgentState, End, Halted, Message, Status, TrialEnd, TrialStart, TrialStop,
 )
 
-from . import arms, ends, kernels, tables
+from .core import arms, ends, kernels, tables
 from .bus import Bus
 from .errors import DilicError
-from .impedance import split
-from .law import Profiles, end_trial, extend, hold_start, load_q_filter, q_filter
+from .core.impedance import split
+from .core.law import Profiles, end_trial, extend, hold_start, load_q_filter, q_filter
 from .storage import Checkpoint, load_checkpoint, save_checkpoint
 
 log = logging.getLogger(__name__)

@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from . import config as config_mod
-from . import ends
+from .core import ends
 from .errors import ConfigError, DilicError
 from .results import csv_text, early_ends, read
 from .storage import atomic_write_text
@@ -179,7 +179,7 @@ def cache_is_warm() -> bool:
     points can all load them at once, with no warm-up here first."""
     import sys as _sys
 
-    from . import kernels
+    from .core import kernels
 
     src = Path(kernels.__file__)
     tag = f"py{_sys.version_info.major}{_sys.version_info.minor}"

@@ -19,13 +19,13 @@ import numpy as np
 from dilic.protocol import keys
 from dilic.protocol.messages import AgentConfig, Halted, Message, TrialEnd, TrialStart
 
-from . import arms, ends, kernels, tables
+from .core import arms, ends, kernels, tables
 from .bus import InMemoryBus
 from .config import Experiment
 from .coordinator import Coordinator
 from .errors import DilicError
-from .impedance import split
-from .law import Profiles, load_q_filter
+from .core.impedance import split
+from .core.law import Profiles, load_q_filter
 from .service import learned_profiles, resumable, trial_report
 from .storage import Checkpoint, load_checkpoint, save_checkpoint
 

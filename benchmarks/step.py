@@ -69,7 +69,8 @@ def arm_figures(name: str | None, iterations: int, *overrides: str) -> float:
 
 def plant_step(repeat: int) -> tuple[float, float]:
     """us per step of the built-in two-link plant and of MuJoCo's (examples/arms/two_link.xml)."""
-    from dilic.agents import arms, config, tables
+    from dilic.agents import config
+    from dilic.agents.core import arms, tables
     from dilic.agents.coordinator import agent_slice
 
     out = []
@@ -87,7 +88,8 @@ def plant_step(repeat: int) -> tuple[float, float]:
 
 def loop_alone(iterations: int) -> float:
     """us per agent-step of kernels.team_trial by itself (no filter, report or metrics)."""
-    from dilic.agents import config, kernels
+    from dilic.agents import config
+    from dilic.agents.core import kernels
     from dilic.agents.bus import InMemoryBus
     from dilic.agents.coordinator import Coordinator
     from dilic.agents.team import TeamEngine
@@ -117,10 +119,10 @@ def loop_alone(iterations: int) -> float:
 
 def service_call(repeat: int) -> float:
     """us per kernels.two_link_sample call as the agent service makes it (one neighbour)."""
-    from dilic.agents import kernels
-    from dilic.agents.impedance import split
-    from dilic.agents.law import Profiles
-    from dilic.agents.tables import gains_array
+    from dilic.agents.core import kernels
+    from dilic.agents.core.impedance import split
+    from dilic.agents.core.law import Profiles
+    from dilic.agents.core.tables import gains_array
 
     S = 1000
     X = np.array([[[0.37, 0.54], [0.4, -0.1], [0.1, 0.2], [0.0, 0.0]], [[0.3, 0.5], [0.2, 0.1], [0.0, 0.1], [0.01, 0.02]]])

@@ -15,7 +15,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from dilic.agents import config as config_mod
-from dilic.agents import ends
+from dilic.agents.core import ends
 from dilic.agents.config import Experiment
 from dilic.agents.errors import DilicError
 from dilic.agents import results as results_mod

@@ -15,7 +15,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BeforeValidator, ConfigDict, Field, TypeAdapter
 
-from dilic.agents.signals import Signal
+from dilic.agents.core.signals import Signal
 
 # 2: a trial ends in two steps (Halted, then TrialEnd), one length for the team;
 # 3: a state carries the sender's gamma_hat, a neighbour slice says whether j is nearer a leader;

@@ -1,6 +1,6 @@
 """The law and filter step as plain Python floats: the written-out n = 2 version
 that ran before the compiled kernels (commit 813f347), kept as an oracle, with
-the plain-float plant of ``dilic.agents.plant``.
+the plain-float plant of ``dilic.agents.core.plant``.
 
 ``tests/test_kernels.py`` checks that the compiled kernels give the same bits as
 these expressions, and ``benchmarks/step.py`` measures them as the old path. Not
@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dilic.agents.impedance import ImpedanceGains
-from dilic.agents.law import Profiles
-from dilic.agents.plant import Simulator, regressor  # noqa: F401 (the plain-float plant, kept in the product as the readable model)
+from dilic.agents.core.impedance import ImpedanceGains
+from dilic.agents.core.law import Profiles
+from dilic.agents.core.plant import Simulator, regressor  # noqa: F401 (the plain-float plant, kept in the product as the readable model)
 
 Vec = list[float]
 State = tuple[Vec, Vec, Vec]

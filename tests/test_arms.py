@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dilic.agents import arms, config, kernels, model_files, tables
+from dilic.agents import config, model_files
+from dilic.agents.core import arms, kernels, tables
 from dilic.agents.coordinator import agent_slice
 from dilic.agents.errors import ConfigError, DilicError
-from dilic.agents.impedance import split
-from dilic.agents.law import Profiles
+from dilic.agents.core.impedance import split
+from dilic.agents.core.law import Profiles
 from dilic.agents.simulate import simulate
 
 pin = pytest.importorskip("pinocchio")
@@ -121,7 +122,7 @@ def test_the_paper_arm_through_the_seam_gives_the_fused_kernel_bits(rng):
 
 
 def test_the_mujoco_two_link_has_the_papers_coriolis_and_gravity_and_a_larger_m11(rng):
-    from dilic.agents.plant import TwoLink, coriolis, gravity, mass_matrix
+    from dilic.agents.core.plant import TwoLink, coriolis, gravity, mass_matrix
 
     m = mujoco.MjModel.from_xml_path(str(EXAMPLES / "arms" / "two_link.xml"))
     d = mujoco.MjData(m)
@@ -140,7 +141,7 @@ def test_the_mujoco_two_link_has_the_papers_coriolis_and_gravity_and_a_larger_m1
 def test_the_mujoco_plant_holds_the_arm_still_under_its_gravity_torque():
     text = (EXAMPLES / "arms" / "two_link.xml").read_text()
     plant = arms.MujocoPlant(text, arms.TWO_LINK_JOINTS, 0.001, np.zeros((21, 2, 2)))
-    from dilic.agents.plant import TwoLink, gravity
+    from dilic.agents.core.plant import TwoLink, gravity
 
     q, v = np.array([0.3, 0.5]), np.zeros(2)
     qn, vn = np.zeros(2), np.zeros(2)
@@ -274,7 +275,7 @@ class _FailingArm:
     def __init__(self, joints, dt, net):
         import numpy as np
 
-        from dilic.agents import arms as a
+        from dilic.agents.core import arms as a
         from dilic.agents.config import Arm
 
         self.n, self.fails = 2, type(self).armed

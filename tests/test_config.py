@@ -6,7 +6,7 @@ import pytest
 
 from dilic.agents import config
 from dilic.agents.errors import ConfigError, GraphError
-from dilic.agents.graph import make_graph
+from dilic.agents.core.graph import make_graph
 
 
 def test_default_is_the_paper():

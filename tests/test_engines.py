@@ -6,7 +6,7 @@ import random
 import numpy as np
 import pytest
 
-from dilic.agents import ends
+from dilic.agents.core import ends
 from dilic.agents.bus import InMemoryBus
 from dilic.agents.results import read
 from dilic.agents.simulate import simulate

@@ -5,10 +5,10 @@ order, the same libm."""
 import numpy as np
 import pytest
 
-from dilic.agents import kernels
-from dilic.agents.impedance import split
-from dilic.agents.law import Profiles
-from dilic.agents.plant import TwoLink
+from dilic.agents.core import kernels
+from dilic.agents.core.impedance import split
+from dilic.agents.core.law import Profiles
+from dilic.agents.core.plant import TwoLink
 
 from . import plain_floats as pf
 

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from dilic.agents import kernels, law
+from dilic.agents.core import kernels, law
 from dilic.agents.errors import ConfigError
-from dilic.agents.graph import make_graph
-from dilic.agents.impedance import split
-from dilic.agents.law import Profiles
-from dilic.agents.tables import gains_array
+from dilic.agents.core.graph import make_graph
+from dilic.agents.core.impedance import split
+from dilic.agents.core.law import Profiles
+from dilic.agents.core.tables import gains_array
 
 RATES = dict(eta_alpha=0.1, eta_theta=0.1, eta_sigma=0.1, eta_r=10.0)
 BOUNDS = (0.1, 20.0, 20.0, 20.0, 50.0)
@@ -179,14 +179,8 @@ def test_the_compiled_filtfilt_gives_scipys_bits(case):
     np.testing.assert_array_equal(out.view(np.int64), filtfilt(b, a, X, axis=0).view(np.int64))
 
 
-def random_profiles(seed: int, S: int = 10) -> Profiles:
-    rng = np.random.default_rng(seed)
-    return Profiles(alpha=rng.normal(size=S), theta=rng.normal(size=(S, 3)), sigma=rng.normal(size=(S, 2)),
-                    r=rng.normal(size=(S, 2)))
-
-
 def test_hold_start_gives_sample_0_the_profiles_of_sample_1():
-    prof = random_profiles(3)
+    prof = random_profiles(np.random.default_rng(3), 10)
     before = prof.copy()
     law.hold_start(prof, executed=5)
     for name, arr in prof.arrays().items():
@@ -199,7 +193,7 @@ def test_hold_start_gives_sample_0_the_profiles_of_sample_1():
 
 
 def test_extend_gives_the_samples_no_trial_reached_the_profiles_of_the_last_one_that_ran():
-    prof = random_profiles(4)
+    prof = random_profiles(np.random.default_rng(4), 10)
     before = prof.copy()
     law.extend(prof, executed=6)
     for name, arr in prof.arrays().items():

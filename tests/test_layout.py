@@ -3,12 +3,14 @@
 import subprocess
 import sys
 
-CORE = ["plant", "signals", "graph", "impedance", "law", "trial_length", "metrics", "config",
-        "service", "coordinator", "simulate", "results", "bus", "storage"]
+from pathlib import Path
+
+CORE = sorted(p.stem for p in (Path(__file__).parent.parent / "agents" / "core").glob("*.py") if p.stem != "__init__")
+IN_PROCESS = [f"core.{m}" for m in CORE] + ["config", "service", "coordinator", "simulate", "results", "bus", "storage"]
 
 
 def test_the_core_and_the_in_process_simulation_import_no_network_library():
-    code = ("import sys\n" + "".join(f"import dilic.agents.{m}\n" for m in CORE)
+    code = ("import sys\n" + "".join(f"import dilic.agents.{m}\n" for m in IN_PROCESS)
             + "bad = sorted(m for m in sys.modules if m.split('.')[0] == 'zenoh')\n"
             + "print(','.join(bad))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
@@ -19,3 +21,19 @@ def test_installed_under_one_namespace():
     code = "import importlib.util as u; print([u.find_spec(n) is None for n in ('agents', 'protocol', 'cli')])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd="/").stdout
     assert out.strip() == "[True, True, True]"
+
+
+def test_the_pure_core_reads_no_file_and_imports_no_service_transport_or_results():
+    """dilic.agents.core (arm models, law, kernels, impedance, graph, signals, trial
+    lengths, ends, metrics, tables) is the law and its model alone: what it imports
+    of dilic is itself, the errors and the protocol's types."""
+    code = ("import sys\n" + "".join(f"import dilic.agents.core.{m}\n" for m in CORE)
+            + "print(','.join(sorted(m for m in sys.modules if m.startswith('dilic.'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    allowed = ("dilic.agents.core", "dilic.agents.errors", "dilic.protocol")
+    assert [m for m in out.split(",") if m != "dilic.agents" and not m.startswith(allowed)] == []
+    root = Path(__file__).parent.parent / "agents" / "core"
+    for m in CORE:
+        src = (root / f"{m}.py").read_text()
+        for io in ("open(", ".read_text(", ".write_text(", "np.save", "np.load(", "import os", "import socket"):
+            assert io not in src, f"agents/core/{m}.py: {io}"

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from dilic.agents import plant
-from dilic.agents.plant import TwoLink
+from dilic.agents.core import plant
+from dilic.agents.core.plant import TwoLink
 
 ARMS = [TwoLink(), TwoLink(m=2.3, l=0.7, lc=0.31, I=0.12, g=9.81)]
 

@@ -16,7 +16,7 @@ def rates(gains, dt):
 
 
 def drawn_lengths(exp):
-    from dilic.agents.trial_length import draw_length, samples_of
+    from dilic.agents.core.trial_length import draw_length, samples_of
 
     return [samples_of(draw_length(exp.trial_length, T=exp.T, seed=exp.seed, iteration=k), exp.dt, exp.samples)
             for k in range(1, exp.iterations + 1)]

@@ -165,7 +165,7 @@ def test_a_joint_beyond_its_limit_ends_the_trial_for_everyone_at_that_sample(eng
 
 
 def test_a_state_that_leaves_the_reals_counts_as_divergence():
-    from dilic.agents import kernels
+    from dilic.agents.core import kernels
 
     # a state this large overflows inside an RK4 stage: the compiled step gives inf or nan, it does not raise
     q, qd = np.zeros(2), np.zeros(2)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dilic.agents import trial_length as tl
+from dilic.agents.core import trial_length as tl
 
 
 def draws(dist, n=400, seed=3):

@@ -1,5 +1,5 @@
 """A plant adapter, as a hardware arm's would be written: the paper's 2-link arm in
-plain Python floats (``dilic.agents.plant.Simulator``), outside the package.
+plain Python floats (``dilic.agents.core.plant.Simulator``), outside the package.
 
     [arm]
     plant = "adapter"
@@ -12,7 +12,7 @@ and ``step`` and replaces their bodies (docs/plants.md).
 
 from __future__ import annotations
 
-from dilic.agents.plant import Simulator, TwoLink
+from dilic.agents.core.plant import Simulator, TwoLink
 
 
 class PlainFloatArm:

@@ -10,7 +10,7 @@ floats evaluating the same expressions (``tests/test_kernels.py``).
 The law is written for any n joints and p regressor parameters; only
 :func:`two_link_regressor` and :func:`two_link_rk4` know the paper's arm. Another
 arm's agent calls :func:`law_filter_sample` with the regressor of its model and
-steps its plant itself (``dilic.agents.arms``): the same law, the same bits.
+steps its plant itself (``dilic.agents.core.arms``): the same law, the same bits.
 
 Array layouts (float64 unless said):
 
@@ -241,7 +241,7 @@ def law_filter_sample(s, X, me, nbr, w, wg, eps, lead, ref, tab, gains, rates, d
                       out, dn):
     """The law (steps 2-9) and the filter's RK4 step of one agent at sample s, for any
     arm: ``Psi`` (n, p) is its regressor at its own (q, q'), computed by its model; the
-    plant's step is the caller's (``dilic.agents.arms``). Writes traj[s] as
+    plant's step is the caller's (``dilic.agents.core.arms``). Writes traj[s] as
     :func:`two_link_sample`, the next tau_l and gamma_hat into out[2] and out[3];
     ``dn`` (n,) is scratch."""
     q, qd, row = X[me, 0], X[me, 1], traj[s]

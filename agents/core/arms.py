@@ -25,7 +25,7 @@ from typing import Protocol
 import numpy as np
 
 from . import kernels
-from .errors import ConfigError
+from ..errors import ConfigError
 
 TWO_LINK_JOINTS = ("joint1", "joint2")
 

@@ -3,7 +3,7 @@
 
 Profiles are learned per sample of the nominal trial and carried from iteration
 to iteration; the per-sample law that writes them is compiled
-(``dilic.agents.kernels``). The Q-filter between trials uses scipy on whole
+(``dilic.agents.core.kernels``). The Q-filter between trials uses scipy on whole
 profiles.
 """
 

@@ -7,8 +7,11 @@ the whole experiment is known: in the coordinator, or on a results folder.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
+
+from dilic.protocol.messages import AgentReport
 
 from .signals import Signal
 
@@ -53,3 +56,30 @@ def trial_metrics(gamma: np.ndarray, tau: np.ndarray, dt: float) -> dict[str, fl
         gamma_max=float(gn.max()),
         tau_l2=float(np.sqrt(dt * np.sum(tau * tau))),
     )
+
+
+@dataclass
+class AgentResult:
+    """One agent's trial as the coordinator records it."""
+
+    report: AgentReport
+    gamma: np.ndarray  # (S_k, n) impedance error at t_s
+    metrics: dict[str, float]  # section 8
+
+
+@dataclass
+class TrialResult:
+    iteration: int
+    samples: int  # S_k drawn
+    trial_length: float  # T_k drawn [s]
+    agents: dict[int, AgentResult]
+    executed: int  # S_k of the team: the last sample every agent completed, plus one
+    status: str  # "complete", or why the trial ended early (dilic.agents.core.ends)
+
+    def rows(self, dt: float) -> list[dict]:
+        """The metrics.csv rows of this trial, one per agent (columns: metrics.COLUMNS)."""
+        return [
+            {"iteration": self.iteration, "agent": i, "samples": self.executed,
+             "trial_length": self.executed * dt, **a.metrics, "status": self.status}
+            for i, a in sorted(self.agents.items())
+        ]

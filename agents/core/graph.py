@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import GraphError
+from ..errors import GraphError
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The arrays an agent's compiled kernels read (``dilic.agents.kernels``), built once
+"""The arrays an agent's compiled kernels read (``dilic.agents.core.kernels``), built once
 from its configuration slice. The agent service and the team engine build them
 with this one function, so both drive the kernels with the same numbers."""
 
