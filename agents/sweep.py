@@ -174,21 +174,17 @@ def _trials_done(folder: Path) -> int:
 
 
 def cache_is_warm() -> bool:
-    """numba's disk cache holds the entry kernels of the current kernels.py (their
-    index files, named by function and line, are newer than the source): parallel
-    points can all load them at once, with no warm-up here first."""
-    import sys as _sys
-
+    """numba's disk cache holds the entry kernels of the current kernels.py: parallel
+    points can all load them at once, with no warm-up here first. Asked of numba's
+    own cache index (it keys entries by a hash of the source, so a file's mtime says
+    nothing); any doubt (another numba, no cache) means cold."""
     from .core import kernels
 
-    src = Path(kernels.__file__)
-    tag = f"py{_sys.version_info.major}{_sys.version_info.minor}"
-    for fn in (kernels.team_trial, kernels.two_link_sample, kernels.filtfilt_columns, kernels.breach):
-        code = fn.py_func.__code__
-        index = src.parent / "__pycache__" / f"kernels.{code.co_name}-{code.co_firstlineno}.{tag}.nbi"
-        if not (index.exists() and index.stat().st_mtime >= src.stat().st_mtime):
-            return False
-    return True
+    try:
+        return all(fn._cache._cache_file._load_index()
+                   for fn in (kernels.team_trial, kernels.two_link_sample, kernels.filtfilt_columns, kernels.breach))
+    except Exception:  # numba's cache internals moved: warm up, as for a cold cache
+        return False
 
 
 def warm_cache() -> None:

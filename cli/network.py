@@ -223,11 +223,14 @@ def run(
 
 def _terminate_like_ctrl_c() -> None:
     """SIGTERM (`kill PID`, systemd stopping a unit) ends this command as Ctrl-C does:
-    the trial in progress is not recorded, and the agent processes it started end."""
+    the trial in progress is not recorded, and the agent processes it started end.
+    SIGINT too, explicitly: a shell without job control starts a background command
+    (`dilic run ... &` in a script) with SIGINT ignored, and Python then leaves it so."""
     def interrupt(signum, frame):
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _cleanup(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
