@@ -26,7 +26,7 @@ from .config import Experiment
 from .coordinator import Coordinator, TrialResult
 from .errors import DilicError
 from .results import ResultsWriter, early_ends
-from .service import AgentService
+from .service import AgentService, fetch_config
 
 log = logging.getLogger(__name__)
 
@@ -85,20 +85,24 @@ def default_checkpoint(experiment: str, agent: int) -> Path:
 def run_agent(
     *, agent: int, experiment: str, bus: Bus, checkpoint: Path | None = None,
     stop: threading.Event | None = None, join_timeout: float = 60.0, watchdog: float = DEFAULT_WATCHDOG,
-) -> AgentService:
-    """Serve as agent ``agent`` until the coordinator ends the experiment or ``stop`` is set."""
+) -> AgentService | None:
+    """Serve as agent ``agent`` until the coordinator ends the experiment or ``stop`` is set
+    (None: stopped before the coordinator answered)."""
     stop = stop or threading.Event()
     # A second process with a live id is refused by the coordinator (fetch_config raises).
-    svc = AgentService(agent=agent, experiment=experiment, bus=bus, checkpoint=checkpoint)
     deadline = time.monotonic() + join_timeout
-    while not _locked(bus, svc.fetch_config, 1.0):
-        if stop.is_set():
-            return svc
-        if time.monotonic() > deadline:
+    config = None
+    while config is None:
+        config = _locked(bus, fetch_config, bus, experiment, agent, 1.0)
+        if config is None and stop.is_set():
+            return None
+        if config is None and time.monotonic() > deadline:
             raise DilicError(
                 f"agent {agent}: no coordinator of experiment '{experiment}' answered within {join_timeout:g} s; "
                 "start `dilic coordinator` and check the endpoints (--connect/--listen) and the experiment name"
             )
+    with bus.lock:
+        svc = AgentService(config=config, bus=bus, checkpoint=checkpoint)
     log.info("agent %d: configured (%d neighbours%s)", agent, len(svc.neighbour_ids), ", leader" if svc.leader else "")
     with bus.lock:
         shake = Handshake(svc, bus)

@@ -3,6 +3,12 @@
 Event-driven: every message that arrives is handled at once, and handling a
 message may publish others. Per sample it publishes its state and steps as soon
 as it holds its neighbours' states of that same sample; no global barrier.
+
+One class per job: :class:`Inbox` keeps the neighbours' states until their
+sample is stepped and refuses what lock-step rules out; :class:`Stepper` steps
+one sample of the arm and the law; :class:`Checkpointer` keeps the learned
+profiles on disk; :class:`AgentService` runs the trials with them, built from
+its configuration slice (:func:`fetch_config` asks the coordinator for it).
 """
 
 from __future__ import annotations
@@ -20,14 +26,28 @@ from dilic.protocol.messages import (
     AgentConfig, AgentReport, AgentState, End, Halted, Message, Status, TrialEnd, TrialStart, TrialStop,
 )
 
-from .core import arms, ends, kernels, tables
 from .bus import Bus
-from .errors import DilicError
+from .core import arms, ends, kernels, tables
 from .core.impedance import split
 from .core.law import Profiles, end_trial, extend, hold_start, load_q_filter, q_filter
+from .errors import DilicError
 from .storage import Checkpoint, load_checkpoint, save_checkpoint
 
 log = logging.getLogger(__name__)
+
+
+def fetch_config(bus: Bus, experiment: str, agent: int, timeout: float) -> AgentConfig | None:
+    """Agent ``agent``'s configuration slice, asked of the coordinator; None if no
+    answer came within ``timeout`` s. Raises DilicError when the coordinator refuses
+    this agent (it says why) or answers with another agent's slice."""
+    msg = bus.request(keys.agent_config(experiment, agent), timeout)
+    if msg is None:
+        return None
+    if isinstance(msg, End):
+        raise DilicError(msg.reason)
+    if not isinstance(msg, AgentConfig) or msg.agent != agent or msg.experiment != experiment:
+        raise DilicError(f"agent {agent}: the coordinator sent a configuration for another agent")
+    return msg
 
 
 def resumable(saved: Checkpoint, c: AgentConfig) -> bool:
@@ -68,12 +88,12 @@ def trial_report(c: AgentConfig, *, iteration: int, samples: int, status: str, b
 class _Trial:
     iteration: int
     samples: int  # S_k requested
-    gains: np.ndarray  # (4, n) Lambda, Gamma, K_F, P
-    rates: np.ndarray  # (10,) this trial's rates and bounds
+    gains: np.ndarray  # (5, n) Lambda, Gamma, K_F, P, input scale
+    rates: np.ndarray  # (11,) this trial's rates and bounds
     ref: np.ndarray  # (S, 3, n) a leader's reference table of this iteration
     prev: Profiles  # the profiles it starts from
     prof: Profiles  # this iteration's, written sample by sample
-    X: np.ndarray  # (1 + m, 3, n) own state, then the neighbours', at sample s
+    X: np.ndarray  # (1 + m, 4, n) own state and gamma_hat, then the neighbours', at sample s
     traj: np.ndarray  # (S_k, 5, n) q, q', tau_l, tau, delta per sample
     base: int  # the trial whose profiles this one starts from
     stop_at: int  # halt once this many samples are done (S_k, or lower when stopped)
@@ -88,95 +108,191 @@ class _Trial:
     heard: dict[int, int] = field(default_factory=dict)  # last sample received from each neighbour
 
 
+class Inbox:
+    """Neighbours' states, by (iteration, sample), until this agent steps that sample.
+
+    Lock-step bounds what a neighbour can send: it needs our state s to step s, so
+    it is at most one sample ahead of us, and in a trial we have not started yet it
+    can only be at sample 0. Anything else is not from a neighbour: refused, and
+    counted by reason (as every refused message of the agent is, in ``dropped``).
+    """
+
+    def __init__(self, agent: int, n: int) -> None:
+        self.agent, self.n = agent, n
+        self.dropped: dict[str, int] = defaultdict(int)  # refused messages, by reason
+        self.stragglers = 0  # neighbours' states that came after their trial ended here (expected)
+        self._slots: dict[tuple[int, int], dict[int, AgentState]] = defaultdict(dict)
+
+    def drop(self, reason: str) -> None:
+        """Refuse a message, counted by reason (logged the first time)."""
+        if not self.dropped[reason]:
+            log.warning("agent %d: refused a message (%s); counting further ones silently", self.agent, reason)
+        self.dropped[reason] += 1
+
+    def offer(self, msg: AgentState, trial: _Trial | None, running: int, last_iteration: int) -> bool:
+        """Keep a neighbour's state if lock-step allows it (``running``: the trial this
+        agent runs, or expects next); True if kept."""
+        n = self.n
+        if len(msg.q) != n or len(msg.qd) != n or len(msg.tau_l) != n or len(msg.gamma_hat) != n:
+            self.drop(f"state with vectors of the wrong length (the arms have {n} joints)")
+            return False
+        if msg.iteration < running:
+            if msg.iteration == last_iteration:
+                self.stragglers += 1  # a neighbour's last states of a trial that ended early here: expected
+            else:
+                self.drop("state of a finished trial")
+            return False
+        # An agent between trials may have resumed an older checkpoint: the next trial
+        # can be any later one (its start may come after a neighbour's first state).
+        if trial is not None and msg.iteration == trial.iteration:
+            ok = trial.s <= msg.sample <= trial.s + 1
+        elif trial is None:
+            ok = msg.iteration >= running and msg.sample == 0
+            if ok and len(self._slots) >= 4:  # keep the few latest; junk cannot pile up
+                del self._slots[min(self._slots)]
+        else:
+            ok = msg.iteration == running + 1 and msg.sample == 0
+        if not ok:
+            self.drop("state out of lock-step (a past or future sample or trial)")
+            return False
+        slot = self._slots[(msg.iteration, msg.sample)]
+        if msg.agent in slot:
+            self.drop("a second state for the same sample")
+            return False
+        slot[msg.agent] = msg
+        return True
+
+    def get(self, iteration: int, s: int) -> dict[int, AgentState] | None:
+        return self._slots.get((iteration, s))
+
+    def pop(self, iteration: int, s: int) -> None:
+        self._slots.pop((iteration, s), None)
+
+    def forget_before(self, iteration: int) -> None:
+        for stale in [k for k in self._slots if k[0] < iteration]:
+            del self._slots[stale]
+
+
+class Stepper:
+    """One sample of an agent's arm and law: the fused kernel of the paper's arm on its
+    own model, or the model's regressor, the compiled law and the plant's step."""
+
+    def __init__(self, c: AgentConfig, tb: tables.AgentTables) -> None:
+        self.agent, self.arm, self.tables = c.agent, c.arm, tb
+        self.model, self.plant = arms.build(c.arm, c.dt, tb.tab)
+        self.fused = c.arm.model == "two_link" and c.arm.plant == "model"
+        n, m = tb.n, len(tb.neighbours)
+        self.nbr = np.arange(1, 1 + m, dtype=np.int64)  # the neighbours' rows of X
+        self.out = np.zeros((4, n))  # the next q, q', tau_l and gamma_hat
+        self._work, self._Psi, self._dn = np.zeros((3, 3)), np.zeros((n, self.model.p)), np.zeros(n)
+
+    def step(self, t: _Trial, s: int) -> str:
+        """Sample s of trial t: writes t.traj[s], the profiles at s and :attr:`out`;
+        returns "" or why the trial cannot go on (a breach of the next state, or the
+        model or plant failing: an adapter's driver)."""
+        tb, X, prof, out = self.tables, t.X, t.prof, self.out
+        if self.fused:
+            kernels.two_link_sample(s, X, 0, self.nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains, t.rates,
+                                    tb.arm, tb.dt, prof.alpha, prof.theta, prof.sigma, prof.r, t.traj, out, self._work)
+        else:
+            q, qd = X[0, 0], X[0, 1]
+            try:
+                self.model.regressor(q, qd, self._Psi)
+                kernels.law_filter_sample(s, X, 0, self.nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains,
+                                          t.rates, tb.dt, self._Psi, prof.alpha, prof.theta, prof.sigma, prof.r,
+                                          t.traj, out, self._dn)
+                self.plant.step(s, q, qd, t.traj[s, 3], out[0], out[1])
+            except Exception as err:
+                # ends the trial for the team, saying why, as a breach would
+                log.exception("agent %d: sample %d of trial %d failed", self.agent, s, t.iteration)
+                return ends.status(ends.ERROR, f"agent {self.agent} at sample {s}: {type(err).__name__}: {err}")
+        code = kernels.breach(out[0], out[1], t.traj[s, 3], tb.q_min, tb.q_max, tb.qd_max)
+        # A diverged plant, or one beyond its joint limits (a safety stop): this agent
+        # completed s samples; the team's trial ends there or before (the coordinator
+        # stops the others), and learning takes it as a shorter T_k.
+        return ends.breach(self.agent, code, s, self.arm, out[0], out[1]) if code else ""
+
+
+class Checkpointer:
+    """Where an agent keeps its learned profiles after each trial, written atomically
+    (``path`` None: nowhere), and from where it resumes them when it starts again."""
+
+    def __init__(self, path: Path | None, agent: int) -> None:
+        self.path, self.agent = path, agent
+
+    def resume(self, c: AgentConfig) -> Checkpoint | None:
+        """The checkpoint this agent goes on from: of this run, with profiles of its trial length."""
+        saved = load_checkpoint(self.path) if self.path is not None else None
+        if saved is None:
+            return None
+        if not resumable(saved, c):
+            log.info("agent %d: %s is of another run; starting with fresh profiles", self.agent, self.path)
+            return None
+        log.info("agent %d: resumed its profiles after trial %d from %s", self.agent, saved.iteration, self.path)
+        return saved
+
+    def save(self, run: str, iteration: int, profiles: Profiles, before: Profiles | None) -> None:
+        if self.path is not None:
+            save_checkpoint(self.path, Checkpoint(iteration=iteration, run=run, profiles=profiles, before=before))
+
+
 class AgentService:
-    """Runs agent ``agent`` of ``experiment``; configured by the coordinator's slice.
+    """Agent ``config.agent`` of ``config.experiment``, built from its configuration slice.
 
     ``checkpoint``: where the agent keeps its learned profiles after each trial
     (and from where it resumes them when it starts again).
     """
 
-    def __init__(self, *, agent: int, experiment: str, bus: Bus, checkpoint: Path | None = None) -> None:
-        self.id, self.experiment, self.bus = agent, experiment, bus
-        self.checkpoint = checkpoint
-        self.config: AgentConfig | None = None
-        self.profiles: Profiles | None = None
-        self.trial: _Trial | None = None
-        self.last_iteration = 0  # the last trial this agent finished
-        self._before: Profiles | None = None  # the profiles that trial started from
-        # The coordinator may not have recorded the last trial: it was lost since,
-        # or this process started from a checkpoint. A start of that trial then
-        # means "run it again" (a resumed coordinator), from self._before.
-        self._unconfirmed = False
-        self.ended = False  # the coordinator declared the experiment over
-        self._progress = 0.0  # monotonic time of the last trial start or step (watchdog)
-        self.dropped: dict[str, int] = defaultdict(int)  # refused messages, by reason
-        self.stragglers = 0  # neighbours' states that came after their trial ended here (expected)
-        # states of neighbours, by (iteration, sample), arriving before we need them
-        self._inbox: dict[tuple[int, int], dict[int, AgentState]] = defaultdict(dict)
-        self._state_key = keys.agent_state(experiment, agent)
-
-    # configuration
-
-    def fetch_config(self, timeout: float) -> bool:
-        """Ask the coordinator for this agent's slice; True once configured."""
-        msg = self.bus.request(keys.agent_config(self.experiment, self.id), timeout)
-        if msg is None:
-            return False
-        if isinstance(msg, End):  # the coordinator refuses this agent, and says why
-            raise DilicError(msg.reason)
-        self.configure(msg)
-        return True
-
-    def configure(self, msg: Message) -> None:
-        """Take this agent's configuration slice (the same one again is a no-op)."""
-        if not isinstance(msg, AgentConfig) or msg.agent != self.id or msg.experiment != self.experiment:
-            raise DilicError(f"agent {self.id}: the coordinator sent a configuration for another agent")
-        if self.config is not None:
-            if msg != self.config:
-                raise DilicError(f"agent {self.id}: a second, different configuration; restart the agent")
-            return
-        self.config = c = msg
-        S = c.samples
+    def __init__(self, *, config: AgentConfig, bus: Bus, checkpoint: Path | None = None) -> None:
+        c = self.config = config
+        self.id, self.experiment, self.bus = c.agent, c.experiment, bus
         self.tables = tb = tables.build(c)
         if c.q_filter.f_q > 0:
             load_q_filter()
-        n = tb.n
-        self.model, self.plant = arms.build(c.arm, c.dt, tb.tab)
-        # the paper's arm simulated by its own model: one compiled call per sample
-        self._fused = c.arm.model == "two_link" and c.arm.plant == "model"
-        self.profiles = Profiles.initial(S, n, self.model.p)
-        if self.checkpoint is not None:
-            saved = load_checkpoint(self.checkpoint)
-            if saved is not None:
-                if resumable(saved, c):
-                    self.last_iteration, self.profiles, self._before = saved.iteration, saved.profiles, saved.before
-                    self._unconfirmed = True
-                    log.info("agent %d: resumed its profiles after trial %d from %s", self.id, saved.iteration, self.checkpoint)
-                else:
-                    log.info("agent %d: %s is of another run; starting with fresh profiles", self.id, self.checkpoint)
-        self._nbr = np.arange(1, 1 + len(tb.neighbours), dtype=np.int64)  # rows of X
-        self._row = {j: 1 + k for k, j in enumerate(tb.neighbours)}
-        self._out, self._work = np.zeros((4, n)), np.zeros((3, 3))
-        self._Psi, self._dn = np.zeros((n, self.model.p)), np.zeros(n)
-        self._n = n
+        self.stepper = Stepper(c, tb)
+        self.inbox = Inbox(c.agent, tb.n)
+        self.checkpointer = Checkpointer(checkpoint, c.agent)
         self.neighbour_ids = set(tb.neighbours)
+        self.trial: _Trial | None = None
+        self.ended = False  # the coordinator declared the experiment over
+        self._progress = 0.0  # monotonic time of the last trial start or step (watchdog)
+        self._row = {j: 1 + k for k, j in enumerate(tb.neighbours)}  # the neighbours' rows of X
+        self._state_key = keys.agent_state(self.experiment, self.id)
         self._state_keys = {keys.agent_state(self.experiment, j): j for j in tb.neighbours}
+        saved = self.checkpointer.resume(c)
+        self.profiles = saved.profiles if saved else Profiles.initial(c.samples, tb.n, self.stepper.model.p)
+        self.last_iteration = saved.iteration if saved else 0  # the last trial this agent finished
+        self._before = saved.before if saved else None  # the profiles that trial started from
+        # The coordinator may not have recorded the last trial: it was lost since, or
+        # this process started from a checkpoint. A start of that trial then means
+        # "run it again" (a resumed coordinator), from self._before.
+        self._unconfirmed = saved is not None
         for key in self._state_keys:
-            self.bus.subscribe(key, self._on_state)
-        self.bus.subscribe(keys.trial_start(self.experiment), self._on_start)
-        self.bus.subscribe(keys.trial_stop(self.experiment), self._on_stop)
-        self.bus.subscribe(keys.trial_end(self.experiment), self._on_trial_end)
-        self.bus.subscribe(keys.end(self.experiment), self._on_end)
+            bus.subscribe(key, self._on_state)
+        bus.subscribe(keys.trial_start(self.experiment), self._on_start)
+        bus.subscribe(keys.trial_stop(self.experiment), self._on_stop)
+        bus.subscribe(keys.trial_end(self.experiment), self._on_trial_end)
+        bus.subscribe(keys.end(self.experiment), self._on_end)
 
     @property
     def leader(self) -> bool:
         return self.tables.leader
 
+    @property
+    def dropped(self) -> dict[str, int]:
+        """Refused messages, by reason."""
+        return self.inbox.dropped
+
+    @property
+    def stragglers(self) -> int:
+        """Neighbours' states that came after their trial had ended here (expected after an early end)."""
+        return self.inbox.stragglers
+
     # trials
 
     def _on_start(self, key: str, msg: Message) -> None:
         c = self.config
-        if not isinstance(msg, TrialStart) or c is None or msg.experiment != self.experiment:
+        if not isinstance(msg, TrialStart) or msg.experiment != self.experiment:
             self._drop("not a trial start of this experiment")
             return
         if self.trial is not None:
@@ -206,8 +322,7 @@ class AgentService:
             gains=tables.gains_array(gains, msg.P, c.input_scale), rates=tables.trial_rates(c, tb, gains, msg.P), ref=tb.ref(gains),
             prev=self.profiles, prof=self.profiles.copy(), X=X, traj=np.zeros((S_k, 5, tb.n)), stop_at=S_k,
         )
-        for stale in [k for k in self._inbox if k[0] < msg.iteration]:
-            del self._inbox[stale]
+        self.inbox.forget_before(msg.iteration)
         self._progress = time.monotonic()
         self._publish_state()
         self._advance()
@@ -239,44 +354,13 @@ class AgentService:
         if msg.agent != self._state_keys.get(key) or msg.experiment != self.experiment:
             self._drop("state whose agent or experiment does not match its key")
             return
-        if len(msg.q) != self._n or len(msg.qd) != self._n or len(msg.tau_l) != self._n or len(msg.gamma_hat) != self._n:
-            self._drop(f"state with vectors of the wrong length (the arms have {self._n} joints)")
-            return
         t = self.trial
         # Between trials, the next one is usually last_iteration + 1; but the last one
         # may run again (a resumed coordinator that never recorded it), and a neighbour
         # may start it before this agent hears the start.
-        if t is not None:
-            running = t.iteration
-        else:
-            running = self.last_iteration + (0 if self._unconfirmed else 1)
-        if msg.iteration < running:
-            if msg.iteration == self.last_iteration:
-                self.stragglers += 1  # a neighbour's last states of a trial that ended early here: expected
-            else:
-                self._drop("state of a finished trial")
+        running = t.iteration if t is not None else self.last_iteration + (0 if self._unconfirmed else 1)
+        if not self.inbox.offer(msg, t, running, self.last_iteration):
             return
-        # Lock-step bounds what a neighbour can send: it needs our state s to step s,
-        # so it is at most one sample ahead of us, and in a trial we have not started
-        # yet it can only be at sample 0. Anything else is not from a neighbour. An
-        # agent between trials may have resumed an older checkpoint: the next trial
-        # can be any later one (its start may come after a neighbour's first state).
-        if t is not None and msg.iteration == t.iteration:
-            ok = t.s <= msg.sample <= t.s + 1
-        elif t is None:
-            ok = msg.iteration >= running and msg.sample == 0
-            if ok and len(self._inbox) >= 4:  # keep the few latest; junk cannot pile up
-                del self._inbox[min(self._inbox)]
-        else:
-            ok = msg.iteration == running + 1 and msg.sample == 0
-        if not ok:
-            self._drop("state out of lock-step (a past or future sample or trial)")
-            return
-        slot = self._inbox[(msg.iteration, msg.sample)]
-        if msg.agent in slot:
-            self._drop("a second state for the same sample")
-            return
-        slot[msg.agent] = msg
         if t is not None and msg.iteration == t.iteration:
             t.heard[msg.agent] = msg.sample
         self._advance()
@@ -295,7 +379,7 @@ class AgentService:
         """End the running trial if no sample could be stepped for ``timeout`` s."""
         t = self.trial
         if t is not None and not t.halted and now - self._progress > timeout:
-            got = self._inbox.get((t.iteration, t.s), {})
+            got = self.inbox.get(t.iteration, t.s) or {}
             missing = [j for j in self.tables.neighbours if j not in got]
             self._halt(ends.status(ends.TIMEOUT, f"agent {self.id} had no state from agent "
                                    f"{', '.join(map(str, missing))} for {timeout:g} s at sample {t.s}"))
@@ -334,46 +418,22 @@ class AgentService:
         t = self.trial
         if t is None or t.halted:
             return
-        tb, inbox, row, out = self.tables, self._inbox, self._row, self._out
-        m = len(tb.neighbours)
-        X, prof, step, breach = t.X, t.prof, kernels.two_link_sample, kernels.breach
-        q, qd = X[0, 0], X[0, 1]  # own state at t_s: views, valid for the whole trial
+        inbox, row, stepper, out = self.inbox, self._row, self.stepper, self.stepper.out
+        m, X = len(self._row), t.X
         while t.s < t.stop_at or (t.probe and t.s == t.stop_at):
-            got = inbox.get((t.iteration, t.s))
+            got = inbox.get(t.iteration, t.s)
             if m and (got is None or len(got) < m):
                 return
             s = t.s
             if m:
                 for j, msg in got.items():
                     X[row[j]] = (msg.q, msg.qd, msg.tau_l, msg.gamma_hat)
-            if self._fused:
-                step(s, X, 0, self._nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains, t.rates, tb.arm,
-                     tb.dt, prof.alpha, prof.theta, prof.sigma, prof.r, t.traj, out, self._work)
-            else:
-                try:
-                    self.model.regressor(q, qd, self._Psi)
-                    kernels.law_filter_sample(s, X, 0, self._nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab,
-                                              t.gains, t.rates, tb.dt, self._Psi, prof.alpha, prof.theta, prof.sigma,
-                                              prof.r, t.traj, out, self._dn)
-                    self.plant.step(s, q, qd, t.traj[s, 3], out[0], out[1])
-                except Exception as err:
-                    # a model or plant (an adapter: a robot's driver) that fails ends the
-                    # trial here for the team, saying why, as a breach would; learning
-                    # takes the s samples before it
-                    log.exception("agent %d: sample %d of trial %d failed", self.id, s, t.iteration)
-                    t.written = s + 1
-                    self._halt(ends.status(ends.ERROR, f"agent {self.id} at sample {s}: {type(err).__name__}: {err}"))
-                    return
-            inbox.pop((t.iteration, s), None)
+            cause = stepper.step(t, s)
+            inbox.pop(t.iteration, s)
             t.written = s + 1
             self._progress = time.monotonic()
-            code = breach(out[0], out[1], t.traj[s, 3], tb.q_min, tb.q_max, tb.qd_max)
-            if code:
-                # The plant has diverged, or left its joint limits (a safety stop):
-                # this agent completed s samples; the team's trial ends there or
-                # before (the coordinator stops the others), and learning takes it
-                # as a shorter T_k.
-                self._halt(ends.breach(self.id, code, s, self.config.arm, out[0], out[1]))
+            if cause:
+                self._halt(cause)
                 return
             if s == t.stop_at:
                 break  # the probe: nothing of it is kept
@@ -401,15 +461,10 @@ class AgentService:
         keep = t.s if samples is None else min(samples, t.s)
         self.profiles = learned_profiles(c, t.prof, t.prev, samples=keep, written=t.written, status=status)
         self.last_iteration = t.iteration
-        if self.checkpoint is not None:
-            save_checkpoint(self.checkpoint, Checkpoint(iteration=t.iteration, run=c.run, profiles=self.profiles,
-                                                        before=self._before))
+        self.checkpointer.save(c.run, t.iteration, self.profiles, self._before)
         self.bus.publish(keys.agent_report(self.experiment, self.id), trial_report(
             c, iteration=t.iteration, samples=keep, status=status, base=t.base, traj=t.traj, profiles=self.profiles))
 
     def _drop(self, reason: str) -> None:
-        """Refuse a message, counted by reason (logged the first time)."""
-        if not self.dropped[reason]:
-            log.warning("agent %d: refused a message (%s); counting further ones silently", self.id, reason)
-        self.dropped[reason] += 1
+        self.inbox.drop(reason)
 

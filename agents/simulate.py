@@ -11,7 +11,7 @@ from .config import Experiment
 from .coordinator import Coordinator, TrialResult, config_run_id
 from .errors import DilicError
 from .results import ResultsWriter, checkpoint_file
-from .service import AgentService
+from .service import AgentService, fetch_config
 from .team import TeamEngine, uncompiled
 
 
@@ -51,9 +51,8 @@ def simulate(
             a.id: checkpoint_file(out, a.id) for a in experiment.agents} if out is not None else None)
     else:
         for a in experiment.agents:
-            agent = AgentService(agent=a.id, experiment=experiment.name, bus=bus,
-                                 checkpoint=checkpoint_file(out, a.id) if out is not None else None)
-            agent.fetch_config(timeout=0.0)
+            AgentService(config=fetch_config(bus, experiment.name, a.id, timeout=0.0), bus=bus,
+                         checkpoint=checkpoint_file(out, a.id) if out is not None else None)
     # The tables built at configuration live for the whole run: keep them out of
     # the garbage collector's scans.
     gc.collect()

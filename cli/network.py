@@ -167,6 +167,8 @@ def agent(
                             join_timeout=join_timeout, watchdog=watchdog)
         except DilicError as err:
             fail(str(err), code=1)
+    if svc is None:  # stopped before the coordinator answered
+        return
     if svc.dropped:
         console.print(f"agent {id}: refused messages: {dict(svc.dropped)}")
     if svc.stragglers and verbose:

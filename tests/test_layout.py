@@ -37,3 +37,26 @@ def test_the_pure_core_reads_no_file_and_imports_no_service_transport_or_results
         src = (root / f"{m}.py").read_text()
         for io in ("open(", ".read_text(", ".write_text(", "np.save", "np.load(", "import os", "import socket"):
             assert io not in src, f"agents/core/{m}.py: {io}"
+
+
+def test_the_services_are_built_whole_no_attribute_is_born_outside_init():
+    """Every attribute of the agent service's and coordinator's classes is set in
+    __init__: an object is fully configured once built."""
+    import ast
+
+    root = Path(__file__).parent.parent / "agents"
+    for name in ("service.py", "coordinator.py", "node.py", "team.py"):
+        tree = ast.parse((root / name).read_text())
+        for cls in [n for n in tree.body if isinstance(n, ast.ClassDef)]:
+            born: dict[str, set[str]] = {}
+            for fn in [n for n in cls.body if isinstance(n, ast.FunctionDef)]:
+                for node in ast.walk(fn):
+                    targets = node.targets if isinstance(node, ast.Assign) else (
+                        [node.target] if isinstance(node, (ast.AnnAssign, ast.AugAssign)) else [])
+                    for t in targets:
+                        for e in ast.walk(t):
+                            if isinstance(e, ast.Attribute) and isinstance(e.value, ast.Name) and e.value.id == "self":
+                                born.setdefault(fn.name, set()).add(e.attr)
+            init = born.pop("__init__", set())
+            late = {(f, a) for f, attrs in born.items() for a in attrs if a not in init}
+            assert not late, f"agents/{name}: {cls.name} sets attributes outside __init__: {sorted(late)}"

@@ -10,7 +10,7 @@ from dilic.agents.bus import InMemoryBus
 from dilic.agents.coordinator import Coordinator, config_run_id
 from dilic.agents.errors import ConfigError
 from dilic.agents.results import ResultsWriter, checkpoint_file, read
-from dilic.agents.service import AgentService
+from dilic.agents.service import AgentService, fetch_config
 from dilic.agents.simulate import simulate
 from dilic.agents.storage import Manifest
 
@@ -74,10 +74,9 @@ def test_an_unrecorded_trial_run_again_from_the_checkpoints_gives_the_same_numbe
     bus = InMemoryBus()
     co = Coordinator(experiment=exp, bus=bus, run=config_run_id(exp))
     co.serve()
-    agents = [AgentService(agent=a.id, experiment=exp.name, bus=bus, checkpoint=checkpoint_file(out, a.id))
+    agents = [AgentService(config=fetch_config(bus, exp.name, a.id, 0.0), bus=bus, checkpoint=checkpoint_file(out, a.id))
               for a in exp.agents]
     for a in agents:
-        a.fetch_config(0.0)
         assert a.last_iteration == 2
     co.start(2)
     bus.poll()
@@ -93,7 +92,7 @@ def test_an_agent_without_its_checkpoint_is_named_and_its_trial_records_what_it_
     co = Coordinator(experiment=exp, bus=bus, run=config_run_id(exp))
     co.serve()
     for a in exp.agents:
-        AgentService(agent=a.id, experiment=exp.name, bus=bus, checkpoint=tmp_path / f"lost-{a.id}.npz").fetch_config(0.0)
+        AgentService(config=fetch_config(bus, exp.name, a.id, 0.0), bus=bus, checkpoint=tmp_path / f"lost-{a.id}.npz")
     co.start(2)
     bus.poll()
     with caplog.at_level("WARNING"):

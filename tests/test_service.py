@@ -119,10 +119,10 @@ def test_a_restarted_agent_resumes_its_profiles_from_its_checkpoint(tmp_path):
     simulate(experiment=exp, out=tmp_path)
     from dilic.agents.service import AgentService
     bus = InMemoryBus()
-    a = AgentService(agent=2, experiment="paper", bus=bus, checkpoint=tmp_path / "checkpoints" / "agent-2.npz")
     from dilic.agents.coordinator import config_run_id
 
-    a.configure(agent_slice(exp, 2, run=config_run_id(exp)))
+    a = AgentService(config=agent_slice(exp, 2, run=config_run_id(exp)), bus=bus,
+                     checkpoint=tmp_path / "checkpoints" / "agent-2.npz")
     assert a.last_iteration == 2
     np.testing.assert_array_equal(a.profiles.alpha, read(tmp_path).trial(2)["agent2/alpha"])
 
@@ -183,8 +183,8 @@ def test_a_checkpoint_of_another_run_is_not_resumed(tmp_path):
     exp = experiment("iterations=1", "dt=0.002", "T=2.0", 'trial_length={kind="fixed"}')
     simulate(experiment=exp, out=tmp_path)
     from dilic.agents.service import AgentService
-    a = AgentService(agent=2, experiment="paper", bus=InMemoryBus(), checkpoint=tmp_path / "checkpoints" / "agent-2.npz")
-    a.configure(agent_slice(exp, 2, run="another-run"))
+    a = AgentService(config=agent_slice(exp, 2, run="another-run"), bus=InMemoryBus(),
+                     checkpoint=tmp_path / "checkpoints" / "agent-2.npz")
     assert a.last_iteration == 0 and np.all(a.profiles.alpha == 1.0)
 
 
@@ -202,7 +202,7 @@ def test_a_neighbours_first_state_of_a_trial_run_again_is_kept_when_it_comes_bef
     # A resumed coordinator runs an unrecorded trial again; a neighbour may start it (and send
     # its state 0) before this agent hears the start: that state must wait, not be refused.
     from dilic.agents.coordinator import Coordinator, config_run_id
-    from dilic.agents.service import AgentService
+    from dilic.agents.service import AgentService, fetch_config
     from dilic.protocol import keys
 
     exp = experiment("iterations=2", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
@@ -210,15 +210,15 @@ def test_a_neighbours_first_state_of_a_trial_run_again_is_kept_when_it_comes_bef
     bus = InMemoryBus()
     co = Coordinator(experiment=exp, bus=bus, run=config_run_id(exp))
     co.serve()
-    agents = {i: AgentService(agent=i, experiment="paper", bus=bus, checkpoint=tmp_path / "checkpoints" / f"agent-{i}.npz")
-              for i in (1, 2)}
+    agents = {i: AgentService(config=fetch_config(bus, "paper", i, 0.0), bus=bus,
+                              checkpoint=tmp_path / "checkpoints" / f"agent-{i}.npz") for i in (1, 2)}
     for a in agents.values():
-        assert a.fetch_config(timeout=0.0) and a.last_iteration == 2
+        assert a.last_iteration == 2
     c1 = agent_slice(exp, 1)  # agent 1's state at sample 0: the aligned initial state
     early = AgentState(experiment="paper", iteration=2, sample=0, agent=1, q=list(c1.initial_q),
                        qd=list(c1.initial_qd), tau_l=[0.0, 0.0], gamma_hat=[0.0, 0.0])
     agents[2]._on_state(keys.agent_state("paper", 1), early)
-    assert (2, 0) in agents[2]._inbox and not agents[2].dropped
+    assert agents[2].inbox.get(2, 0) and not agents[2].dropped
     co.start(2)
     bus.poll()
     assert co.complete()
@@ -229,16 +229,14 @@ def test_a_neighbours_late_state_of_the_trial_that_just_ended_is_not_a_refusal()
     # Over a network a neighbour's last states of a trial that ended early here can still
     # arrive: expected, counted apart, and not shown as refused (issue 11's "reads like an error")
     from dilic.agents.coordinator import Coordinator
-    from dilic.agents.service import AgentService
+    from dilic.agents.service import AgentService, fetch_config
     from dilic.protocol import keys
 
     exp = experiment("iterations=1", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
     bus = InMemoryBus()
     co = Coordinator(experiment=exp, bus=bus)
     co.serve()
-    agents = {i: AgentService(agent=i, experiment="paper", bus=bus) for i in (1, 2)}
-    for a in agents.values():
-        assert a.fetch_config(timeout=0.0)
+    agents = {i: AgentService(config=fetch_config(bus, "paper", i, 0.0), bus=bus) for i in (1, 2)}
     co.start(1)
     bus.poll()
     assert co.complete() and agents[2].last_iteration == 1
