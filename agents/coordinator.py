@@ -12,7 +12,7 @@ import numpy as np
 
 from dilic.protocol import keys
 from dilic.protocol.messages import (
-    AgentConfig, AgentReport, ArmSlice, Bounds, End, Halted, LeaderSlice, Message, NeighbourSlice, QFilter, TrialEnd,
+    AgentConfig, AgentReport, ArmSlice, Bounds, End, Ending, Halted, LeaderSlice, Message, NeighbourSlice, QFilter, TrialEnd,
     TrialStart, TrialStop,
 )
 
@@ -30,6 +30,12 @@ def config_run_id(exp: Experiment) -> str:
     """A run identity that depends only on the experiment (the in-process simulation:
     the same configuration gives the same bytes everywhere, checkpoints included)."""
     return "sim-" + hashlib.sha256(exp.to_toml().encode()).hexdigest()[:16]
+
+
+def _first(causes: list[tuple[int, int, Ending]]) -> tuple[int, int, Ending]:
+    """The cause that ended a trial: the earliest sample, then the lowest agent id (0:
+    the coordinator's own), then the text (the same choice in every transport)."""
+    return min(causes, key=lambda c: (c[0], c[1], c[2].text))
 
 
 def arm_slice(arm: Arm) -> ArmSlice:
@@ -102,7 +108,7 @@ class Coordinator:
         self._reports: dict[int, AgentReport] = {}
         self._halts: dict[int, Halted] = {}
         self._lost: dict[int, str] = {}  # agents gone during the running trial, and why
-        self._causes: list[tuple[int, int, str]] = []  # (samples, agent or 0, status) of early ends
+        self._causes: list[tuple[int, int, Ending]] = []  # (samples, agent or 0, why) of early ends
         self._target: int | None = None  # the sample the team was last told to halt at
         self._stopped = False
         self._end: TrialEnd | None = None
@@ -171,7 +177,8 @@ class Coordinator:
         run = self._running
         if run is None or self._end is not None or (at_sample is not None and at_sample >= run.samples):
             return  # no trial, or it ends before that sample anyway
-        self._causes.append((-1 if at_sample is None else at_sample, 0, ends.status(ends.STOPPED, reason)))
+        self._causes.append((-1 if at_sample is None else at_sample, 0,
+                             ends.status(ends.STOPPED, reason, sample=at_sample)))
         self._halt_at(at_sample)
 
     def _halt_at(self, at_sample: int | None) -> None:
@@ -182,7 +189,7 @@ class Coordinator:
         run = self._running
         self.bus.publish(keys.trial_stop(self.exp.name), TrialStop(
             experiment=self.exp.name, iteration=run.iteration, at_sample=at_sample,
-            reason=min(self._causes)[2] if self._causes else "stopped"))
+            reason=_first(self._causes)[2].text if self._causes else "stopped"))
 
     def _on_halted(self, key: str, msg: Message) -> None:
         run = self._running
@@ -190,7 +197,7 @@ class Coordinator:
                 and msg.iteration == run.iteration and msg.agent == keys.agent_id(key) and msg.agent in self.ids):
             return
         self._halts[msg.agent] = msg
-        if msg.cause and self._end is None:
+        if msg.cause is not None and self._end is None:
             # one agent could not go on: the trial ends there for the whole team
             self._causes.append((msg.samples, msg.agent, msg.cause))
             self._halt_at(msg.samples)
@@ -208,7 +215,8 @@ class Coordinator:
         if self._running is not None and i in self.ids and i not in self._reports and i not in self._lost:
             self._lost[i] = why
             if self._end is None:
-                self._causes.append((self._progress(i), i, ends.status(ends.LOST, f"agent {i}, {why}")))
+                self._causes.append((self._progress(i), i, ends.status(ends.LOST, f"agent {i}, {why}", agent=i,
+                                                                       sample=self._progress(i))))
                 self._halt_at(None)
                 self._maybe_end()
 
@@ -228,9 +236,9 @@ class Coordinator:
         samples = min(self._halts[i].samples if i not in self._lost else self._progress(i) for i in self.ids)
         if self._target is not None and self._target >= 0:  # agents ahead of a stop's sample halt past it
             samples = min(samples, self._target)
-        causes = sorted((s if s >= 0 else samples, a, text) for s, a, text in self._causes)
-        status = causes[0][2] if causes else ends.COMPLETE
-        if status == ends.COMPLETE and samples < run.samples:  # cannot happen: someone halted early for a reason
+        status = _first([(s if s >= 0 else samples, a, e) for s, a, e in self._causes])[2] if self._causes \
+            else ends.COMPLETED
+        if status.kind == ends.COMPLETE and samples < run.samples:  # cannot happen: someone halted early for a reason
             status = ends.status(ends.ERROR, f"the team halted at sample {samples} of {run.samples} without a cause")
         self._end = TrialEnd(experiment=self.exp.name, iteration=run.iteration, samples=samples, status=status)
         self.bus.publish(keys.trial_end(self.exp.name), self._end)
@@ -261,7 +269,7 @@ class Coordinator:
             agents[i] = AgentResult(report=rep, gamma=gamma, metrics=trial_metrics(gamma, rep.tau, self.exp.dt))
         self._running = None
         self._lost = {}
-        if ends.kind_of(end.status) in ends.FAILURES:
+        if end.status.kind in ends.FAILURES:
             self.failures += 1
         return TrialResult(iteration=start.iteration, samples=start.samples, trial_length=self._length,
                            agents=agents, executed=end.samples, status=end.status)

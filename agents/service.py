@@ -23,7 +23,7 @@ import numpy as np
 
 from dilic.protocol import keys
 from dilic.protocol.messages import (
-    AgentConfig, AgentReport, AgentState, End, Halted, Message, Status, TrialEnd, TrialStart, TrialStop,
+    AgentConfig, AgentReport, AgentState, End, Ending, Halted, Message, Status, TrialEnd, TrialStart, TrialStop,
 )
 
 from .bus import Bus
@@ -56,12 +56,12 @@ def resumable(saved: Checkpoint, c: AgentConfig) -> bool:
 
 
 def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples: int, written: int,
-                     status: str) -> Profiles:
+                     status: Ending) -> Profiles:
     """The profiles an agent keeps after a trial that ended with ``status`` after the
     team's ``samples`` (it wrote ``prof`` for ``written`` samples, starting from
     ``prev``): the learning up to ``samples``, Q-filtered; or ``prev`` itself after a
     failed trial when the configuration reverts."""
-    if c.revert and ends.kind_of(status) in ends.FAILURES:
+    if c.revert and status.kind in ends.FAILURES:
         return prev  # what this trial learned drove the arm out: keep the profiles before it
     end_trial(prof, prev, samples=samples, written=written)
     q_filter(prof, samples, c.q_filter.f_q, c.dt)
@@ -73,7 +73,7 @@ def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples:
     return prof
 
 
-def trial_report(c: AgentConfig, *, iteration: int, samples: int, status: str, base: int, traj: np.ndarray,
+def trial_report(c: AgentConfig, *, iteration: int, samples: int, status: Ending, base: int, traj: np.ndarray,
                  profiles: Profiles) -> AgentReport:
     """The report of one trial: the trajectory ``traj`` (S_k, 5, n) up to ``samples``, and the profiles kept."""
     tr = traj[:samples]
@@ -186,9 +186,9 @@ class Stepper:
         self.out = np.zeros((4, n))  # the next q, q', tau_l and gamma_hat
         self._work, self._Psi, self._dn = np.zeros((3, 3)), np.zeros((n, self.model.p)), np.zeros(n)
 
-    def step(self, t: _Trial, s: int) -> str:
+    def step(self, t: _Trial, s: int) -> Ending | None:
         """Sample s of trial t: writes t.traj[s], the profiles at s and :attr:`out`;
-        returns "" or why the trial cannot go on (a breach of the next state, or the
+        returns None or why the trial cannot go on (a breach of the next state, or the
         model or plant failing: an adapter's driver)."""
         tb, X, prof, out = self.tables, t.X, t.prof, self.out
         if self.fused:
@@ -205,12 +205,13 @@ class Stepper:
             except Exception as err:
                 # ends the trial for the team, saying why, as a breach would
                 log.exception("agent %d: sample %d of trial %d failed", self.agent, s, t.iteration)
-                return ends.status(ends.ERROR, f"agent {self.agent} at sample {s}: {type(err).__name__}: {err}")
+                return ends.status(ends.ERROR, f"agent {self.agent} at sample {s}: {type(err).__name__}: {err}",
+                                   agent=self.agent, sample=s)
         code = kernels.breach(out[0], out[1], t.traj[s, 3], tb.q_min, tb.q_max, tb.qd_max)
         # A diverged plant, or one beyond its joint limits (a safety stop): this agent
         # completed s samples; the team's trial ends there or before (the coordinator
         # stops the others), and learning takes it as a shorter T_k.
-        return ends.breach(self.agent, code, s, self.arm, out[0], out[1]) if code else ""
+        return ends.breach(self.agent, code, s, self.arm, out[0], out[1]) if code else None
 
 
 class Checkpointer:
@@ -382,13 +383,15 @@ class AgentService:
             got = self.inbox.get(t.iteration, t.s) or {}
             missing = [j for j in self.tables.neighbours if j not in got]
             self._halt(ends.status(ends.TIMEOUT, f"agent {self.id} had no state from agent "
-                                   f"{', '.join(map(str, missing))} for {timeout:g} s at sample {t.s}"))
+                                   f"{', '.join(map(str, missing))} for {timeout:g} s at sample {t.s}",
+                                   agent=self.id, sample=t.s))
 
     def peer_lost(self, agent: int) -> None:
         """A neighbour's process is gone: the running trial stops here."""
         t = self.trial
         if t is not None and not t.halted and agent in self.neighbour_ids:
-            self._halt(ends.status(ends.LOST, f"agent {agent}, seen gone by agent {self.id} at sample {t.s}"))
+            self._halt(ends.status(ends.LOST, f"agent {agent}, seen gone by agent {self.id} at sample {t.s}",
+                                   agent=agent, sample=t.s))
 
     def coordinator_lost(self) -> None:
         """The coordinator's process is gone: end the running trial here, keep the
@@ -432,7 +435,7 @@ class AgentService:
             inbox.pop(t.iteration, s)
             t.written = s + 1
             self._progress = time.monotonic()
-            if cause:
+            if cause is not None:
                 self._halt(cause)
                 return
             if s == t.stop_at:
@@ -441,10 +444,10 @@ class AgentService:
             t.s = s + 1
             if t.s < t.stop_at or (t.probe and t.s == t.stop_at):
                 self._publish_state()
-        self._halt("")
+        self._halt(None)
 
-    def _halt(self, cause: str) -> None:
-        """Stop stepping (``cause``: why this agent cannot go on, "" if it reached the
+    def _halt(self, cause: Ending | None) -> None:
+        """Stop stepping (``cause``: why this agent cannot go on, None if it reached the
         trial's end or was stopped) and tell the coordinator how far it got."""
         t = self.trial
         t.halted = True
@@ -453,7 +456,7 @@ class AgentService:
             heard=sorted([j, s] for j, s in t.heard.items()),
         ))
 
-    def _finish(self, samples: int | None, status: str) -> None:
+    def _finish(self, samples: int | None, status: Ending) -> None:
         """End the trial after ``samples`` samples (the team's; None: as far as this
         agent got, when there is no team to agree with), learn, checkpoint, report."""
         t, c = self.trial, self.config

@@ -118,7 +118,7 @@ class TeamEngine:
         written = done + 1 if done < S_k else S_k
         name = self.co.exp.name
         for i, m in enumerate(ms):
-            cause = ""
+            cause = None
             if codes[i]:
                 cause = ends.breach(m.config.agent, int(codes[i]), done, m.config.arm, Xn[i, 0], Xn[i, 1])
             self.bus.publish(keys.agent_halted(name, m.config.agent), Halted(

@@ -146,9 +146,8 @@ def trial_progress(total: int, waiting: str = "", done: int = 0) -> Iterator:
 
         def on_trial(result, rows) -> None:
             err = "  ".join(f"{r['agent']}: {r['gamma_rms']:.3g}" for r in rows)
-            if result.status != "complete":
-                kind = ends.kind_of(result.status)
-                early[kind] = early.get(kind, 0) + 1
+            if result.status.kind != ends.COMPLETE:
+                early[result.status.kind] = early.get(result.status.kind, 0) + 1
             bad = ("  [red]early ends: " + ", ".join(f"{k} {n}" for k, n in early.items()) + "[/]") if early else ""
             progress.update(task, advance=1, error=f"rms gamma {err}{bad}")
 

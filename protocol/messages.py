@@ -19,8 +19,9 @@ from dilic.agents.core.signals import Signal
 
 # 2: a trial ends in two steps (Halted, then TrialEnd), one length for the team;
 # 3: a state carries the sender's gamma_hat, a neighbour slice says whether j is nearer a leader;
-# 4: the arm of a slice is an ArmSlice (any model, its URDF and MJCF as text)
-PROTOCOL_VERSION = 4
+# 4: the arm of a slice is an ArmSlice (any model, its URDF and MJCF as text);
+# 5: a trial's end is typed (Ending: kind, agent, sample, detail), not a status text
+PROTOCOL_VERSION = 5
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -51,6 +52,23 @@ Positive = Annotated[float, Field(gt=0)]
 
 _CONFIG = ConfigDict(extra="forbid", arbitrary_types_allowed=True, strict=False)
 _message = dataclass(slots=True, kw_only=True)
+
+
+@_message
+class Ending:
+    """Why a trial ended, or why an agent could not go on: its ``kind``, the agent and the
+    sample where it started (when one did), and what happened. :attr:`text` is the
+    status of metrics.csv: ``complete``, or ``<kind>: <detail>``."""
+
+    __pydantic_config__ = _CONFIG
+    kind: Literal["complete", "stopped", "lost", "timeout", "safety stop", "diverged", "error"]
+    detail: str = ""  # e.g. "agent 2, |q2'| = 10.42 rad/s above 10 at sample 2826"
+    agent: Id | None = None  # the agent where the end started
+    sample: Count | None = None  # the sample at which it started
+
+    @property
+    def text(self) -> str:
+        return f"{self.kind}: {self.detail}" if self.detail else self.kind
 
 
 @_message
@@ -193,7 +211,7 @@ class Halted:
     iteration: Id
     agent: Id
     samples: Count  # samples it completed (profiles learned, states published)
-    cause: str  # why it could not go on ("safety stop: agent 2, ..."); "" if it reached its end or was stopped
+    cause: Ending | None  # why it could not go on (a breach, a timeout, ...); None if it reached its end or was stopped
     heard: list[list[int]]  # [neighbour, last sample of its state received] (how far a lost one got)
 
 
@@ -208,7 +226,7 @@ class TrialEnd:
     experiment: str
     iteration: Id
     samples: Count  # S_k of the team
-    status: str  # "complete", or the cause and the agent where it started
+    status: Ending  # complete, or the cause and the agent where it started
 
 
 @_message
@@ -239,7 +257,7 @@ class AgentReport:
     iteration: Id
     agent: Id
     samples: Count  # S_k of the team (the TrialEnd's)
-    status: str  # "complete", or why the trial ended early (the TrialEnd's)
+    status: Ending  # complete, or why the trial ended early (the TrialEnd's)
     base: Count  # the trial whose learned profiles this one started from: k - 1 unless they were lost
     q: Array  # (S_k, n) q(t_s) before each step [rad]
     qd: Array  # (S_k, n) [rad/s]

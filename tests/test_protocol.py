@@ -12,7 +12,7 @@ from dilic.agents.errors import ProtocolError
 from dilic.protocol import keys
 from dilic.protocol.codec import decode, encode
 from dilic.protocol.messages import (
-    PROTOCOL_VERSION, AgentReport, AgentState, End, Halted, Hello, Status, StopRequest, TeamStatus, TrialEnd,
+    PROTOCOL_VERSION, AgentReport, AgentState, End, Ending, Halted, Hello, Status, StopRequest, TeamStatus, TrialEnd,
     TrialStart, TrialStop, validate,
 )
 
@@ -23,7 +23,7 @@ STATE = dict(v=PROTOCOL_VERSION, kind="state", experiment="paper", iteration=3, 
 def report(S_k=5, S=8):
     rng = np.random.default_rng(1)
     arr = lambda *shape: rng.normal(size=shape)  # noqa: E731
-    return AgentReport(experiment="paper", iteration=2, agent=1, samples=S_k, status="complete", base=1,
+    return AgentReport(experiment="paper", iteration=2, agent=1, samples=S_k, status=Ending(kind="complete"), base=1,
                        q=arr(S_k, 2), qd=arr(S_k, 2), tau_l=arr(S_k, 2), tau=arr(S_k, 2), delta=arr(S_k, 2),
                        alpha=arr(S), theta=arr(S, 3), sigma=arr(S, 2), r=arr(S, 2))
 
@@ -33,8 +33,11 @@ MESSAGES = [
     TrialStart(experiment="paper", iteration=1, samples=100, M_d=[1.0, 1.0], C_d=[15.5, 15.5], K_d=[7.5, 7.5], P=[10.0, 10.0]),
     TrialStop(experiment="paper", iteration=4, reason="stop requested"),
     TrialStop(experiment="paper", iteration=4, reason="stopped: stop requested", at_sample=1200),
-    Halted(experiment="paper", iteration=4, agent=2, samples=1199, cause="safety stop: agent 2, ...", heard=[[1, 1199]]),
-    TrialEnd(experiment="paper", iteration=4, samples=1199, status="safety stop: agent 2, ..."),
+    Halted(experiment="paper", iteration=4, agent=2, samples=1199, heard=[[1, 1199]],
+           cause=Ending(kind="safety stop", detail="agent 2, |q2'| = 10.42 rad/s above 10 at sample 1199", agent=2,
+                        sample=1199)),
+    Halted(experiment="paper", iteration=4, agent=1, samples=1200, cause=None, heard=[[2, 1199]]),
+    TrialEnd(experiment="paper", iteration=4, samples=1199, status=Ending(kind="stopped", detail="stop requested")),
     Hello(experiment="paper", agent=2, heard=[1]),
     StopRequest(experiment="paper", reason="accepted"),
     End(experiment="paper", reason="experiment over"),

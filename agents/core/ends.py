@@ -1,9 +1,15 @@
 """Why a trial ended: the status of every metrics.csv row is ``complete`` or
 ``<kind>: <detail>``, the kind one of :data:`KINDS`, the detail naming the agent
 where the end started (``safety stop: agent 2, |q2'| = 10.42 rad/s above 10 at
-sample 2826``). The whole team's rows of a trial carry the same status."""
+sample 2826``). The whole team's rows of a trial carry the same status.
+
+In memory and on the wire an end is typed (``protocol.messages.Ending``: kind,
+agent, sample, detail); the text is only what metrics.csv holds, and
+:func:`kind_of` reads it back from there."""
 
 from __future__ import annotations
+
+from dilic.protocol.messages import Ending
 
 COMPLETE = "complete"
 STOPPED = "stopped"  # a stop was requested (dilic stop), or the experiment or coordinator ended
@@ -17,25 +23,28 @@ KINDS = (COMPLETE, STOPPED, LOST, TIMEOUT, SAFETY, DIVERGED, ERROR)
 FAILURES = (SAFETY, DIVERGED)
 
 
-def status(kind: str, detail: str) -> str:
-    return f"{kind}: {detail}"
+COMPLETED = Ending(kind=COMPLETE)
+
+
+def status(kind: str, detail: str, *, agent: int | None = None, sample: int | None = None) -> Ending:
+    return Ending(kind=kind, detail=detail, agent=agent, sample=sample)
 
 
 def kind_of(text: str) -> str:
-    """The kind of a status text (an unknown text counts as an error)."""
+    """The kind of a status text of metrics.csv (an unknown text counts as an error)."""
     kind = text.split(":", 1)[0]
     return kind if kind in KINDS else ERROR
 
 
-def breach(agent: int, code: int, sample: int, arm, q, qd) -> str:
+def breach(agent: int, code: int, sample: int, arm, q, qd) -> Ending:
     """The status of a breach found by ``kernels.breach`` (code 1: not finite, 2:
     beyond a limit of ``arm``) in agent's next state (q, q') after step ``sample``."""
     if code == 1:
-        return status(DIVERGED, f"agent {agent} at sample {sample}")
+        return status(DIVERGED, f"agent {agent} at sample {sample}", agent=agent, sample=sample)
     for j in range(len(q)):
         if not arm.q_min[j] <= q[j] <= arm.q_max[j]:
             return status(SAFETY, f"agent {agent}, q{j + 1} = {q[j]:.4g} rad outside "
-                                  f"[{arm.q_min[j]:.4g}, {arm.q_max[j]:.4g}] at sample {sample}")
+                                  f"[{arm.q_min[j]:.4g}, {arm.q_max[j]:.4g}] at sample {sample}", agent=agent, sample=sample)
     j = max(range(len(qd)), key=lambda j: abs(qd[j]) / arm.qd_max[j])
     return status(SAFETY, f"agent {agent}, |q{j + 1}'| = {abs(qd[j]):.4g} rad/s above {arm.qd_max[j]:.4g} "
-                          f"at sample {sample}")
+                          f"at sample {sample}", agent=agent, sample=sample)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dilic.protocol.messages import AgentReport
+from dilic.protocol.messages import AgentReport, Ending
 
 from .signals import Signal
 
@@ -74,12 +74,12 @@ class TrialResult:
     trial_length: float  # T_k drawn [s]
     agents: dict[int, AgentResult]
     executed: int  # S_k of the team: the last sample every agent completed, plus one
-    status: str  # "complete", or why the trial ended early (dilic.agents.core.ends)
+    status: Ending  # complete, or why the trial ended early (dilic.agents.core.ends)
 
     def rows(self, dt: float) -> list[dict]:
         """The metrics.csv rows of this trial, one per agent (columns: metrics.COLUMNS)."""
         return [
             {"iteration": self.iteration, "agent": i, "samples": self.executed,
-             "trial_length": self.executed * dt, **a.metrics, "status": self.status}
+             "trial_length": self.executed * dt, **a.metrics, "status": self.status.text}
             for i, a in sorted(self.agents.items())
         ]
