@@ -92,9 +92,13 @@ def gamma_hat(X, links, wg, lead, s, lam):
 def test_learning_from_gamma_hat_is_the_law_with_gamma_hat_in_place_of_c_delta(case):
     """rates[10] = 1: steps 3-5 and 7 take gamma_hat where the paper's law takes
     c_i delta; the feedback P c_i delta of step 6 is unchanged. Every other case has
-    an input scale D: the torque is D times the law's, the regressor D^-1 Psi."""
+    an input scale D: the torque is D times the law's, the regressor D^-1 Psi. The
+    arms have n = 2, 3 or 7 joints and p = 3, 6 or 41 parameters (the paper's, the
+    3-link and the Panda of examples/): the expected values below, in numpy, are the
+    law's readable specification for any n and p."""
     rng = np.random.default_rng(1000 + case)
-    S, n, m = 20, 2, int(rng.integers(1, 4))
+    n, p = [(2, 3), (3, 6), (7, 41)][case % 3]
+    S, m = 20, int(rng.integers(1, 4))
     leader = bool(rng.integers(0, 2))
     X = rng.normal(size=(1 + m, 4, n))
     w = rng.uniform(0.5, 1.5, m)
@@ -106,9 +110,9 @@ def test_learning_from_gamma_hat_is_the_law_with_gamma_hat_in_place_of_c_delta(c
     lead = np.array([1.0, *(0.2 * rng.normal(size=n))]) if leader else np.zeros(1 + n)
     c = 1.0 / (w.sum() + lead[0])
     rates = np.array([0.1, 0.1, 0.1, 10.0, 0.1, 20.0, 20.0, 20.0, 50.0, c, 1.0])
-    Psi, te = rng.normal(size=(n, 3)), rng.normal(size=n)
+    Psi, te = rng.normal(size=(n, p)), rng.normal(size=n)
     D = rng.uniform(0.01, 3.0, n) if case % 2 else np.ones(n)
-    prev = Profiles(alpha=rng.uniform(0.5, 2, S), theta=rng.normal(size=(S, 3)), sigma=rng.normal(size=(S, n)),
+    prev = Profiles(alpha=rng.uniform(0.5, 2, S), theta=rng.normal(size=(S, p)), sigma=rng.normal(size=(S, n)),
                     r=rng.normal(size=(S, n)))
     s = int(rng.integers(0, S))
     prof, tau, delta, dn, ghat = prev.copy(), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
