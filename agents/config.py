@@ -359,7 +359,7 @@ def _check_experiment(e: Experiment) -> None:
     n = e.n
     for idx, a in enumerate(e.agents):
         if a.arm is not None and a.arm.n != n:
-            raise ValueError(f"agents[{idx}].arm has {a.arm.n} joints, the experiment's arm {n}: every arm of a "
+            raise ValueError(f"agents.{a.id}.arm has {a.arm.n} joints, the experiment's arm {n}: every arm of a "
                              f"team has the same joints (the law compares q_i with q_j)")
     if not (e.dt > 0 and math.isfinite(e.dt)):
         raise ValueError(f"dt = {e.dt}: the sample time must be > 0 (seconds), e.g. dt = 0.001")
@@ -376,20 +376,20 @@ def _check_experiment(e: Experiment) -> None:
 
     q0, q0d = e.reference.value(0.0, 0), e.reference.value(0.0, 1)
     for idx, a in enumerate(e.agents):
-        length(f"agents[{idx}].offset", a.offset)
+        length(f"agents.{a.id}.offset", a.offset)
         arm = e.arm_of(a.id)
         for j in range(n):
             start = q0[j] + a.offset[j]  # the aligned initial state (A3)
             if not arm.q_min[j] <= start <= arm.q_max[j] or abs(q0d[j]) > arm.qd_max[j]:
                 raise ValueError(
-                    f"agents[{idx}]: joint {j + 1} starts at q = {start:.6g} rad, q' = {q0d[j]:.6g} rad/s, outside "
+                    f"agents.{a.id}: joint {j + 1} starts at q = {start:.6g} rad, q' = {q0d[j]:.6g} rad/s, outside "
                     f"its limits [{arm.q_min[j]:g}, {arm.q_max[j]:g}] rad, |q'| <= {arm.qd_max[j]:g} rad/s; "
-                    f"widen agents[{idx}].arm.q_min/q_max/qd_max or change the offset or the reference"
+                    f"widen agents.{a.id}.arm.q_min/q_max/qd_max or change the offset or the reference"
                 )
         for fld in ("interaction_force", "disturbance"):
             sig = getattr(a, fld)
             if sig is not None:
-                length(f"agents[{idx}].{fld}.joints", sig.joints)
+                length(f"agents.{a.id}.{fld}.joints", sig.joints)
     for fld in ("reference", "interaction_force", "disturbance"):
         length(f"{fld}.joints", getattr(e, fld).joints)
     for fld in ("M_d", "C_d", "K_d"):
@@ -429,10 +429,17 @@ def _check_experiment(e: Experiment) -> None:
 # loading, with errors a person can act on
 
 
-def _describe(err: ValidationError) -> str:
+def _describe(err: ValidationError, data: dict[str, Any] | None = None) -> str:
     lines = []
+    agents = data.get("agents") if isinstance(data, dict) else None
     for item in err.errors():
-        loc = ".".join(str(p) for p in item["loc"])
+        where = list(item["loc"])
+        # an agent is named by its id, as --set addresses it: agents.<id>.offset
+        if len(where) > 1 and where[0] == "agents" and isinstance(where[1], int) and isinstance(agents, list) \
+                and where[1] < len(agents) and isinstance(agents[where[1]], dict) \
+                and isinstance(agents[where[1]].get("id"), int):
+            where[1] = agents[where[1]]["id"]
+        loc = ".".join(str(p) for p in where)
         msg = item["msg"].removeprefix("Value error, ")
         if item["type"] == "extra_forbidden":
             msg = f"unknown field '{item['loc'][-1]}'; remove it or check its spelling"
@@ -447,7 +454,7 @@ def parse(data: dict[str, Any]) -> Experiment:
     try:
         return Experiment.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_describe(err)) from None
+        raise ConfigError(_describe(err, data)) from None
 
 
 # The rates of ALGORITHM.md section 5 where the default differs from them.
@@ -523,7 +530,8 @@ _INDEX = re.compile(r"^\d+$")
 def apply_override(data: dict[str, Any], item: str) -> None:
     """Set ``dotted.path=value`` in ``data``; the value is read as TOML (a bare word as text).
 
-    List entries are addressed by position: ``agents.1.offset=[0.2, 0.3]``.
+    List entries are addressed by position (``edges.0=[1, 3]``), except the agents, by
+    their id: ``agents.2.offset=[0.2, 0.3]`` is the agent with id 2.
     """
     if "=" not in item:
         raise ConfigError(f"--set {item!r}: expected FIELD=VALUE, e.g. --set gains.P=20")
@@ -538,7 +546,13 @@ def apply_override(data: dict[str, Any], item: str) -> None:
     for depth, part in enumerate(parts):
         last = depth == len(parts) - 1
         where = ".".join(parts[: depth + 1])
-        if isinstance(node, list):
+        if isinstance(node, list) and depth == 1 and parts[0] == "agents":
+            ids = [a.get("id") for a in node if isinstance(a, dict)]
+            if not _INDEX.match(part) or int(part) not in ids:
+                raise ConfigError(f"--set {path}: no agent with id {part}; the agents are {ids} "
+                                  f"(agents.<id> addresses an agent by its id)")
+            part = ids.index(int(part))
+        elif isinstance(node, list):
             if not _INDEX.match(part) or int(part) >= len(node):
                 raise ConfigError(f"--set {path}: {where} is not an entry of a list of {len(node)}")
             part = int(part)

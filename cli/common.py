@@ -25,7 +25,7 @@ console = Console()
 err_console = Console(stderr=True, soft_wrap=True)
 
 ConfigArg = Annotated[Optional[Path], typer.Argument(help="Experiment TOML file; omitted: the paper's experiment.")]
-SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a field, e.g. --set gains.P=20 (repeatable).")]
+SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a field, e.g. --set gains.P=20 or --set agents.2.offset=[0.1,0.2] (an agent by its id; repeatable).")]
 IterationsOpt = Annotated[Optional[int], typer.Option("--iterations", "-k", help="Number of trials; default: the configuration's (50 for the paper).")]
 DtOpt = Annotated[Optional[float], typer.Option("--dt", help="Sample time \\[s]; default: the configuration's (0.001 for the paper).")]
 SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="Seed of the trial-length draws; default: the configuration's (0 for the paper).")]

@@ -217,7 +217,7 @@ def write(tmp_path, urdf: str | None = THREE_LINK, **arm: str) -> Path:
     ("malformed", ["arm.urdf", "not a URDF"]),
     ("joints", ["arm.joints", "['elbow']", "name no joint", "joint1"]),
     ("order", ["arm.joints", "URDF's order"]),
-    ("offsets", ["agents[0].offset has 2 entries", "n = 3"]),
+    ("offsets", ["agents.1.offset has 2 entries", "n = 3"]),
     ("limits", ["q_max has 2 entries", "give 3"]),
     ("mujoco-joints", ["arm.mjcf", "['joint1', 'joint2']", "['joint1', 'joint2', 'joint3']"]),
     ("mujoco-missing", ["needs mjcf"]),

@@ -20,15 +20,27 @@ def test_default_is_the_paper():
 
 
 def test_toml_round_trip():
-    e = config.load(None, ["gains.P=[12.0, 14.0]", "agents.1.arm.m=1.7", 'trial_length={kind="uniform", low=3.0, high=9.0}'])
+    e = config.load(None, ["gains.P=[12.0, 14.0]", "agents.2.arm.m=1.7", 'trial_length={kind="uniform", low=3.0, high=9.0}'])
     again = config.parse(tomllib.loads(e.to_toml()))
     assert again == e
     assert again.to_toml() == e.to_toml()
 
 
 def test_overrides_of_any_field():
-    e = config.load(None, ["gains.P=20", "iterations=7", "agents.0.offset=[0.3, 0.4]", "name=mine"])
-    assert e.gains.P == 20 and e.iterations == 7 and e.agents[0].offset == [0.3, 0.4] and e.name == "mine"
+    e = config.load(None, ["gains.P=20", "iterations=7", "agents.2.offset=[0.3, 0.4]", "name=mine"])
+    assert e.gains.P == 20 and e.iterations == 7 and e.agent(2).offset == [0.3, 0.4] and e.name == "mine"
+
+
+def test_an_agent_is_addressed_by_its_id_whatever_its_place_in_the_list():
+    e = config.load(None, ["agents=[{id=7, offset=[0.1, 0.1]}, {id=3, offset=[0.2, 0.2]}]", "edges=[[7, 3]]",
+                           "leaders=[7]", "agents.3.offset=[0.5, 0.6]"])
+    assert e.agent(3).offset == [0.5, 0.6] and e.agent(7).offset == [0.1, 0.1]
+    with pytest.raises(ConfigError, match=r"no agent with id 1; the agents are \[7, 3\]"):
+        config.load(None, ["agents=[{id=7, offset=[0.1, 0.1]}, {id=3, offset=[0.2, 0.2]}]", "edges=[[7, 3]]",
+                           "leaders=[7]", "agents.1.offset=[0.5, 0.6]"])
+    with pytest.raises(ConfigError, match=r"agents\.3\.offset"):  # errors name the agent by id too
+        config.load(None, ["agents=[{id=7, offset=[0.1, 0.1]}, {id=3, offset=[0.2, 0.2]}]", "edges=[[7, 3]]",
+                           "leaders=[7]", "agents.3.offset=0.5"])
 
 
 def test_edges_without_weights_get_weight_one():
@@ -54,7 +66,7 @@ def test_file_loading(tmp_path):
     ("dt=0", "dt", "must be > 0"),
     ("dt=-0.001", "dt", "must be > 0"),
     ("T=12.0005", "T = 12.0005", "choose T as a multiple of dt"),
-    ("agents.0.offset=[0.1]", "agents[0].offset", "give 2"),
+    ("agents.1.offset=[0.1]", "agents.1.offset", "give 2"),
     ("gains.P=[1.0, 2.0, 3.0]", "gains.P", "give 2"),
     ("impedance.K_d.per_k=[1.5]", "impedance.K_d.per_k", "give 2"),
     ("colour=3", "colour", "unknown field"),
@@ -66,10 +78,10 @@ def test_file_loading(tmp_path):
     ('trial_length={kind="uniform", low=3.0, high=13.0}', "trial_length", "give high <= T"),
     ('trial_length={kind="poisson"}', "trial_length", "give kind ="),
     ("name=a/b", "name", "should match pattern"),
-    ("agents.0.arm.q_min=[4.0, -3.0]", "joint 1", "q_min = 4.0 is not below q_max"),
-    ("agents.0.arm.qd_max=[10.0]", "qd_max", "give 2"),
-    ("agents.1.arm.qd_max=[10.0, 0.0]", "qd_max", "give speed limits > 0"),
-    ("agents.1.arm.q_max=[0.1, 3.0]", "agents[1]: joint 1 starts at", "widen agents[1].arm.q_min/q_max/qd_max"),
+    ("agents.1.arm.q_min=[4.0, -3.0]", "joint 1", "q_min = 4.0 is not below q_max"),
+    ("agents.1.arm.qd_max=[10.0]", "qd_max", "give 2"),
+    ("agents.2.arm.qd_max=[10.0, 0.0]", "qd_max", "give speed limits > 0"),
+    ("agents.2.arm.q_max=[0.1, 3.0]", "agents.2: joint 1 starts at", "widen agents.2.arm.q_min/q_max/qd_max"),
 ])
 def test_bad_config_is_refused_naming_field_and_fix(override, field, fix):
     with pytest.raises(ConfigError) as info:
@@ -96,8 +108,10 @@ def test_graph_refusals():
 def test_bad_override_syntax():
     with pytest.raises(ConfigError, match="expected FIELD=VALUE"):
         config.load(None, ["gains.P"])
-    with pytest.raises(ConfigError, match="not an entry of a list of 2"):
+    with pytest.raises(ConfigError, match="no agent with id 5"):
         config.load(None, ["agents.5.offset=[0, 0]"])
+    with pytest.raises(ConfigError, match="not an entry of a list of 1"):
+        config.load(None, ["edges.3=[1, 2]"])
 
 
 def test_toml_writer_round_trips_awkward_values():

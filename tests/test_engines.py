@@ -80,7 +80,7 @@ def test_after_a_failed_trial_agents_keep_their_profiles_and_p_backs_off(engine,
     from dilic.protocol.messages import TrialStart
 
     # agent 2's second joint may not pass 0.78 rad, which the reference reaches: every trial fails
-    exp = experiment("iterations=3", "dt=0.002", "agents.1.arm.q_max=[3.0, 0.78]", "gains.revert=true",
+    exp = experiment("iterations=3", "dt=0.002", "agents.2.arm.q_max=[3.0, 0.78]", "gains.revert=true",
                      "gains.backoff=0.5")
     log = []
     rows = simulate(experiment=exp, out=tmp_path, engine=engine, bus=InMemoryBus(log=log))

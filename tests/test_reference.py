@@ -44,7 +44,7 @@ def test_simulation_matches_independent_implementation(exact):
 def test_trials_that_end_on_a_safety_stop_match_the_independent_implementation():
     # agent 2's second joint may not pass 0.78 rad; the paper's reference takes it to about 0.82 rad,
     # so every trial ends when it gets there, for the whole team
-    exp = config.load(None, ["iterations=3", "dt=0.002", "agents.1.arm.q_max=[3.0, 0.78]"])
+    exp = config.load(None, ["iterations=3", "dt=0.002", "agents.2.arm.q_max=[3.0, 0.78]"])
     rows = simulate(experiment=exp)
     g = exp.gains
     ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]], arms=[(1.0, 1.0, 0.5, 0.5, 9.81)] * 2,

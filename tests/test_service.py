@@ -33,7 +33,7 @@ def _numbers(obj):
 
 
 def test_a_follower_never_receives_the_reference_or_its_offset():
-    exp = experiment("iterations=2", "dt=0.002", "agents.1.offset=[0.237, 0.419]")
+    exp = experiment("iterations=2", "dt=0.002", "agents.2.offset=[0.237, 0.419]")
     log = []
     simulate(experiment=exp, bus=InMemoryBus(log=log), engine="services")
     delivered_to_2 = [m for key, m in log
@@ -127,7 +127,7 @@ def test_a_restarted_agent_resumes_its_profiles_from_its_checkpoint(tmp_path):
     np.testing.assert_array_equal(a.profiles.alpha, read(tmp_path).trial(2)["agent2/alpha"])
 
 
-LIFTED = [f"agents.{i}.arm.{f}={v}" for i in (0, 1) for f, v in
+LIFTED = [f"agents.{i}.arm.{f}={v}" for i in (1, 2) for f, v in
           (("q_min", "[-1e300, -1e300]"), ("q_max", "[1e300, 1e300]"), ("qd_max", "[1e300, 1e300]"))]
 
 
@@ -153,7 +153,7 @@ def test_a_diverging_plant_ends_the_trial_for_everyone_and_learning_goes_on(limi
 @pytest.mark.parametrize("engine", ["team", "services"])
 def test_a_joint_beyond_its_limit_ends_the_trial_for_everyone_at_that_sample(engine):
     # agent 2's second joint may not pass 0.78 rad (it starts at 0.74); the paper's reference takes it to about 0.82 rad
-    exp = experiment("iterations=2", "dt=0.002", "agents.1.arm.q_max=[3.0, 0.78]")
+    exp = experiment("iterations=2", "dt=0.002", "agents.2.arm.q_max=[3.0, 0.78]")
     rows = simulate(experiment=exp, engine=engine)
     for k in (1, 2):
         st = {r["agent"]: (r["status"], r["samples"]) for r in rows if r["iteration"] == k}
