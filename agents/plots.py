@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .core import ends  # noqa: E402
-from .results import Results, early_ends, trial_file  # noqa: E402
+from .results import Results, early_ends, read, trial_file  # noqa: E402
 from .storage import atomic_write_bytes  # noqa: E402
 
 # how an early end is drawn, by cause
@@ -45,8 +45,11 @@ def _save(fig: plt.Figure, out: Path, name: str) -> list[Path]:
     return paths
 
 
-def render(results: Results) -> list[Path]:
-    """Draw every figure of a results folder; returns the files written."""
+def render(results: Results | str | Path) -> list[Path]:
+    """Draw every figure of a results folder (its path, or what :func:`dilic.agents.results.read`
+    gave) into its ``plots/``; returns the files written."""
+    if not isinstance(results, Results):
+        results = read(results)
     out = results.out / "plots"
     out.mkdir(exist_ok=True)
     written: list[Path] = []
@@ -58,10 +61,11 @@ def render(results: Results) -> list[Path]:
     early = early_ends(results.rows).statuses
     fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
     for i in results.agents:
-        k, v = results.series(i, "gamma_mean")
+        k, v = results.series(i, "gamma_rms")
         ax.semilogy(k, v, marker="o", ms=3, label=f"agent {i}")
-    _mark_early(ax, results, early, "gamma_mean")
-    ax.set(xlabel="iteration k", ylabel="mean |gamma_i| over the trial", title="Average impedance error")
+    _mark_early(ax, results, early, "gamma_rms")
+    # rms, as the summary table and metrics.csv's gamma_rms (the paper's fig. 3 shows the mean)
+    ax.set(xlabel="iteration k", ylabel="rms |gamma_i| over the trial [rad/s]", title="Impedance error per trial")
     ax.xaxis.get_major_locator().set_params(integer=True)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
@@ -72,16 +76,17 @@ def render(results: Results) -> list[Path]:
     snapshots = [k for k in SNAPSHOTS if k in kept and k != last] + ([last] if kept else [])
     trials = {k: results.trial(k) for k in snapshots}
     for i in results.agents if kept else []:
-        fig, ax = plt.subplots(figsize=(6.4, 4.0))
+        fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
         for k in snapshots:
             g = trials[k][f"agent{i}/gamma"]
-            ax.plot(trials[k]["t"][: len(g)], np.linalg.norm(g, axis=1), lw=1, label=f"k = {k}")
-        ax.set(xlabel="t [s]", ylabel="|gamma_i(t)|", title=f"Impedance error of agent {i}")
+            # a log axis: the later trials' errors are orders of magnitude below the first's
+            ax.semilogy(trials[k]["t"][: len(g)], np.linalg.norm(g, axis=1), lw=1, label=f"k = {k}")
+        ax.set(xlabel="t [s]", ylabel="|gamma_i(t)| [rad/s]", title=f"Impedance error of agent {i}")
         ax.grid(True, alpha=0.3)
         ax.legend()
         written += _save(fig, out, f"gamma_agent{i}")
 
-        fig, ax = plt.subplots(figsize=(6.4, 4.0))
+        fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
         tau = trials[last][f"agent{i}/tau"]
         ax.plot(trials[last]["t"][: len(tau)], np.linalg.norm(tau, axis=1), lw=1, label=f"k = {last}")
         ax.set(xlabel="t [s]", ylabel="|tau_i(t)| [N m]", title=f"Applied torque of agent {i}, last iteration")
