@@ -19,7 +19,7 @@ ENGINES = ("auto", "team", "services")
 
 
 def simulate(
-    *, experiment: Experiment, out: Path | None = None,
+    *, experiment: Experiment, out: str | Path | None = None,
     on_trial: Callable[[TrialResult, list[dict]], None] | None = None,
     bus: InMemoryBus | None = None, engine: str = "auto",
     stop_at: Callable[[int], int | None] | None = None, keep_trials: int = 1,
@@ -38,6 +38,7 @@ def simulate(
     """
     if engine not in ENGINES:
         raise DilicError(f"engine {engine!r}: give one of {', '.join(ENGINES)}")
+    out = Path(out) if out is not None else None
     if engine == "auto":
         engine = "services" if uncompiled(experiment) else "team"
     bus = bus if bus is not None else InMemoryBus()
