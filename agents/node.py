@@ -189,6 +189,8 @@ class CoordinatorNode:
         if i is None:
             return
         if alive:
+            if i not in self.alive:
+                log.info("agent %d: joined", i)
             self.alive.add(i)
         else:
             self.alive.discard(i)

@@ -78,6 +78,25 @@ class ResultsWriter:
         self.manifest.append({"record": "run", "version": MANIFEST_VERSION, "run": run, "experiment": experiment.name,
                               "iterations": experiment.iterations, "config_sha256": _sha256(text)})
 
+    def discard(self) -> bool:
+        """Remove the folder of a run that recorded no trial (its coordinator gave up
+        waiting for the team), so that the same --out can be used again: only the files
+        this writer made, and the folder if nothing else is left in it. True if removed."""
+        if self.recorded or self.manifest.path.parent != self.out:
+            return False
+        for name in ("manifest.jsonl", "config.toml"):
+            (self.out / name).unlink(missing_ok=True)
+        for sub in ("trials", "checkpoints", "plots"):
+            try:
+                (self.out / sub).rmdir()
+            except OSError:
+                pass
+        try:
+            self.out.rmdir()
+        except OSError:
+            pass
+        return True
+
     @classmethod
     def resume(cls, out: Path) -> ResultsWriter:
         """Reopen the folder of an interrupted run: its experiment, run id and the

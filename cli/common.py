@@ -150,6 +150,9 @@ def trial_progress(total: int, waiting: str = "", done: int = 0) -> Iterator:
                 early[result.status.kind] = early.get(result.status.kind, 0) + 1
             bad = ("  [red]early ends: " + ", ".join(f"{k} {n}" for k, n in early.items()) + "[/]") if early else ""
             progress.update(task, advance=1, error=f"rms gamma {err}{bad}")
+            if not console.is_terminal:  # a log file or a pipe sees no bar: one line per trial instead
+                console.print(f"trial {result.iteration}/{total}: {result.status.text}, {result.executed} samples, "
+                              f"rms gamma {err}", highlight=False, markup=False)
 
         yield on_trial
 

@@ -37,9 +37,14 @@ ModeOpt = Annotated[Optional[str], typer.Option("--mode", help="Zenoh mode: peer
 JoinOpt = Annotated[float, typer.Option("--join-timeout", help="Seconds to wait for the team (or the coordinator) to appear.")]
 
 
-def _logging(verbose: bool) -> None:
+def _logging(verbose: bool, coordinator: bool = False) -> None:
+    """Warnings, or everything with --verbose. A coordinator whose output is not a
+    terminal (a log file, journald) has no progress bar: it logs the team's joins,
+    losses, stops and each trial's start anyway."""
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if coordinator and not console.is_terminal:
+        logging.getLogger("dilic.agents.node").setLevel(logging.INFO)
 
 
 @contextmanager
@@ -107,6 +112,11 @@ def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None, comm
         try:
             with trial_progress(exp.iterations, waiting="waiting for agents", done=node.first - 1) as on_trial:
                 node.run(join_timeout=join_timeout, on_trial=on_trial)
+        except DilicError as err:
+            if resume is None and node.writer is not None and node.writer.discard():
+                raise DilicError(f"{err}\nnothing was recorded: {out} is removed, and the same --out can be used "
+                                 f"again") from None
+            raise
         except KeyboardInterrupt:
             done = node.writer.recorded if node.writer is not None else 0
             held = f"trials 1-{done} of {exp.iterations} are recorded" if done else "no trial was recorded"
@@ -127,7 +137,7 @@ def coordinator(
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True,
 ) -> None:
     """Serve the agents their configuration, run the trials, write the results folder."""
-    _logging(verbose)
+    _logging(verbose, coordinator=True)
     _terminate_like_ctrl_c()
     writer = None
     if resume is not None:
@@ -191,7 +201,7 @@ def run(
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True,
 ) -> None:
     """The coordinator here and one OS process per agent, over Zenoh on loopback."""
-    _logging(verbose)
+    _logging(verbose, coordinator=True)
     _terminate_like_ctrl_c()
     writer = None
     if resume is not None:  # the agents resume from the folder's checkpoints

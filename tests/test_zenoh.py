@@ -70,6 +70,10 @@ def test_dilic_run_writes_the_numbers_of_dilic_simulate(team, procs, tmp_path):
     assert trial_files(out) == trial_files(tmp_path / "sim")  # trajectories, gamma and profiles, bit for bit
     if team == "ring4-breaching":
         assert "early ends: 3 of 3 trials (safety stop 3)" in procs.log(p)
+    # its output is a file, not a terminal: no progress bar, so it logs the team and each trial
+    log = procs.log(p)
+    assert "agent 1: joined" in log and "trial 1: started" in log, log
+    assert "trial 2/" in log and ("trial 2/3: complete" in log or team != "paper"), log
     wait_until(lambda: no_process_left(p), 10, "every agent process to exit")
 
 
@@ -126,6 +130,11 @@ def test_coordinator_names_the_missing_agents(procs, tmp_path):
     assert procs.wait(co, 30) == 1
     assert "agents [2] did not join" in procs.log(co).replace("\n", " ")
     procs.wait(a, 30)
+    # it gave up before any trial: its folder is gone, and the same --out serves the next try
+    assert "nothing was recorded" in procs.log(co) and not (tmp_path / "o").exists()
+    again = procs.start("coordinator", "--listen", f"tcp/127.0.0.1:{free_port()}", "--join-timeout", "1",
+                        "--out", str(tmp_path / "o"), name="co2")
+    assert procs.wait(again, 30) == 1 and "already holds a run" not in procs.log(again)
 
 
 def test_dilic_stop_ends_the_trial_for_everyone_and_the_next_trial_runs(procs, tmp_path):
