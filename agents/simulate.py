@@ -10,7 +10,7 @@ from .bus import InMemoryBus
 from .config import Experiment
 from .coordinator import Coordinator, TrialResult, config_run_id
 from .errors import DilicError
-from .results import ResultsWriter, checkpoint_file
+from .results import ResultsWriter, checkpoint_file, early_ends
 from .service import AgentService, fetch_config
 from .team import TeamEngine, uncompiled
 
@@ -23,6 +23,7 @@ def simulate(
     on_trial: Callable[[TrialResult, list[dict]], None] | None = None,
     bus: InMemoryBus | None = None, engine: str = "auto",
     stop_at: Callable[[int], int | None] | None = None, keep_trials: int = 1,
+    resume: ResultsWriter | None = None,
 ) -> list[dict]:
     """Run every iteration of ``experiment``; returns the metrics rows.
 
@@ -34,17 +35,24 @@ def simulate(
     write the same bytes. ``auto``: the team engine when it can run every arm (the
     paper's two-link arm on its own model), else the services. ``stop_at(k)``: a sample at which to stop trial k (the
     test form of ``dilic stop --at-sample``), or None. ``keep_trials``: see
-    :class:`ResultsWriter`.
+    :class:`ResultsWriter`. ``resume``: the writer of an interrupted run's folder
+    (``ResultsWriter.resume``): the run goes on after its last recorded trial, its
+    agents from their checkpoints there; the rows returned are the whole run's.
     """
     if engine not in ENGINES:
         raise DilicError(f"engine {engine!r}: give one of {', '.join(ENGINES)}")
-    out = Path(out) if out is not None else None
+    out = Path(out) if out is not None else (resume.out if resume is not None else None)
     if engine == "auto":
         engine = "services" if uncompiled(experiment) else "team"
     bus = bus if bus is not None else InMemoryBus()
-    run = config_run_id(experiment)
-    writer = ResultsWriter(out, experiment, run, keep_trials=keep_trials) if out is not None else None
-    coordinator = Coordinator(experiment=experiment, bus=bus, run=run)
+    if resume is not None:
+        writer, run = resume, resume.run
+    else:
+        run = config_run_id(experiment)
+        writer = ResultsWriter(out, experiment, run, keep_trials=keep_trials) if out is not None else None
+    # a resumed run goes on with the P its failed trials backed off, as a resumed coordinator does
+    coordinator = Coordinator(experiment=experiment, bus=bus, run=run,
+                              failures=early_ends(resume.rows).failures if resume is not None else 0)
     coordinator.serve()
     team = None
     if engine == "team":
@@ -58,9 +66,9 @@ def simulate(
     # the garbage collector's scans.
     gc.collect()
     gc.freeze()
-    rows: list[dict] = []
+    rows: list[dict] = list(resume.rows) if resume is not None else []
     try:
-        for k in range(1, experiment.iterations + 1):
+        for k in range(resume.recorded + 1 if resume is not None else 1, experiment.iterations + 1):
             start = coordinator.start(k)
             at = stop_at(k) if stop_at is not None else None
             if at is not None:

@@ -156,3 +156,20 @@ def trial_progress(total: int, waiting: str = "", done: int = 0) -> Iterator:
 
         yield on_trial
 
+
+ResumeOpt = Annotated[Optional[Path], typer.Option(
+    "--resume", help="Continue the run of this results folder after its last recorded trial "
+    "(the experiment and run id come from the folder).")]
+
+
+def resume_writer(folder: Path, **given):
+    """The writer of an interrupted run's folder; refuses options that would change its experiment."""
+    names = {"config": "CONFIG", "iterations": "--iterations", "dt": "--dt", "seed": "--seed", "out": "--out",
+             "set_": "--set", "exact_law": "--exact-law"}
+    extra = [names[k] for k, v in given.items() if v not in (None, False, [])]
+    if extra:
+        fail(f"--resume takes the experiment from {folder / 'config.toml'}; drop {', '.join(extra)}")
+    try:
+        return results_mod.ResultsWriter.resume(folder)
+    except DilicError as err:
+        fail(str(err))

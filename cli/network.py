@@ -24,7 +24,7 @@ from dilic.protocol.messages import StopRequest
 
 from .common import (
     ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, err_console, fail, finish_run,
-    load_experiment, results_folder, trial_progress,
+    ResumeOpt, load_experiment, results_folder, resume_writer, trial_progress,
 )
 
 app = typer.Typer()
@@ -81,26 +81,6 @@ def _graceful():
             signal.signal(s, h)
 
 
-ResumeOpt = Annotated[Optional[Path], typer.Option(
-    "--resume", help="Continue the run of this results folder after its last recorded trial "
-    "(the experiment and run id come from the folder).")]
-
-
-def _resume(folder: Path, **given):
-    """The writer of an interrupted run's folder; refuses options that would change its experiment."""
-    from dilic.agents.results import ResultsWriter
-
-    names = {"config": "CONFIG", "iterations": "--iterations", "dt": "--dt", "seed": "--seed", "out": "--out",
-             "set_": "--set", "exact_law": "--exact-law"}
-    extra = [names[k] for k, v in given.items() if v not in (None, False, [])]
-    if extra:
-        fail(f"--resume takes the experiment from {folder / 'config.toml'}; drop {', '.join(extra)}")
-    try:
-        return ResultsWriter.resume(folder)
-    except DilicError as err:
-        fail(str(err))
-
-
 def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None, command: str = "coordinator",
                      plots: bool = True) -> None:
     from dilic.agents.node import CoordinatorNode
@@ -141,7 +121,7 @@ def coordinator(
     _terminate_like_ctrl_c()
     writer = None
     if resume is not None:
-        writer = _resume(resume, config=config, iterations=iterations, dt=dt, seed=seed, out=out, set_=set_,
+        writer = resume_writer(resume, config=config, iterations=iterations, dt=dt, seed=seed, out=out, set_=set_,
                          exact_law=exact_law)
         exp, out = writer.exp, resume
         console.print(f"coordinator of [bold]{exp.name}[/]: resuming {out} after trial {writer.recorded} "
@@ -205,7 +185,7 @@ def run(
     _terminate_like_ctrl_c()
     writer = None
     if resume is not None:  # the agents resume from the folder's checkpoints
-        writer = _resume(resume, config=config, iterations=iterations, dt=dt, seed=seed, out=out, set_=set_,
+        writer = resume_writer(resume, config=config, iterations=iterations, dt=dt, seed=seed, out=out, set_=set_,
                          exact_law=exact_law)
         exp, out = writer.exp, resume
     else:

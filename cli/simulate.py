@@ -12,8 +12,8 @@ from dilic.agents.errors import DilicError
 from dilic.agents.simulate import ENGINES, simulate as run_simulation
 
 from .common import (
-    FAILING_EXIT, ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, fail,
-    finish_run, results_folder, load_experiment, show_summary, trial_progress,
+    FAILING_EXIT, ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, ResumeOpt, SeedOpt, SetOpt, console,
+    err_console, fail, finish_run, results_folder, load_experiment, resume_writer, show_summary, trial_progress,
 )
 
 app = typer.Typer()
@@ -31,17 +31,37 @@ def simulate(
     keep_trials: Annotated[int, typer.Option(
         min=0, help="Keep the time series (trials/*.npz) of every N-th trial, the first and the last among "
                     "them; 0: none. Metrics are kept for every trial.")] = 1,
+    resume: ResumeOpt = None,
 ) -> None:
     """Run the experiment with every agent in this process."""
     if engine not in ENGINES:
         fail(f"--engine {engine}: give one of {', '.join(ENGINES)}")
-    exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
-    out = results_folder(out, exp.name)
-    console.print(f"experiment [bold]{exp.name}[/]: {len(exp.agents)} agents, {exp.iterations} iterations, "
-                  f"dt = {exp.dt} s, T = {exp.T} s -> {out}")
+    writer = None
+    if resume is not None:
+        writer = resume_writer(resume, config=config, iterations=iterations, dt=dt, seed=seed, out=out, set_=set_,
+                               exact_law=exact_law)
+        exp, out = writer.exp, resume
+        if writer.recorded >= exp.iterations:
+            console.print(f"{out} already holds all {exp.iterations} iterations: nothing to resume")
+            finish_run(out, plots)
+            return
+        console.print(f"experiment [bold]{exp.name}[/]: resuming {out} after trial {writer.recorded} "
+                      f"of {exp.iterations}")
+    else:
+        exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
+        out = results_folder(out, exp.name)
+        console.print(f"experiment [bold]{exp.name}[/]: {len(exp.agents)} agents, {exp.iterations} iterations, "
+                      f"dt = {exp.dt} s, T = {exp.T} s -> {out}")
     try:
-        with trial_progress(exp.iterations) as on_trial:
-            run_simulation(experiment=exp, out=out, on_trial=on_trial, engine=engine, keep_trials=keep_trials)
+        with trial_progress(exp.iterations, done=writer.recorded if writer else 0) as on_trial:
+            run_simulation(experiment=exp, out=None if writer else out, on_trial=on_trial, engine=engine,
+                           keep_trials=keep_trials, resume=writer)
+    except KeyboardInterrupt:
+        done = results_mod.read(out).iterations[-1:] if (out / "metrics.csv").exists() else []
+        held = f"trials 1-{done[0]} of {exp.iterations} are recorded" if done else "no trial was recorded"
+        err_console.print(f"interrupted: {held} in {out}; continue with `dilic simulate --resume {out}`",
+                          highlight=False)
+        raise typer.Exit(130) from None
     except DilicError as err:  # the bar is gone before the reason is printed
         fail(str(err))
     finish_run(out, plots)

@@ -151,3 +151,30 @@ def test_version_and_help_text_that_reads_right():
     assert "Sample time [s]" in res.output, res.output  # rich once ate "[s]" as markup
     res = runner.invoke(app, ["run", "--help"], env={"COLUMNS": "200"})
     assert "Log every join" in res.output, res.output
+
+
+def test_ctrl_c_on_dilic_simulate_says_what_is_recorded_and_resume_finishes_the_run(tmp_path):
+    import signal
+
+    from .procs import Procs, wait_until
+
+    procs = Procs(tmp_path)
+    try:
+        out = tmp_path / "run"
+        p = procs.start("simulate", "--iterations", "30", "--engine", "services", "--no-plots", "--out", str(out),
+                        name="sim")
+        wait_until(lambda: (out / "metrics.csv").exists(), 120, "the first trial to be recorded")
+        p.send_signal(signal.SIGINT)
+        assert procs.wait(p, 30) == 130
+        log = procs.log(p)
+        assert "interrupted: trials 1-" in log and f"dilic simulate --resume {out}" in log.replace("\n", ""), log
+        res = runner.invoke(app, ["simulate", "--resume", str(out), "--no-plots"])
+        assert res.exit_code == 0, res.output
+        assert "resuming" in res.output and config.load(out / "config.toml").iterations == 30
+        import csv
+        rows = list(csv.DictReader(open(out / "metrics.csv")))
+        assert sorted({int(r["iteration"]) for r in rows}) == list(range(1, 31))
+        again = runner.invoke(app, ["simulate", "--resume", str(out), "--iterations", "5"])
+        assert again.exit_code != 0 and "drop --iterations" in again.output
+    finally:
+        procs.close()

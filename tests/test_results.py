@@ -101,3 +101,22 @@ def test_an_agent_without_its_checkpoint_is_named_and_its_trial_records_what_it_
     assert "trial 2: agent 1 learned from the profiles of trial 0, not 1" in caplog.text
     assert "agent 2: trial 2 starts from the profiles of trial 0" in caplog.text
     assert read(out).trial(2)["agent1/base"] == 1  # the recorded run learned trial 2 from trial 1
+
+
+@pytest.mark.parametrize("engine", ["team", "services"])
+def test_an_interrupted_simulation_resumed_writes_the_bytes_of_one_uninterrupted(engine, tmp_path):
+    from dilic.agents.results import ResultsWriter
+
+    exp = experiment("iterations=4", "dt=0.002", "T=2.0", 'trial_length={kind="uniform", low=1.0, high=2.0}')
+    simulate(experiment=exp, out=tmp_path / "whole", engine=engine)
+
+    def interrupt(result, rows):
+        if result.iteration == 2:
+            raise KeyboardInterrupt  # Ctrl-C after trial 2 was recorded
+
+    with pytest.raises(KeyboardInterrupt):
+        simulate(experiment=exp, out=tmp_path / "cut", engine=engine, on_trial=interrupt)
+    rows = simulate(experiment=exp, engine=engine, resume=ResultsWriter.resume(tmp_path / "cut"))
+    assert [r["iteration"] for r in rows] == [1, 1, 2, 2, 3, 3, 4, 4]
+    for name in ("metrics.csv", "trials/trial-0004.npz", "checkpoints/agent-2.npz"):
+        assert (tmp_path / "cut" / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
