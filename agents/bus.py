@@ -21,9 +21,20 @@ Responder = Callable[[str, "Message | None"], "Message | None"]
 
 
 def key_matches(pattern: str, key: str) -> bool:
-    """Zenoh-style match of a key against a pattern whose chunks may be ``*``."""
+    """Zenoh-style match of a key against a pattern whose chunks may be ``*`` (one chunk)
+    or ``**`` (any number of chunks, none included)."""
     p, k = pattern.split("/"), key.split("/")
-    return len(p) == len(k) and all(a == "*" or a == b for a, b in zip(p, k))
+    if "**" not in p:
+        return len(p) == len(k) and all(a == "*" or a == b for a, b in zip(p, k))
+
+    def match(i: int, j: int) -> bool:
+        if i == len(p):
+            return j == len(k)
+        if p[i] == "**":
+            return any(match(i + 1, jj) for jj in range(j, len(k) + 1))
+        return j < len(k) and p[i] in ("*", k[j]) and match(i + 1, j + 1)
+
+    return match(0, 0)
 
 
 class Bus(ABC):

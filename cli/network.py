@@ -81,8 +81,29 @@ def _graceful():
             signal.signal(s, h)
 
 
+RecordOpt = Annotated[Optional[Path], typer.Option(
+    "--record", help="Write the team's bus traffic to this MCAP file (Foxglove, PlotJuggler), with the "
+                     "experiment: its metrics can be recomputed from it alone.")]
+
+
 def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None, command: str = "coordinator",
-                     plots: bool = True) -> None:
+                     plots: bool = True, record: Path | None = None) -> None:
+    recorder = None
+    if record is not None:  # subscribed before the node serves anyone: nothing of the run is missed
+        from dilic.agents.recording import Recorder
+
+        recorder = Recorder(record, exp.name, bus, experiment=exp)
+    try:
+        _coordinate(exp, out, bus, join_timeout, resume, command, plots)
+    finally:
+        if recorder is not None:
+            bus.poll(0.1)  # deliveries still queued (the experiment's end)
+            with bus.lock:
+                recorder.close()
+            console.print(f"recorded {recorder.messages} messages to {record}")
+
+
+def _coordinate(exp, out: Path, bus, join_timeout: float, resume, command: str, plots: bool) -> None:
     from dilic.agents.node import CoordinatorNode
 
     node = CoordinatorNode(experiment=exp, bus=bus, out=out, resume=resume)
@@ -114,7 +135,7 @@ def coordinator(
     zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None, join_timeout: JoinOpt = 120.0,
     resume: ResumeOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
-    plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True,
+    plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True, record: RecordOpt = None,
 ) -> None:
     """Serve the agents their configuration, run the trials, write the results folder."""
     _logging(verbose, coordinator=True)
@@ -132,7 +153,7 @@ def coordinator(
         console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
     with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout) as bus:
         try:
-            _run_coordinator(exp, out, bus, join_timeout, resume=writer, plots=plots)
+            _run_coordinator(exp, out, bus, join_timeout, resume=writer, plots=plots, record=record)
         except DilicError as err:
             fail(str(err), code=1)
 
@@ -178,7 +199,7 @@ def run(
     out: OutOpt = None, set_: SetOpt = None, exact_law: ExactOpt = False, join_timeout: JoinOpt = 60.0,
     resume: ResumeOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
-    plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True,
+    plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True, record: RecordOpt = None,
 ) -> None:
     """The coordinator here and one OS process per agent, over Zenoh on loopback."""
     _logging(verbose, coordinator=True)
@@ -206,7 +227,7 @@ def run(
                 if verbose:
                     cmd.append("--verbose")
                 procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL))
-            _run_coordinator(exp, out, bus, join_timeout, resume=writer, command="run", plots=plots)
+            _run_coordinator(exp, out, bus, join_timeout, resume=writer, command="run", plots=plots, record=record)
         except DilicError as err:
             fail(str(err), code=1)
         finally:
@@ -305,3 +326,47 @@ def router(
         console.print(f"router listening on {listen or bus.listening()}; Ctrl-C to stop")
         while not stop.wait(0.5):
             pass
+
+
+@app.command()
+def record(
+    out: Annotated[Path, typer.Option("--out", "-o", help="The MCAP file to write.")],
+    experiment: ExperimentOpt = "paper", listen: ListenOpt = None, connect: ConnectOpt = None,
+    zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None,
+    duration: Annotated[Optional[float], typer.Option(help="Stop after this many seconds; default: at the "
+                                                           "experiment's end, or Ctrl-C.")] = None,
+) -> None:
+    """Record a running team's bus traffic to MCAP, from a subscriber of its own."""
+    from dilic.agents.recording import Recorder
+    from dilic.protocol.messages import End
+
+    with _graceful() as stop, _bus(zenoh_config, listen, connect, mode) as bus:
+        try:
+            rec = Recorder(out, experiment, bus)
+        except DilicError as err:
+            fail(str(err))
+        ended = []
+        bus.subscribe(keys.end(experiment), lambda key, msg: ended.append(msg) if isinstance(msg, End) else None)
+        console.print(f"recording dilic/{experiment}/** to {out}")
+        deadline = None if duration is None else time.monotonic() + duration
+        while not stop.is_set() and not ended and (deadline is None or time.monotonic() < deadline):
+            bus.idle(0.05)
+        with bus.lock:
+            rec.close()
+    console.print(f"recorded {rec.messages} messages to {out}")
+
+
+@app.command()
+def replay(
+    file: Annotated[Path, typer.Argument(help="An MCAP file written by dilic record or --record.")],
+    listen: ListenOpt = None, connect: ConnectOpt = None, zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None,
+    speed: Annotated[float, typer.Option(min=1e-6, help="Times faster than recorded.")] = 1.0,
+) -> None:
+    """Publish a recording again, with its original timing (for a viewer, or to test a tool)."""
+    from dilic.agents.recording import replay as replay_file
+
+    if not file.is_file():
+        fail(f"{file}: no such recording")
+    with _bus(zenoh_config, listen, connect, mode) as bus:
+        n = replay_file(file, bus, speed=speed)
+    console.print(f"replayed {n} messages from {file}")

@@ -200,3 +200,41 @@ def test_dilic_run_of_an_example_writes_the_numbers_of_dilic_simulate(name, proc
     simulate(experiment=config.load(path, cli_overrides(args)), out=tmp_path / "sim")
     assert (tmp_path / "run" / "metrics.csv").read_text() == (tmp_path / "sim" / "metrics.csv").read_text()
     assert trial_files(tmp_path / "run") == trial_files(tmp_path / "sim")
+
+
+def test_a_recorded_run_recomputes_its_metrics_from_the_recording(procs, tmp_path):
+    from dilic.agents import recording
+    from dilic.agents.results import metrics_csv
+
+    args = ["--iterations", "2", "--dt", "0.002", *SHORT]
+    p = procs.start("run", *args, "--no-plots", "--out", str(tmp_path / "run"), "--record", str(tmp_path / "run.mcap"),
+                    name="run")
+    assert procs.wait(p, 180) == 0, procs.log(p)
+    assert "recorded " in procs.log(p)
+    rows = recording.recorded_metrics(tmp_path / "run.mcap")  # the recording alone: it holds the experiment
+    assert metrics_csv(rows) == (tmp_path / "run" / "metrics.csv").read_text()
+
+
+def test_dilic_record_records_a_team_from_a_subscriber_of_its_own(procs, tmp_path):
+    from dilic.agents import config, recording
+    from dilic.agents.results import metrics_csv
+
+    from .conftest import cli_overrides
+
+    port = free_port()
+    args = ["--iterations", "2", "--dt", "0.002", *SHORT]
+    co = procs.start("coordinator", *args, "--no-plots", "--listen", f"tcp/127.0.0.1:{port}",
+                     "--out", str(tmp_path / "run"), name="coordinator")
+    rec = procs.start("record", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "team.mcap"),
+                      name="record")
+    wait_until(lambda: "recording dilic/paper/**" in procs.log(rec), 30, "the recorder to subscribe")
+    time.sleep(0.5)
+    agents = [procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
+                          "--listen", f"tcp/127.0.0.1:{free_port()}", name=f"agent{i}") for i in (1, 2)]
+    assert procs.wait(co, 180) == 0, procs.log(co)
+    assert procs.wait(rec, 30) == 0, procs.log(rec)  # it stops at the experiment's end
+    for a in agents:
+        procs.wait(a, 20)
+    exp = config.load(None, cli_overrides(args))
+    rows = recording.recorded_metrics(tmp_path / "team.mcap", exp)  # no experiment in it: given here
+    assert metrics_csv(rows) == (tmp_path / "run" / "metrics.csv").read_text()

@@ -1,0 +1,69 @@
+"""Recording the bus to MCAP, and what can be read back from it."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from dilic.agents import recording
+from dilic.agents.bus import InMemoryBus, key_matches
+from dilic.agents.results import metrics_csv
+from dilic.agents.simulate import simulate
+
+from .conftest import experiment
+
+mcap = pytest.importorskip("mcap")
+
+
+def test_key_patterns_match_like_zenohs():
+    assert key_matches("dilic/paper/**", "dilic/paper/agent/1/state")
+    assert key_matches("dilic/**/state", "dilic/paper/agent/1/state")
+    assert key_matches("dilic/paper/**", "dilic/paper")  # ** matches no chunk too
+    assert not key_matches("dilic/paper/**", "dilic/other/agent/1/state")
+    assert key_matches("dilic/*/agent/*/report", "dilic/paper/agent/3/report")
+    assert not key_matches("dilic/*/report", "dilic/paper/agent/3/report")
+
+
+@pytest.mark.parametrize("engine", ["services", "team"])
+def test_a_recording_recomputes_the_runs_metrics_alone(engine, tmp_path):
+    exp = experiment("iterations=3", "dt=0.002", "T=2.0", 'trial_length={kind="uniform", low=1.0, high=2.0}')
+    bus = InMemoryBus()
+    rec = recording.Recorder(tmp_path / "run.mcap", exp.name, bus, experiment=exp)
+    simulate(experiment=exp, out=tmp_path / "run", bus=bus, engine=engine, stop_at=lambda k: 300 if k == 2 else None)
+    rec.close()
+    rows = recording.recorded_metrics(tmp_path / "run.mcap")
+    assert metrics_csv(rows) == (tmp_path / "run" / "metrics.csv").read_text()
+    assert {r["status"] for r in rows if r["iteration"] == 2} == {"stopped: stop requested at sample 300"}
+
+
+def test_a_recording_opens_as_mcap_with_a_channel_per_key_and_a_schema_per_kind(tmp_path):
+    from mcap.reader import make_reader
+
+    exp = experiment("iterations=1", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
+    bus = InMemoryBus()
+    rec = recording.Recorder(tmp_path / "run.mcap", exp.name, bus, experiment=exp)
+    simulate(experiment=exp, bus=bus, engine="services")
+    rec.close()
+    with open(tmp_path / "run.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert topics["dilic/paper/agent/1/state"] == "dilic.state"
+    assert topics["dilic/paper/agent/2/report"] == "dilic.report"
+    assert topics["dilic/paper/trial/end"] == "dilic.trial_end"
+    state = json.loads(summary.schemas[next(c.schema_id for c in summary.channels.values()
+                                            if c.topic.endswith("1/state"))].data)
+    assert state["properties"]["q"] == {"type": "array", "items": {"type": "number"}}
+    assert summary.statistics.message_count == rec.messages > 2 * exp.samples  # every state of both agents
+
+
+def test_a_replay_publishes_the_recorded_messages_in_order(tmp_path):
+    exp = experiment("iterations=1", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
+    bus = InMemoryBus()
+    rec = recording.Recorder(tmp_path / "run.mcap", exp.name, bus, experiment=exp)
+    simulate(experiment=exp, bus=bus, engine="services")
+    rec.close()
+    out = InMemoryBus(log=[])
+    n = recording.replay(tmp_path / "run.mcap", out, speed=1e6)
+    _, recorded = recording.read(tmp_path / "run.mcap")
+    assert n == rec.messages and [k for k, _ in out.log] == [r.key for r in recorded]
