@@ -9,7 +9,9 @@ known, presence tokens, a watchdog on the per-sample wait, ``dilic stop`` and
 
 from __future__ import annotations
 
+import collections
 import logging
+import math
 import os
 import queue
 import threading
@@ -19,7 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from dilic.protocol import keys
-from dilic.protocol.messages import End, Hello, Message, Status, StopRequest, TeamStatus
+from dilic.protocol.messages import End, Hello, Message, Status, StopRequest, TeamStatus, TrialLine
 
 from .bus import Bus
 from .config import Experiment
@@ -33,6 +35,7 @@ log = logging.getLogger(__name__)
 HELLO_PERIOD = 0.05  # s between hellos while the handshake runs
 DEFAULT_WATCHDOG = 1.0  # s without a steppable sample before a trial is ended
 STATUS_PERIOD = 0.5  # s between an agent's status messages
+HISTORY = 30  # trials a team status carries (dilic watch draws them)
 
 
 class Handshake:
@@ -159,6 +162,7 @@ class CoordinatorNode:
         self.alive: set[int] = set()
         self._stops: queue.SimpleQueue[tuple[str, int | None]] = queue.SimpleQueue()  # (reason, at_sample)
         self.statuses: dict[int, Status] = {}
+        self.history: collections.deque[TrialLine] = collections.deque(maxlen=HISTORY)  # for dilic watch
         self.iteration = 0
         self._ended = False  # the End was sent: agents leaving is expected
         name = experiment.name
@@ -182,7 +186,8 @@ class CoordinatorNode:
     def _team_status(self, key: str, payload: Message | None) -> Message:
         # runs on a transport thread: reads a snapshot only
         return TeamStatus(experiment=self.exp.name, iteration=self.iteration, iterations=self.exp.iterations,
-                          alive=sorted(self.alive), agents=[self.statuses[i] for i in sorted(dict(self.statuses))])
+                          alive=sorted(self.alive), agents=[self.statuses[i] for i in sorted(dict(self.statuses))],
+                          ids=list(self.co.ids), history=list(self.history))
 
     def _on_token(self, key: str, alive: bool) -> None:
         i = keys.agent_id(key)
@@ -246,6 +251,9 @@ class CoordinatorNode:
                     result = self.co.result()
                 trial_rows = self.writer.add(result) if self.writer is not None else result.rows(self.exp.dt)
                 rows.extend(trial_rows)
+                by_agent = {r["agent"]: r["gamma_rms"] for r in trial_rows}
+                self.history.append(TrialLine(iteration=k, samples=result.executed, status=result.status.text,
+                                              gamma_rms=[by_agent.get(i, math.nan) for i in self.co.ids]))
                 if on_trial is not None:
                     on_trial(result, trial_rows)
         finally:

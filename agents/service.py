@@ -14,6 +14,7 @@ its configuration slice (:func:`fetch_config` asks the coordinator for it).
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -106,6 +107,12 @@ class _Trial:
     written: int = 0  # samples whose profiles the law wrote (one more than s after a breach)
     halted: bool = False  # stopped stepping; waits for the TrialEnd
     heard: dict[int, int] = field(default_factory=dict)  # last sample received from each neighbour
+    g2: float = 0.0  # sum over the published states of |gamma_hat|^2
+
+
+def _rms(t: _Trial) -> float:
+    """rms |gamma_hat| over the states a trial published so far (sample 0 on)."""
+    return math.sqrt(t.g2 / (t.s + 1))
 
 
 class Inbox:
@@ -256,6 +263,7 @@ class AgentService:
         self.neighbour_ids = set(tb.neighbours)
         self.trial: _Trial | None = None
         self.ended = False  # the coordinator declared the experiment over
+        self._last_rms = 0.0  # rms gamma_hat of the last trial (for the live view)
         self._progress = 0.0  # monotonic time of the last trial start or step (watchdog)
         self._row = {j: 1 + k for k, j in enumerate(tb.neighbours)}  # the neighbours' rows of X
         self._state_key = keys.agent_state(self.experiment, self.id)
@@ -406,11 +414,13 @@ class AgentService:
         return Status(experiment=self.experiment, agent=self.id,
                       iteration=t.iteration if t is not None else self.last_iteration,
                       sample=t.s if t is not None else 0, running=t is not None,
-                      refused=sum(self.dropped.values()) + sum(self.bus.refused.values()))
+                      refused=sum(self.dropped.values()) + sum(self.bus.refused.values()),
+                      gamma_hat_rms=_rms(t) if t is not None else self._last_rms)
 
     def _publish_state(self) -> None:
         t = self.trial
         q, qd, tl, g = t.X[0].tolist()
+        t.g2 += sum(x * x for x in g)  # for the live view: rms gamma_hat of the trial so far
         self.bus.publish(self._state_key, AgentState(
             experiment=self.experiment, iteration=t.iteration, sample=t.s, agent=self.id, q=q, qd=qd, tau_l=tl,
             gamma_hat=g,
@@ -461,6 +471,7 @@ class AgentService:
         agent got, when there is no team to agree with), learn, checkpoint, report."""
         t, c = self.trial, self.config
         self.trial = None
+        self._last_rms = _rms(t)
         keep = t.s if samples is None else min(samples, t.s)
         self.profiles = learned_profiles(c, t.prof, t.prev, samples=keep, written=t.written, status=status)
         self.last_iteration = t.iteration

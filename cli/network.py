@@ -314,6 +314,79 @@ def status(
         console.print(table)
 
 
+SPARK = "▁▂▃▄▅▆▇█"
+
+
+def sparkline(values: list[float], statuses: list[str]) -> str:
+    """The last trials' errors, one character each on a log scale (! for a trial that
+    ended early: its error is over a shorter time)."""
+    import math
+
+    good = [v for v in values if v > 0 and math.isfinite(v)]
+    if not good:
+        return ""
+    lo, hi = math.log10(min(good)), math.log10(max(good))
+    out = []
+    for v, st in zip(values, statuses):
+        if st != "complete" or not (v > 0 and math.isfinite(v)):
+            out.append("!")
+        else:
+            f = 0.0 if hi == lo else (math.log10(v) - lo) / (hi - lo)
+            out.append(SPARK[min(len(SPARK) - 1, int(f * len(SPARK)))])
+    return "".join(out)
+
+
+def watch_table(team) -> Table:
+    """The live view of a team status: per agent, where it is and how it learns."""
+    last = team.history[-1] if team.history else None
+    title = f"dilic/{team.experiment}: trial {team.iteration} of {team.iterations}"
+    if last is not None:
+        title += f"; trial {last.iteration}: {last.status}"
+    table = Table(title=title)
+    for col in ("agent", "alive", "trial", "sample", "rms gamma_hat now", "last trials (rms gamma, log)",
+                "last rms gamma"):
+        table.add_column(col, justify="left" if col.startswith("last trials") else "right")
+    seen = {st.agent: st for st in team.agents}
+    for col, i in enumerate(team.ids or sorted(set(seen) | set(team.alive))):
+        st = seen.get(i)
+        rms = [h.gamma_rms[col] for h in team.history] if team.ids else []
+        curve = sparkline(rms, [h.status for h in team.history])
+        table.add_row(str(i), "yes" if i in team.alive else "[red]lost[/]",
+                      str(st.iteration) if st else "", str(st.sample) if st else "",
+                      f"{st.gamma_hat_rms:.3g}" if st and st.running else "", curve,
+                      f"{rms[-1]:.3g}" if rms else "")
+    return table
+
+
+@app.command()
+def watch(
+    experiment: ExperimentOpt = "paper", listen: ListenOpt = None, connect: ConnectOpt = None,
+    zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None,
+    period: Annotated[float, typer.Option(min=0.05, help="Seconds between refreshes.")] = 0.5,
+    once: Annotated[bool, typer.Option("--once", help="Print the view once and exit.")] = False,
+    timeout: Annotated[float, typer.Option(help="Seconds to wait for the coordinator's answer.")] = 5.0,
+) -> None:
+    """A live view of a running team (asks the coordinator): per agent its trial and sample,
+    the running trial's rms gamma_hat, the last trials' errors as a curve, alive or lost."""
+    from rich.live import Live
+
+    with _bus(zenoh_config, listen, connect, mode, open_timeout=timeout) as bus:
+        team = _ask_coordinator(bus, keys.team_status(experiment), experiment, timeout)
+        if once:
+            console.print(watch_table(team))
+            return
+        with _graceful() as stop, Live(watch_table(team), console=console, refresh_per_second=4) as live:
+            while not stop.is_set():
+                stop.wait(period)
+                team = bus.request(keys.team_status(experiment), timeout=min(timeout, 2.0))
+                if team is None:
+                    live.stop()
+                    console.print(f"the coordinator of '{experiment}' no longer answers (the experiment is over, "
+                                  "or its link was lost)")
+                    return
+                live.update(watch_table(team))
+
+
 @app.command()
 def router(
     listen: ListenOpt = None, connect: ConnectOpt = None, zenoh_config: ZenohConfigOpt = None,

@@ -20,8 +20,9 @@ from dilic.agents.core.signals import Signal
 # 2: a trial ends in two steps (Halted, then TrialEnd), one length for the team;
 # 3: a state carries the sender's gamma_hat, a neighbour slice says whether j is nearer a leader;
 # 4: the arm of a slice is an ArmSlice (any model, its URDF and MJCF as text);
-# 5: a trial's end is typed (Ending: kind, agent, sample, detail), not a status text
-PROTOCOL_VERSION = 5
+# 5: a trial's end is typed (Ending: kind, agent, sample, detail), not a status text;
+# 6: a status carries the running trial's rms gamma_hat, a team status the last trials' errors
+PROTOCOL_VERSION = 6
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -319,6 +320,18 @@ class Status:
     sample: Count  # the next sample to step in the running trial
     running: bool
     refused: Count  # messages refused so far
+    gamma_hat_rms: float = 0.0  # rms |gamma_hat| over the running (or last) trial's samples so far [rad/s]
+
+
+@_message
+class TrialLine:
+    """One recorded trial, as a live view shows it."""
+
+    __pydantic_config__ = _CONFIG
+    iteration: Id
+    samples: Count  # S_k executed
+    status: str  # metrics.csv's status
+    gamma_rms: list[float]  # per agent, in the order of TeamStatus.ids (nan: no complete samples)
 
 
 @_message
@@ -333,6 +346,8 @@ class TeamStatus:
     iterations: Count  # of the experiment
     alive: list[int]  # agents whose presence token is up
     agents: list[Status]  # the latest status each agent sent
+    ids: list[int] = field(default_factory=list)  # the team's agents
+    history: list[TrialLine] = field(default_factory=list)  # the last trials recorded, oldest first
 
 
 Message = (AgentConfig | TrialStart | TrialStop | Halted | TrialEnd | AgentState | AgentReport | Hello | StopRequest

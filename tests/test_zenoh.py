@@ -238,3 +238,28 @@ def test_dilic_record_records_a_team_from_a_subscriber_of_its_own(procs, tmp_pat
     exp = config.load(None, cli_overrides(args))
     rows = recording.recorded_metrics(tmp_path / "team.mcap", exp)  # no experiment in it: given here
     assert metrics_csv(rows) == (tmp_path / "run" / "metrics.csv").read_text()
+
+
+def test_dilic_watch_shows_each_agent_and_its_last_trials_while_the_team_runs(procs, tmp_path):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    co = procs.start("coordinator", "--iterations", "6", "--dt", "0.002", "--no-plots", "--listen", ep,
+                     "--out", str(tmp_path / "run"), name="coordinator")
+    agents = [procs.start("agent", "--id", str(i), "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}",
+                          name=f"agent{i}") for i in (1, 2)]
+    live = procs.start("watch", "--connect", ep, "--period", "0.2", name="live")
+    wait_until(lambda: (tmp_path / "run" / "metrics.csv").exists(), 120, "the first trial to be recorded")
+    once = procs.start("watch", "--once", "--connect", ep, name="once")
+    assert procs.wait(once, 30) == 0, procs.log(once)
+    view = procs.log(once)
+    assert "trial 1: complete" in view, view
+    import re
+
+    for i in (1, 2):  # a row per agent: alive, its trial and sample
+        assert re.search(rf"│\s+{i} │\s+yes │\s+\d+ │\s+\d+ │", view), view
+    assert any(c in view for c in "▁▂▃▄▅▆▇█"), view  # the last trials' errors as a curve
+    assert procs.wait(co, 180) == 0, procs.log(co)
+    assert procs.wait(live, 30) == 0, procs.log(live)  # it ends once the coordinator no longer answers
+    assert "no longer answers" in procs.log(live)
+    for a in agents:
+        procs.wait(a, 20)
