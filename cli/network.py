@@ -86,16 +86,29 @@ RecordOpt = Annotated[Optional[Path], typer.Option(
                      "experiment: its metrics can be recomputed from it alone.")]
 
 
+FoxgloveOpt = Annotated[Optional[int], typer.Option(
+    "--foxglove", min=1, max=65535, help="Serve the team's bus traffic live to Foxglove on ws://127.0.0.1:PORT "
+                                         "(the channels of a recording).")]
+
+
 def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None, command: str = "coordinator",
-                     plots: bool = True, record: Path | None = None) -> None:
-    recorder = None
-    if record is not None:  # subscribed before the node serves anyone: nothing of the run is missed
+                     plots: bool = True, record: Path | None = None, foxglove: int | None = None) -> None:
+    recorder = server = None
+    # subscribed before the node serves anyone: nothing of the run is missed
+    if record is not None:
         from dilic.agents.recording import Recorder
 
         recorder = Recorder(record, exp.name, bus, experiment=exp)
+    if foxglove is not None:
+        from dilic.agents.live import FoxgloveServer
+
+        server = FoxgloveServer(foxglove, exp.name, bus)
+        console.print(f"Foxglove: open a connection to ws://127.0.0.1:{server.port}")
     try:
         _coordinate(exp, out, bus, join_timeout, resume, command, plots)
     finally:
+        if server is not None:
+            server.close()
         if recorder is not None:
             bus.poll(0.1)  # deliveries still queued (the experiment's end)
             with bus.lock:
@@ -136,6 +149,7 @@ def coordinator(
     resume: ResumeOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True, record: RecordOpt = None,
+    foxglove: FoxgloveOpt = None,
 ) -> None:
     """Serve the agents their configuration, run the trials, write the results folder."""
     _logging(verbose, coordinator=True)
@@ -153,7 +167,7 @@ def coordinator(
         console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
     with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout) as bus:
         try:
-            _run_coordinator(exp, out, bus, join_timeout, resume=writer, plots=plots, record=record)
+            _run_coordinator(exp, out, bus, join_timeout, resume=writer, plots=plots, record=record, foxglove=foxglove)
         except DilicError as err:
             fail(str(err), code=1)
 
@@ -200,6 +214,7 @@ def run(
     resume: ResumeOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True, record: RecordOpt = None,
+    foxglove: FoxgloveOpt = None,
 ) -> None:
     """The coordinator here and one OS process per agent, over Zenoh on loopback."""
     _logging(verbose, coordinator=True)
@@ -227,7 +242,8 @@ def run(
                 if verbose:
                     cmd.append("--verbose")
                 procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL))
-            _run_coordinator(exp, out, bus, join_timeout, resume=writer, command="run", plots=plots, record=record)
+            _run_coordinator(exp, out, bus, join_timeout, resume=writer, command="run", plots=plots, record=record,
+                             foxglove=foxglove)
         except DilicError as err:
             fail(str(err), code=1)
         finally:

@@ -67,3 +67,51 @@ def test_a_replay_publishes_the_recorded_messages_in_order(tmp_path):
     n = recording.replay(tmp_path / "run.mcap", out, speed=1e6)
     _, recorded = recording.read(tmp_path / "run.mcap")
     assert n == rec.messages and [k for k, _ in out.log] == [r.key for r in recorded]
+
+
+def test_a_websocket_client_receives_the_teams_states_from_the_foxglove_server():
+    import asyncio
+    import struct
+
+    websockets = pytest.importorskip("websockets")
+    pytest.importorskip("foxglove")
+    from dilic.agents.live import FoxgloveServer
+    from dilic.protocol.messages import AgentState
+
+    from .procs import free_port
+
+    bus = InMemoryBus()
+    server = FoxgloveServer(free_port(), "paper", bus)
+    state = lambda s: AgentState(experiment="paper", iteration=1, sample=s, agent=1, q=[0.1, 0.2],  # noqa: E731
+                                 qd=[0.0, 0.0], tau_l=[0.0, 0.0], gamma_hat=[0.0, 0.0])
+    bus.publish("dilic/paper/agent/1/state", state(0))  # the channel exists once a message came
+    bus.poll()
+
+    async def client():
+        async with websockets.connect(f"ws://127.0.0.1:{server.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+            channels = {}
+            while "dilic/paper/agent/1/state" not in channels:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 5))
+                if msg.get("op") == "advertise":
+                    channels.update({c["topic"]: c for c in msg["channels"]})
+            ch = channels["dilic/paper/agent/1/state"]
+            assert ch["encoding"] == "json" and json.loads(ch["schema"])["title"] == "AgentState"
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": ch["id"]}]}))
+            await asyncio.sleep(0.3)
+            for s in (1, 2, 3):
+                bus.publish("dilic/paper/agent/1/state", state(s))
+                bus.poll()
+            got = []
+            while len(got) < 3:
+                data = await asyncio.wait_for(ws.recv(), 5)
+                if isinstance(data, bytes) and data[0] == 1:  # a message data frame
+                    sub, _t = struct.unpack_from("<IQ", data, 1)
+                    assert sub == 7
+                    got.append(json.loads(data[13:]))
+            return got
+
+    try:
+        got = asyncio.run(client())
+    finally:
+        server.close()
+    assert [m["sample"] for m in got] == [1, 2, 3] and got[0]["q"] == [0.1, 0.2]

@@ -263,3 +263,42 @@ def test_dilic_watch_shows_each_agent_and_its_last_trials_while_the_team_runs(pr
     assert "no longer answers" in procs.log(live)
     for a in agents:
         procs.wait(a, 20)
+
+
+def test_a_websocket_client_receives_a_running_teams_states_from_dilic_run_foxglove(procs, tmp_path):
+    import asyncio
+    import json
+    import struct
+
+    websockets = pytest.importorskip("websockets")
+    port = free_port()
+    p = procs.start("run", "--iterations", "40", "--dt", "0.002", "--no-plots", "--out", str(tmp_path / "run"),
+                    "--foxglove", str(port), name="run")
+
+    async def client():
+        deadline = time.monotonic() + 60
+        while True:  # the server starts with the run
+            try:
+                ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                await asyncio.sleep(0.2)
+        async with ws:
+            channel = None
+            while channel is None:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 60))
+                if msg.get("op") == "advertise":
+                    channel = next((c for c in msg["channels"] if c["topic"] == "dilic/paper/agent/2/state"), None)
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channel["id"]}]}))
+            while True:
+                data = await asyncio.wait_for(ws.recv(), 30)
+                if isinstance(data, bytes) and data[0] == 1 and struct.unpack_from("<I", data, 1)[0] == 1:
+                    return json.loads(data[13:])
+
+    state = asyncio.run(client())
+    assert state["kind"] == "state" and state["agent"] == 2 and len(state["q"]) == 2
+    assert "Foxglove: open a connection to ws://127.0.0.1:" in procs.log(p)
+    p.send_signal(__import__("signal").SIGINT)
+    procs.wait(p, 30)
