@@ -37,14 +37,20 @@ def test_a_recording_recomputes_the_runs_metrics_alone(engine, tmp_path):
     assert {r["status"] for r in rows if r["iteration"] == 2} == {"stopped: stop requested at sample 300"}
 
 
-def test_a_recording_opens_as_mcap_with_a_channel_per_key_and_a_schema_per_kind(tmp_path):
-    from mcap.reader import make_reader
-
+def recorded_run(tmp_path):
+    """One short trial of the paper's pair in the services engine, recorded to run.mcap."""
     exp = experiment("iterations=1", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
     bus = InMemoryBus()
     rec = recording.Recorder(tmp_path / "run.mcap", exp.name, bus, experiment=exp)
     simulate(experiment=exp, bus=bus, engine="services")
     rec.close()
+    return exp, rec
+
+
+def test_a_recording_opens_as_mcap_with_a_channel_per_key_and_a_schema_per_kind(tmp_path):
+    from mcap.reader import make_reader
+
+    exp, rec = recorded_run(tmp_path)
     with open(tmp_path / "run.mcap", "rb") as f:
         summary = make_reader(f).get_summary()
     topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
@@ -58,11 +64,7 @@ def test_a_recording_opens_as_mcap_with_a_channel_per_key_and_a_schema_per_kind(
 
 
 def test_a_replay_publishes_the_recorded_messages_in_order(tmp_path):
-    exp = experiment("iterations=1", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
-    bus = InMemoryBus()
-    rec = recording.Recorder(tmp_path / "run.mcap", exp.name, bus, experiment=exp)
-    simulate(experiment=exp, bus=bus, engine="services")
-    rec.close()
+    exp, rec = recorded_run(tmp_path)
     out = InMemoryBus(log=[])
     n = recording.replay(tmp_path / "run.mcap", out, speed=1e6)
     _, recorded = recording.read(tmp_path / "run.mcap")
