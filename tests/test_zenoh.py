@@ -252,8 +252,9 @@ def test_dilic_watch_shows_each_agent_and_its_last_trials_while_the_team_runs(pr
     once = procs.start("watch", "--once", "--connect", ep, name="once")
     assert procs.wait(once, 30) == 0, procs.log(once)
     view = procs.log(once)
-    assert "trial 1: complete" in view, view
     import re
+
+    assert re.search(r"; trial \d+: complete", view), view  # the last recorded trial (1 or later by now)
 
     for i in (1, 2):  # a row per agent: alive, its trial and sample
         assert re.search(rf"│\s+{i} │\s+yes │\s+\d+ │\s+\d+ │", view), view
