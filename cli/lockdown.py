@@ -12,7 +12,7 @@ import typer
 
 from dilic.protocol import access
 
-from .common import ConfigArg, SetOpt, console, fail, load_experiment
+from .common import ConfigArg, SetOpt, console, err_console, fail, load_experiment
 
 app = typer.Typer()
 
@@ -34,6 +34,9 @@ def lockdown(
     certs: Annotated[Optional[Path], typer.Option("--certs", help="Folder with ca.pem and NAME.pem/NAME.key per process (deploy/secure/make-test-ca.sh makes one).")] = None,
     certs_at: Annotated[Optional[str], typer.Option("--certs-at", help="Where the certificates (and the router's credentials.txt) will be on the hosts, e.g. /etc/dilic/certs; default: --certs (and --out).")] = None,
     auth: Annotated[str, typer.Option("--auth", help="mtls: per-process certificates; password: user names and passwords; both.")] = "mtls",
+    insecure_transport: Annotated[bool, typer.Option(
+        "--insecure-transport", help="Allow --auth password over a tcp/ endpoint: it authenticates, but anyone on "
+                                     "the path can read and change every number of the run.")] = False,
 ) -> None:
     """Write a router configuration holding the team's access-control list, and one
     client configuration per process (coordinator, each agent, an operator)."""
@@ -47,6 +50,13 @@ def lockdown(
     tls_link = scheme in ("tls", "quic")
     if auth in ("mtls", "both") and not tls_link:
         fail(f"--auth {auth} needs a tls/ endpoint, not {endpoint}; or use --auth password")
+    if not tls_link:
+        if not insecure_transport:
+            fail(f"--auth password over {endpoint} has no integrity: anyone on the path reads the slices (the "
+                 f"leader's reference) and can change every number of the run unseen; use a tls/ endpoint with "
+                 f"--certs (with --auth password or mtls), or pass --insecure-transport to accept that")
+        err_console.print(f"warning: {endpoint} is plain {scheme}: the passwords keep strangers out, but anyone on "
+                          f"the path can read and change the team's numbers (--insecure-transport)", highlight=False)
     roles = access.team_roles(exp.name, {a.id: [j for j, _ in exp.graph.neighbours(a.id)] for a in exp.agents})
     names = [r.name for r in roles]
     cert_dir = None

@@ -135,7 +135,9 @@ def test_mutual_tls_and_the_acl_keep_out_whoever_is_not_the_team(procs, tmp_path
 
 def test_user_password_keeps_out_wrong_and_missing_credentials(procs, tmp_path):
     port = free_port()
-    conf_dir = lockdown(procs, tmp_path, "--auth", "password", "--endpoint", f"tcp/127.0.0.1:{port}")
+    conf_dir = lockdown(procs, tmp_path, "--auth", "password", "--endpoint", f"tcp/127.0.0.1:{port}",
+                        "--insecure-transport")
+    assert "anyone on the path can read and change" in procs.log(next(p for p, _ in procs.procs))
     assert oct((conf_dir / "credentials.txt").stat().st_mode & 0o777) == "0o600"
 
     def auth(user=None, password=None, drop=False):
@@ -160,6 +162,54 @@ def test_lockdown_refuses_what_it_cannot_secure(procs, tmp_path):
     p = procs.start("lockdown", "--out", str(tmp_path / "a"), "--endpoint", "tcp/127.0.0.1:7447", name="plain")
     assert procs.wait(p, 30) == 2
     assert "--auth mtls needs a tls/ endpoint" in procs.log(p)
+    # a password over plain tcp has no integrity: refused unless asked for, with the reason
+    p = procs.start("lockdown", "--out", str(tmp_path / "c"), "--auth", "password", "--endpoint",
+                    "tcp/127.0.0.1:7447", name="password-tcp")
+    assert procs.wait(p, 30) == 2
+    assert "no integrity" in procs.log(p) and "--insecure-transport" in procs.log(p)
+    assert not (tmp_path / "c").exists()
     p = procs.start("lockdown", "--out", str(tmp_path / "b"), "--certs", str(tmp_path), name="nocerts")
     assert procs.wait(p, 30) == 2
     assert "missing ca.pem" in procs.log(p) and "make-test-ca.sh" in procs.log(p)
+
+
+def test_no_member_certificate_can_serve_as_the_router(procs, tmp_path):
+    """The attack of issue 14: a router run with a member's certificate (agent-3's, or the
+    operator's), no access list, and agent 1's own configuration redirected to it (a DNS
+    or ARP redirect). Only the router's certificate is a server certificate with the
+    router's names: agent 1 refuses the others and takes no configuration from them."""
+    certs = tmp_path / "certs"
+    make_test_ca(certs, *TEAM, "agent-3")
+    assert not (certs / "ca.key").exists() and (tmp_path / "certs.ca" / "ca.key").exists()  # the CA key apart
+    port = free_port()
+    conf_dir = lockdown(procs, tmp_path, "--certs", str(certs), "--endpoint", f"tls/localhost:{port}",
+                        "--listen", f"tls/127.0.0.1:{port}")
+
+    def fake_router(cert: str) -> tuple[int, Path]:
+        conf = json.loads((conf_dir / "router.json5").read_text())
+        fake = free_port()
+        conf["listen"]["endpoints"] = [f"tls/127.0.0.1:{fake}"]
+        conf["transport"]["link"]["tls"].update(listen_certificate=str(certs / f"{cert}.pem"),
+                                                listen_private_key=str(certs / f"{cert}.key"))
+        conf.pop("access_control", None)
+        path = tmp_path / f"fake-{cert}.json5"
+        path.write_text(json.dumps(conf))
+        return fake, path
+
+    outcomes = {}
+    for cert in ("agent-3", "operator", "router"):  # the router's own certificate: the control
+        fake, path = fake_router(cert)
+        r = procs.start("router", "--zenoh-config", str(path), name=f"fake-{cert}")
+        wait_until(lambda: "router listening" in procs.log(r), 30, "the fake router to listen")
+        redirected = client(conf_dir, "agent-1", tmp_path,
+                            lambda c: c["connect"].update(endpoints=[f"tls/localhost:{fake}"]))
+        a = procs.start("agent", "--id", "1", "--zenoh-config", str(redirected), "--join-timeout", "4",
+                        name=f"agent1-to-{cert}")
+        code = procs.wait(a, 60)
+        outcomes[cert] = (code, procs.log(a))
+    for cert in ("agent-3", "operator"):
+        code, log = outcomes[cert]
+        assert code != 0 and "configured" not in log and "no coordinator" not in log, (cert, log)
+    # with the router's certificate the session opens, and only the missing coordinator ends it
+    code, log = outcomes["router"]
+    assert code != 0 and "no coordinator of experiment 'paper' answered" in log, log
