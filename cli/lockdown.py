@@ -30,7 +30,7 @@ def lockdown(
     config: ConfigArg = None, set_: SetOpt = None,
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the configurations (must not hold any yet).")] = Path("lockdown"),
     endpoint: Annotated[str, typer.Option("--endpoint", help="Where every process reaches the router, e.g. tls/hub.lab:7447.")] = "tls/localhost:7447",
-    listen: Annotated[Optional[str], typer.Option("--listen", help="Where the router listens; default: the endpoint's port on every interface.")] = None,
+    listen: Annotated[Optional[str], typer.Option("--listen", help="Where the router listens; default: the endpoint itself (only that address: give tls/0.0.0.0:PORT for every interface).")] = None,
     certs: Annotated[Optional[Path], typer.Option("--certs", help="Folder with ca.pem and NAME.pem/NAME.key per process (deploy/secure/make-test-ca.sh makes one).")] = None,
     certs_at: Annotated[Optional[str], typer.Option("--certs-at", help="Where the certificates (and the router's credentials.txt) will be on the hosts, e.g. /etc/dilic/certs; default: --certs (and --out).")] = None,
     auth: Annotated[str, typer.Option("--auth", help="mtls: per-process certificates; password: user names and passwords; both.")] = "mtls",
@@ -97,7 +97,7 @@ def lockdown(
         credentials = str(Path(certs_at) / "credentials.txt" if certs_at else (out / "credentials.txt").resolve())
         _write(out / "credentials.txt", "".join(f"{n}:{p}\n" for n, p in passwords.items()), secret=True)
     _write(out / "router.json5", access.router_config(
-        listen=[listen or f"{scheme}/0.0.0.0:{port}"], acl=acl, tls=tls(None), credentials_file=credentials),
+        listen=[listen or endpoint], acl=acl, tls=tls(None), credentials_file=credentials),
         secret=False)
     for name in names:
         _write(out / f"{name}.json5", access.client_config(

@@ -408,9 +408,11 @@ def router(
     listen: ListenOpt = None, connect: ConnectOpt = None, zenoh_config: ZenohConfigOpt = None,
 ) -> None:
     """A Zenoh router for teams that want a hub (zenohd is not on PyPI; this session is one).
-    With a configuration from `dilic lockdown`, it holds the team's access-control list."""
+    With a configuration from `dilic lockdown`, it holds the team's access-control list.
+    It listens only where it is told: no interface is opened by default."""
     if not listen and zenoh_config is None and not os.environ.get("ZENOH_CONFIG"):
-        listen = ["tcp/0.0.0.0:7447"]
+        fail("give --listen ENDPOINT, the address the team reaches, e.g. --listen tcp/10.0.0.2:7447 "
+             "(tcp/0.0.0.0:7447 opens every interface), or --zenoh-config FILE")
     with _graceful() as stop, _bus(zenoh_config, listen, connect, "router") as bus:
         console.print(f"router listening on {listen or bus.listening()}; Ctrl-C to stop")
         while not stop.wait(0.5):

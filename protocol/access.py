@@ -127,14 +127,20 @@ def router_config(*, listen: list[str], acl: dict, tls: dict | None, credentials
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "access_control": acl,
     }
-    transport: dict = {}
+    # Strangers who open a link and then say nothing are dropped after 2 s (Zenoh's
+    # default: 10 s), and up to 1000 of them may wait at once (default: 100), so that
+    # a flood of idle connections leaves room for the team (docs/reliability.md).
+    transport: dict = {"unicast": {"accept_timeout": ACCEPT_TIMEOUT_MS, "accept_pending": ACCEPT_PENDING}}
     if tls is not None:
         transport["link"] = {"tls": tls}
     if credentials_file is not None:
         transport["auth"] = {"usrpwd": {"dictionary_file": credentials_file}}
-    if transport:
-        conf["transport"] = transport
+    conf["transport"] = transport
     return conf
+
+
+ACCEPT_TIMEOUT_MS = 2000  # a link that has not completed its handshake within this is closed
+ACCEPT_PENDING = 1000  # links in their handshake at once
 
 
 def client_config(*, connect: list[str], tls: dict | None, user: str | None = None,

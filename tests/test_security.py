@@ -213,3 +213,44 @@ def test_no_member_certificate_can_serve_as_the_router(procs, tmp_path):
     # with the router's certificate the session opens, and only the missing coordinator ends it
     code, log = outcomes["router"]
     assert code != 0 and "no coordinator of experiment 'paper' answered" in log, log
+
+
+def test_a_flood_of_idle_connections_leaves_room_for_the_team(procs, tmp_path):
+    """300 strangers open a link to the router's TLS port, some starting a handshake, and say
+    nothing more: a member's session still opens within 2 s. (On zenoh 1.10 here the default
+    accept settings passed this too; the router's configuration bounds them anyway: idle
+    links are closed after 2 s, 1000 may wait at once.)"""
+    import socket
+    import time
+
+    import zenoh
+
+    certs = tmp_path / "certs"
+    make_test_ca(certs, *TEAM)
+    port = free_port()
+    conf_dir = lockdown(procs, tmp_path, "--certs", str(certs), "--endpoint", f"tls/localhost:{port}")
+    router = json.loads((conf_dir / "router.json5").read_text())
+    assert router["listen"]["endpoints"] == [f"tls/localhost:{port}"]  # only the address it is given
+    assert router["transport"]["unicast"] == {"accept_timeout": 2000, "accept_pending": 1000}
+    r = procs.start("router", "--zenoh-config", str(conf_dir / "router.json5"), name="router")
+    wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
+    strangers = []
+    try:
+        for k in range(300):
+            s = socket.create_connection(("127.0.0.1", port), timeout=5)
+            if k % 2:
+                s.sendall(b"\x16\x03\x01\x02\x00")  # the start of a TLS ClientHello, never finished
+            strangers.append(s)
+        t0 = time.monotonic()
+        session = zenoh.open(zenoh.Config.from_file(str(conf_dir / "operator.json5")))
+        opened = time.monotonic() - t0
+        session.close()
+    finally:
+        for s in strangers:
+            s.close()
+    assert opened < 2.0, f"a member's session took {opened:.2f} s to open"
+
+
+def test_dilic_router_listens_only_where_it_is_told(procs):
+    p = procs.start("router", name="router")
+    assert procs.wait(p, 30) == 2 and "give --listen ENDPOINT" in procs.log(p)
