@@ -71,6 +71,12 @@ def team_roles(experiment: str, neighbours: Mapping[int, Iterable[int]]) -> list
     return roles
 
 
+def _intersect(a: str, b: str) -> bool:
+    """Two key expressions (chunks may be ``*``) that some key matches both."""
+    x, y = a.split("/"), b.split("/")
+    return len(x) == len(y) and all(p == q or "*" in (p, q) for p, q in zip(x, y))
+
+
 def _rule(rid: str, flow: str, messages: list[str], key_exprs: list[str]) -> dict | None:
     if not key_exprs:
         return None
@@ -81,20 +87,27 @@ def access_control(experiment: str, roles: list[Role], auth: str) -> dict:
     """The ``access_control`` section of the router's configuration.
 
     Ingress is what a client sends through the router, egress what the router
-    hands it. Declarations of subscribers and queryables of the team may reach
-    every member (a publisher must learn who listens); no data does unless a
-    rule allows it, and nothing at all reaches or leaves a process that matches
-    no subject (default deny)."""
+    hands it. A role learns of the subscribers only on the keys it writes (its
+    publishers must learn who listens), of the queryables only on the keys it
+    asks, and of the token watchers only on its own tokens: the team's map
+    (who listens to what) is no one's but the router's. No data reaches a role
+    unless a rule allows it, and nothing at all reaches or leaves a process that
+    matches no subject (default deny)."""
     if auth not in AUTH_MODES:
         raise ValueError(f"auth must be one of {AUTH_MODES}, not {auth!r}")
-    rules: list[dict] = [{
-        "id": "team declarations", "permission": "allow", "flows": ["egress"],
-        "messages": ["declare_subscriber", "declare_queryable", "declare_liveliness_subscriber"],
-        "key_exprs": [f"{keys.root(experiment)}/**"],
-    }]
+    rules: list[dict] = []
     subjects, policies = [], []
+
+    def declared(kind: str, mine: list[str]) -> list[str]:
+        # the declarations (as declared: a wildcard stays one) of the other roles that meet my keys
+        return sorted({k for o in roles for k in getattr(o, kind) if any(_intersect(k, m) for m in mine)})
+
     for r in roles:
         own = [
+            _rule(f"{r.name} learns its listeners", "egress", ["declare_subscriber"], declared("reads", r.writes)),
+            _rule(f"{r.name} learns its servers", "egress", ["declare_queryable"], declared("serves", r.asks)),
+            _rule(f"{r.name} learns its watchers", "egress", ["declare_liveliness_subscriber"],
+                  declared("watches", r.tokens)),
             _rule(f"{r.name} writes", "ingress", ["put"], r.writes),
             _rule(f"{r.name} receives", "egress", ["put"], r.reads),
             _rule(f"{r.name} subscribes", "ingress", ["declare_subscriber"], r.reads),
@@ -114,8 +127,7 @@ def access_control(experiment: str, roles: list[Role], auth: str) -> dict:
         if auth in ("password", "both"):
             subject["usernames"] = [r.name]
         subjects.append(subject)
-        policies.append({"id": r.name, "rules": ["team declarations"] + [rule["id"] for rule in own],
-                         "subjects": [r.name]})
+        policies.append({"id": r.name, "rules": [rule["id"] for rule in own], "subjects": [r.name]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
 
 

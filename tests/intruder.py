@@ -1,6 +1,8 @@
 """Tries to join a locked-down team, read its keys and write well-formed messages
 on them, until stdin closes (for tests). Prints one JSON line: whether the
-session opened (and why not), and how many samples it received per key.
+session opened (and why not), how many samples it received per key, and which
+of the team's keys it saw a subscriber on (``listeners``, through a publisher's
+matching status) or a queryable on (``servers``, through a querier's).
 
     python tests/intruder.py CONFIG.json5 EXPERIMENT
 
@@ -46,6 +48,12 @@ with session:
     alive = [keys.alive(exp), keys.coordinator_alive(exp)] + [keys.agent_alive(exp, i) for i in (1, 2, 3)]
     subs = [session.declare_subscriber(k, count) for k in data]
     subs += [session.liveliness().declare_subscriber(k, count, history=True) for k in alive]
+    # Declarations: who listens on, and who serves, each key of the team (what the map shows).
+    team = [k for k in data[1:]] + [keys.agent_halted(exp, i) for i in (1, 2, 3)]
+    remote = zenoh.Locality.REMOTE  # not its own subscriptions above
+    pubs = {k: session.declare_publisher(k, allowed_destination=remote) for k in team}
+    queriers = {k: session.declare_querier(k, allowed_destination=remote)
+                for k in [keys.agent_config(exp, i) for i in (1, 2, 3)] + [keys.team_status(exp), keys.stop_request(exp)]}
     print(json.dumps({"ready": True}), flush=True)
     # Messages that would change the team's numbers if they got through.
     forged = [(keys.trial_stop(exp), TrialStop(experiment=exp, iteration=k, reason="intruder")) for k in range(1, 6)]
@@ -55,7 +63,11 @@ with session:
                for k in range(1, 6) for s in range(3)]
     forged.append((keys.end(exp), End(experiment=exp, reason="intruder")))
     sent = 0
+    listeners: set[str] = set()  # seen at any time while the team ran
+    servers: set[str] = set()
     while not done.is_set():
+        listeners.update(k for k, p in pubs.items() if p.matching_status.matching)
+        servers.update(k for k, q in queriers.items() if q.matching_status.matching)
         for key, msg in forged:
             session.put(key, encode(msg), allowed_destination=zenoh.Locality.REMOTE)  # not to itself
             sent += 1
@@ -71,4 +83,5 @@ with session:
     for s in subs:
         s.undeclare()
     with lock:
-        print(json.dumps({"opened": True, "sent": sent, "received": dict(received)}), flush=True)
+        print(json.dumps({"opened": True, "sent": sent, "received": dict(received), "listeners": sorted(listeners),
+                          "servers": sorted(servers)}), flush=True)

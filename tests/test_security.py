@@ -125,6 +125,15 @@ def test_mutual_tls_and_the_acl_keep_out_whoever_is_not_the_team(procs, tmp_path
     assert no_role["opened"] and no_role["sent"] > 0 and no_role["received"] == {}
     # the operator may only ask the coordinator: the team's status, nothing else
     assert set(operator["received"]) == {"reply:dilic/paper/status"}
+    # and the team's map is not its to see: no listener anywhere, only the two queryables it may ask
+    assert operator["listeners"] == [] and operator["servers"] == ["dilic/paper/control/stop", "dilic/paper/status"]
+    # a member learns who listens on its own keys (agent 1 on its state: the positive control; the
+    # coordinator's subscriptions to every agent's halts, reports and statuses) and who serves the
+    # slices, but not who listens to anyone else: the neighbour map stays the router's
+    assert "dilic/paper/agent/2/state" in member["listeners"]
+    assert not [k for k in member["listeners"] if k.endswith(("/state", "/hello")) and "/agent/2/" not in k]
+    assert member["servers"] and set(member["servers"]) <= {f"dilic/paper/agent/{i}/config" for i in (1, 2, 3)}
+    assert no_role["listeners"] == [] and no_role["servers"] == []
     # agent 2 reads what agent 2 may read (agent 1's state: the positive control) and nothing else
     assert member["received"].get("dilic/paper/agent/1/state", 0) > 0
     allowed = {f"dilic/paper/{k}" for k in ("agent/1/state", "agent/1/hello", "trial/start", "trial/stop",
