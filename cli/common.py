@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
+import signal
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -173,3 +174,15 @@ def resume_writer(folder: Path, **given):
         return results_mod.ResultsWriter.resume(folder)
     except DilicError as err:
         fail(str(err))
+
+
+def terminate_like_ctrl_c() -> None:
+    """SIGTERM (`kill PID`, systemd stopping a unit) ends this command as Ctrl-C does:
+    the trial in progress is not recorded, and the agent processes it started end.
+    SIGINT too, explicitly: a shell without job control starts a background command
+    (`dilic run ... &` in a script) with SIGINT ignored, and Python then leaves it so."""
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)

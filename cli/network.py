@@ -24,7 +24,7 @@ from dilic.protocol.messages import StopRequest
 
 from .common import (
     ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, err_console, fail, finish_run,
-    ResumeOpt, load_experiment, results_folder, resume_writer, trial_progress,
+    ResumeOpt, load_experiment, results_folder, resume_writer, terminate_like_ctrl_c, trial_progress,
 )
 
 app = typer.Typer()
@@ -153,7 +153,7 @@ def coordinator(
 ) -> None:
     """Serve the agents their configuration, run the trials, write the results folder."""
     _logging(verbose, coordinator=True)
-    _terminate_like_ctrl_c()
+    terminate_like_ctrl_c()
     writer = None
     if resume is not None:
         writer = resume_writer(resume, config=config, iterations=iterations, dt=dt, seed=seed, out=out, set_=set_,
@@ -218,7 +218,7 @@ def run(
 ) -> None:
     """The coordinator here and one OS process per agent, over Zenoh on loopback."""
     _logging(verbose, coordinator=True)
-    _terminate_like_ctrl_c()
+    terminate_like_ctrl_c()
     writer = None
     if resume is not None:  # the agents resume from the folder's checkpoints
         writer = resume_writer(resume, config=config, iterations=iterations, dt=dt, seed=seed, out=out, set_=set_,
@@ -248,18 +248,6 @@ def run(
             fail(str(err), code=1)
         finally:
             _cleanup(procs)
-
-
-def _terminate_like_ctrl_c() -> None:
-    """SIGTERM (`kill PID`, systemd stopping a unit) ends this command as Ctrl-C does:
-    the trial in progress is not recorded, and the agent processes it started end.
-    SIGINT too, explicitly: a shell without job control starts a background command
-    (`dilic run ... &` in a script) with SIGINT ignored, and Python then leaves it so."""
-    def interrupt(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, interrupt)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _cleanup(procs: list[subprocess.Popen], grace: float = 5.0) -> None:

@@ -13,7 +13,8 @@ from dilic.agents.simulate import ENGINES, simulate as run_simulation
 
 from .common import (
     FAILING_EXIT, ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, ResumeOpt, SeedOpt, SetOpt, console,
-    err_console, fail, finish_run, results_folder, load_experiment, resume_writer, show_summary, trial_progress,
+    err_console, fail, finish_run, results_folder, load_experiment, resume_writer, show_summary,
+    terminate_like_ctrl_c, trial_progress,
 )
 
 app = typer.Typer()
@@ -34,6 +35,7 @@ def simulate(
     resume: ResumeOpt = None,
 ) -> None:
     """Run the experiment with every agent in this process."""
+    terminate_like_ctrl_c()
     if engine not in ENGINES:
         fail(f"--engine {engine}: give one of {', '.join(ENGINES)}")
     writer = None
