@@ -273,7 +273,8 @@ def test_a_websocket_client_receives_a_running_teams_states_from_dilic_run_foxgl
 
     websockets = pytest.importorskip("websockets")
     port = free_port()
-    p = procs.start("run", "--iterations", "40", "--dt", "0.002", "--no-plots", "--out", str(tmp_path / "run"),
+    # long enough to outlast a slow start under load (the test ends it with Ctrl-C once a state came)
+    p = procs.start("run", "--iterations", "300", "--dt", "0.002", "--no-plots", "--out", str(tmp_path / "run"),
                     "--foxglove", str(port), name="run")
 
     async def client():
