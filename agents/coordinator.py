@@ -20,7 +20,7 @@ from . import model_files
 from .core import arms, ends
 from .bus import Bus
 from .config import Arm, Experiment
-from .core.metrics import AgentResult, TrialResult, impedance_error, reference_table, trial_metrics
+from .core.metrics import TrialResult, agent_result, reference_table
 from .core.trial_length import draw_length, samples_of
 
 log = logging.getLogger(__name__)
@@ -72,9 +72,8 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         scale = "inertia" if arm.model == "urdf" else "unit"
     if scale == "inertia":
         scale = arms.inertia_diagonal(arm, start)
-    if arm.model == "urdf":
-        model = arms.UrdfModel(arm.urdf, tuple(arm.joints) if arm.joints else None, columns=list(arm.columns))
-        arm.column_scale = model.column_scale([1.0] * model.n if scale == "unit" else scale)
+    if arm.model == "urdf":  # the columns' scales depend on D (the slice has none yet)
+        arm.column_scale = arms.urdf_model(arm).column_scale([1.0] * len(start) if scale == "unit" else scale)
     return AgentConfig(
         experiment=exp.name, run=run, agent=i, dt=exp.dt, samples=exp.samples, arm=arm,
         # The plant starts aligned (A3): the robot is placed at q_0(0) + eps_i0. This is
@@ -264,9 +263,7 @@ class Coordinator:
                 log.warning("trial %d: agent %d learned from the profiles of trial %d, not %d "
                             "(it had no checkpoint of this run after trial %d)",
                             start.iteration, i, rep.base, start.iteration - 1, rep.base)
-            gamma = impedance_error(rep.q, rep.qd, rep.tau_l, self._q0, self._q0d,
-                                    self.exp.agent(i).offset, gains.lam)
-            agents[i] = AgentResult(report=rep, gamma=gamma, metrics=trial_metrics(gamma, rep.tau, self.exp.dt))
+            agents[i] = agent_result(rep, self._q0, self._q0d, self.exp.agent(i).offset, gains.lam, self.exp.dt)
         self._running = None
         self._lost = {}
         if end.status.kind in ends.FAILURES:

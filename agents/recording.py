@@ -29,7 +29,7 @@ from dilic.protocol.messages import KINDS, PROTOCOL_VERSION, AgentReport, Messag
 
 from .bus import Bus
 from .config import Experiment, parse
-from .core.metrics import impedance_error, reference_table, trial_metrics
+from .core.metrics import TrialResult, agent_result, reference_table
 from .errors import DilicError
 
 EXPERIMENT_METADATA = "dilic.experiment"
@@ -173,10 +173,10 @@ def recorded_metrics(path: str | Path, experiment: Experiment | None = None) -> 
     rows = []
     for k in sorted(reports):
         lam = exp.gains_at(k).lam
-        for i, rep in sorted(reports[k].items()):
-            gamma = impedance_error(rep.q, rep.qd, rep.tau_l, q0, q0d, exp.agent(i).offset, lam)
-            rows.append({"iteration": k, "agent": i, "samples": rep.samples, "trial_length": rep.samples * exp.dt,
-                         **trial_metrics(gamma, rep.tau, exp.dt), "status": rep.status.text})
+        agents = {i: agent_result(rep, q0, q0d, exp.agent(i).offset, lam, exp.dt) for i, rep in reports[k].items()}
+        any_rep = next(iter(agents.values())).report
+        rows += TrialResult(iteration=k, samples=any_rep.samples, trial_length=any_rep.samples * exp.dt,
+                            agents=agents, executed=any_rep.samples, status=any_rep.status).rows(exp.dt)
     return rows
 
 

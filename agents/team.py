@@ -52,10 +52,11 @@ class TeamEngine:
     def __init__(self, *, coordinator: Coordinator, bus: InMemoryBus, checkpoints: dict[int, Path] | None = None) -> None:
         self.co, self.bus = coordinator, bus
         exp = coordinator.exp
-        if uncompiled(exp):
-            arm = exp.arm_of(uncompiled(exp)[0])
+        others = uncompiled(exp)
+        if others:
+            arm = exp.arm_of(others[0])
             raise DilicError(
-                f"the team engine runs only the paper's two-link arm on its own model; agents {uncompiled(exp)} have "
+                f"the team engine runs only the paper's two-link arm on its own model; agents {others} have "
                 f"model = {arm.model!r}, plant = {arm.plant!r} (a model or plant called from Python each sample): "
                 f"run them with --engine services (the default for such arms)")
         self.members: list[_Member] = []

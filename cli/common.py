@@ -186,3 +186,11 @@ def terminate_like_ctrl_c() -> None:
 
     signal.signal(signal.SIGTERM, interrupt)
     signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def interrupted(out: Path, done: int, total: int, command: str, how: str = "") -> typer.Exit:
+    """Say what an interrupted run recorded and the command that resumes it; the exit to raise."""
+    held = f"trials 1-{done} of {total} are recorded" if done else "no trial was recorded"
+    err_console.print(f"interrupted: {held} in {out}; continue with `dilic {command} --resume {out}`{how}",
+                      highlight=False)
+    return typer.Exit(130)

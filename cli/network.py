@@ -23,8 +23,8 @@ from dilic.protocol import keys
 from dilic.protocol.messages import StopRequest
 
 from .common import (
-    ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, err_console, fail, finish_run,
-    ResumeOpt, load_experiment, results_folder, resume_writer, terminate_like_ctrl_c, trial_progress,
+    ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, fail, finish_run,
+    ResumeOpt, interrupted, load_experiment, results_folder, resume_writer, terminate_like_ctrl_c, trial_progress,
 )
 
 app = typer.Typer()
@@ -132,12 +132,9 @@ def _coordinate(exp, out: Path, bus, join_timeout: float, resume, command: str, 
                                  f"again") from None
             raise
         except KeyboardInterrupt:
-            done = node.writer.recorded if node.writer is not None else 0
-            held = f"trials 1-{done} of {exp.iterations} are recorded" if done else "no trial was recorded"
             how = " (with the same --listen / --connect)" if command == "coordinator" else ""
-            err_console.print(f"interrupted: {held} in {out}; continue with `dilic {command} --resume {out}`{how}",
-                              highlight=False)
-            raise typer.Exit(130) from None
+            raise interrupted(out, node.writer.recorded if node.writer is not None else 0, exp.iterations, command,
+                              how) from None
     finish_run(out, plots)
 
 

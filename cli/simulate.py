@@ -13,7 +13,7 @@ from dilic.agents.simulate import ENGINES, simulate as run_simulation
 
 from .common import (
     FAILING_EXIT, ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, ResumeOpt, SeedOpt, SetOpt, console,
-    err_console, fail, finish_run, results_folder, load_experiment, resume_writer, show_summary,
+    fail, finish_run, interrupted, results_folder, load_experiment, resume_writer, show_summary,
     terminate_like_ctrl_c, trial_progress,
 )
 
@@ -59,11 +59,8 @@ def simulate(
             run_simulation(experiment=exp, out=None if writer else out, on_trial=on_trial, engine=engine,
                            keep_trials=keep_trials, resume=writer)
     except KeyboardInterrupt:
-        done = results_mod.read(out).iterations[-1:] if (out / "metrics.csv").exists() else []
-        held = f"trials 1-{done[0]} of {exp.iterations} are recorded" if done else "no trial was recorded"
-        err_console.print(f"interrupted: {held} in {out}; continue with `dilic simulate --resume {out}`",
-                          highlight=False)
-        raise typer.Exit(130) from None
+        done = results_mod.read(out).iterations[-1] if (out / "metrics.csv").exists() else 0
+        raise interrupted(out, done, exp.iterations, "simulate") from None
     except DilicError as err:  # the bar is gone before the reason is printed
         fail(str(err))
     finish_run(out, plots)

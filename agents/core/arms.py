@@ -102,7 +102,9 @@ def _pinocchio():
 @functools.lru_cache(maxsize=32)
 def _urdf_model(text: str, joints: tuple[str, ...] | None):
     """The Pinocchio model of a URDF's text, reduced to ``joints`` (the others locked at
-    their neutral position); raises ConfigError naming what is wrong."""
+    their neutral position), its joint names and its base columns (:func:`base_columns`);
+    raises ConfigError naming what is wrong. Cached: a configuration is validated, and
+    each agent's slice made, from the same text."""
     pin = _pinocchio()
     try:
         model = pin.buildModelFromXML(text)
@@ -127,7 +129,7 @@ def _urdf_model(text: str, joints: tuple[str, ...] | None):
         raise ConfigError(f"arm.urdf: joints {names} include a continuous (unbounded) joint, whose position "
                           f"Pinocchio keeps as (cos, sin); give it limits (type=\"revolute\") or leave it out "
                           f"with arm.joints")
-    return model, tuple(names)
+    return model, tuple(names), base_columns(model, pin)
 
 
 def base_columns(model, pin, samples: int = 64, seed: int = 0) -> tuple[list[int], np.ndarray]:
@@ -172,10 +174,9 @@ class UrdfModel:
                  column_scale: list[float] | None = None) -> None:
         pin = _pinocchio()
         self._pin = pin
-        self.model, self.joints = _urdf_model(text, joints)
+        self.model, self.joints, (cols, beta) = _urdf_model(text, joints)
         self.data = self.model.createData()
         self.n = self.model.nv
-        cols, beta = base_columns(self.model, pin)
         self.columns = np.array(columns if columns is not None else cols, dtype=np.int64)
         self.p = len(self.columns)
         pi = np.concatenate([self.model.inertias[i].toDynamicParameters() for i in range(1, self.model.njoints)])
@@ -206,6 +207,11 @@ class UrdfModel:
         rms = np.sqrt(acc / samples)
         target = 10.0 * np.sqrt(self.n / self.p)
         return [float(r / target) if r > 0 else 1.0 for r in rms]
+
+    def inertia(self, q: list[float]) -> list[float]:
+        """The diagonal of M(q) [kg m^2]."""
+        M = self._pin.crba(self.model, self.data, np.asarray(q, dtype=np.float64))
+        return [float(x) for x in np.diag(M)]
 
     def limits(self) -> tuple[list[float], list[float], list[float]]:
         """q_min, q_max [rad] and speed limits [rad/s] of the URDF (its own where finite
@@ -304,28 +310,37 @@ def params(arm) -> int:
     return TwoLinkModel.p if arm.model == "two_link" else len(arm.columns)
 
 
+def _two_link(arm):
+    from .plant import TwoLink
+
+    return TwoLink(m=arm.m, l=arm.l, lc=arm.lc, I=arm.I, g=arm.g)
+
+
+def urdf_model(arm) -> UrdfModel:
+    """The model of a ``urdf`` arm slice (``protocol.messages.ArmSlice``), its columns and scales."""
+    return UrdfModel(arm.urdf, tuple(arm.joints) if arm.joints else None, columns=list(arm.columns),
+                     column_scale=list(arm.column_scale))
+
+
 def inertia_diagonal(arm, q: list[float]) -> list[float]:
     """The diagonal of M(q) [kg m^2] of an arm slice's model at pose ``q`` (``gains.input_scale
     = "inertia"``)."""
     if arm.model == "two_link":
-        from .plant import TwoLink, mass_matrix
+        from .plant import mass_matrix
 
-        M = mass_matrix(TwoLink(m=arm.m, l=arm.l, lc=arm.lc, I=arm.I, g=arm.g), list(q))
+        M = mass_matrix(_two_link(arm), list(q))
         return [M[0][0], M[1][1]]
-    model = UrdfModel(arm.urdf, tuple(arm.joints) if arm.joints else None, columns=list(arm.columns))
-    M = model._pin.crba(model.model, model.data, np.asarray(q, dtype=np.float64))
-    return [float(x) for x in np.diag(M)]
+    return urdf_model(arm).inertia(q)
 
 
 def build(arm, dt: float, tab: np.ndarray) -> tuple[ArmModel, Plant]:
     """The model and the plant of an arm slice (``protocol.messages.ArmSlice``), with the
     net external torque ``tab`` (2S+1, 2, n) of the agent's tables."""
     if arm.model == "two_link":
-        model = TwoLinkModel(arm.g, [arm.m * arm.l * arm.lc, arm.m * arm.lc + arm.m * arm.l, arm.m * arm.lc])
+        model = TwoLinkModel(arm.g, _two_link(arm).theta)
         plant = TwoLinkPlant(two_link_constants(arm), dt, tab)
     else:
-        model = UrdfModel(arm.urdf, tuple(arm.joints) if arm.joints else None, columns=list(arm.columns),
-                          column_scale=list(arm.column_scale))
+        model = urdf_model(arm)
         plant = UrdfPlant(model, dt, tab)
     if arm.plant == "mujoco":
         plant = MujocoPlant(arm.mjcf, model.joints, dt, tab)

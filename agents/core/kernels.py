@@ -349,6 +349,27 @@ def team_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains, rate
     return samples
 
 
+@njit(inline="always", **_JIT)
+def _lfilter_pass(b, a, zi, src, dst, forward, z0, z1):
+    """One pass of scipy's lfilter (direct form II transposed, 2nd order) down the rows of
+    ``src`` into ``dst``, forward or backward, from the initial state ``zi`` scaled by the
+    first row it reads; the columns' recurrences interleaved."""
+    L, m = src.shape
+    b0, b1, b2, a1, a2 = b[0], b[1], b[2], a[1], a[2]
+    k0 = 0 if forward else L - 1
+    for c in range(m):
+        z0[c] = zi[0] * src[k0, c]
+        z1[c] = zi[1] * src[k0, c]
+    for i in range(L):
+        k = i if forward else L - 1 - i
+        for c in range(m):
+            xn = src[k, c]
+            yn = z0[c] + b0 * xn
+            z0[c] = z1[c] + xn * b1 - yn * a1
+            z1[c] = xn * b2 - yn * a2
+            dst[k, c] = yn
+
+
 @njit(**_JIT)
 def filtfilt_columns(b, a, zi, X, out):
     """``scipy.signal.filtfilt(b, a, X, axis=0)`` for a 2nd-order filter (len(b) = len(a) = 3,
@@ -368,25 +389,6 @@ def filtfilt_columns(b, a, zi, X, out):
             ext[i, c] = 2 * X[0, c] - X[n - i, c]
             ext[n + S + i, c] = 2 * X[S - 1, c] - X[S - 2 - i, c]
     ext[n:n + S] = X
-    b0, b1, b2, a1, a2 = b[0], b[1], b[2], a[1], a[2]
-    for c in range(m):
-        z0[c] = zi[0] * ext[0, c]
-        z1[c] = zi[1] * ext[0, c]
-    for k in range(L):  # forward
-        for c in range(m):
-            xn = ext[k, c]
-            yn = z0[c] + b0 * xn
-            z0[c] = z1[c] + xn * b1 - yn * a1
-            z1[c] = xn * b2 - yn * a2
-            y[k, c] = yn
-    for c in range(m):
-        z0[c] = zi[0] * y[L - 1, c]
-        z1[c] = zi[1] * y[L - 1, c]
-    for k in range(L - 1, -1, -1):  # backward: the reversed sequence, forward, reversed back
-        for c in range(m):
-            xn = y[k, c]
-            yn = z0[c] + b0 * xn
-            z0[c] = z1[c] + xn * b1 - yn * a1
-            z1[c] = xn * b2 - yn * a2
-            ext[k, c] = yn
+    _lfilter_pass(b, a, zi, ext, y, True, z0, z1)
+    _lfilter_pass(b, a, zi, y, ext, False, z0, z1)  # backward: the reversed sequence, forward, reversed back
     out[:] = ext[n:n + S]

@@ -67,6 +67,13 @@ class AgentResult:
     metrics: dict[str, float]  # section 8
 
 
+def agent_result(report: AgentReport, q0: np.ndarray, q0d: np.ndarray, eps: Sequence[float], lam: Sequence[float],
+                 dt: float) -> AgentResult:
+    """An agent's trial from its report: gamma (it needs q_0 and eps_i0) and its metrics."""
+    gamma = impedance_error(report.q, report.qd, report.tau_l, q0, q0d, eps, lam)
+    return AgentResult(report=report, gamma=gamma, metrics=trial_metrics(gamma, report.tau, dt))
+
+
 @dataclass
 class TrialResult:
     iteration: int
