@@ -20,7 +20,7 @@ import uuid
 from collections.abc import Callable
 from pathlib import Path
 
-from dilic.protocol import keys
+from dilic.protocol import access, keys
 from dilic.protocol.messages import End, Hello, Message, Status, StopRequest, TeamStatus, TrialLine
 
 from .bus import Bus
@@ -159,7 +159,8 @@ class CoordinatorNode:
         # a resumed run goes on with the P its failed trials backed off
         failures = early_ends(self.writer.rows).failures if self.writer is not None else 0
         self.co = Coordinator(experiment=experiment, bus=bus, run=self.run_id, failures=failures)
-        self.alive: set[int] = set()
+        self.alive: set[int] = set()  # agents whose token is up
+        self.sessions: dict[str, set[str]] = {}  # identity: its sessions at the router (a locked-down team)
         self._stops: queue.SimpleQueue[tuple[str, int | None]] = queue.SimpleQueue()  # (reason, at_sample)
         self.statuses: dict[int, Status] = {}
         self.history: collections.deque[TrialLine] = collections.deque(maxlen=HISTORY)  # for dilic watch
@@ -171,6 +172,7 @@ class CoordinatorNode:
         bus.subscribe(keys.agent_statuses(name), self._on_status)
         bus.serve(keys.team_status(name), self._team_status)
         bus.watch_tokens(keys.agent_alive(name, "*"), self._on_token)
+        bus.watch_tokens(keys.router_sessions(), self._on_session)
         bus.declare_token(keys.coordinator_alive(name))
 
     def _on_stop_request(self, key: str, payload: Message | None) -> Message:
@@ -202,21 +204,61 @@ class CoordinatorNode:
             if self._ended:  # it left because the experiment is over
                 log.info("agent %d: left", i)
                 return
+            if i in self.doubled():  # one of its two sessions left (its trials are held anyway)
+                log.info("agent %d: its presence token went with one of its sessions", i)
+                return
             log.warning("agent %d: gone (its process ended or its link was lost)", i)
             self.co.agent_lost(i, "process ended or unreachable")
 
+    def doubled(self) -> dict[int, list[str]]:
+        """Agents whose credential more than one session holds at the router (the
+        sessions' Zenoh ids): they count as absent, since no one can tell which
+        session is the agent. Known only in a locked-down team (``dilic router``)."""
+        return {i: sorted(z) for i in self.co.ids if len(z := self.sessions.get(access.agent_name(i), ())) > 1}
+
+    def ready(self) -> set[int]:
+        return self.alive - set(self.doubled())
+
+    def _on_session(self, key: str, alive: bool) -> None:
+        at = keys.session_of(key)
+        if at is None:
+            return
+        who, zid = at
+        held = self.sessions.setdefault(who, set())
+        before = len(held)
+        (held.add if alive else held.discard)(zid)
+        if len(held) == before:
+            return
+        i = next((i for i in self.co.ids if access.agent_name(i) == who), None)
+        if len(held) > 1 and who == "coordinator":
+            log.warning("the coordinator's credential is held by %d sessions at the router (%s): another "
+                        "process has it", len(held), ", ".join(sorted(held)))
+        if i is None:
+            return
+        if len(held) > 1:
+            log.warning("agent %d: its credential (%s) is held by %d sessions at the router (%s): another process "
+                        "has it, or the agent reconnected before its old link's lease ended; agent %d counts as "
+                        "absent until one session is left", i, who, len(held), ", ".join(sorted(held)), i)
+            self.co.stop(f"agent {i}'s credential is held by {len(held)} sessions at the router")
+        elif before > 1:
+            log.info("agent %d: one session again", i)
+
     def wait_for_agents(self, timeout: float) -> None:
         ids = set(self.co.ids)
-        if not self.bus.run_until(lambda: ids <= self.alive, timeout):
+        if not self.bus.run_until(lambda: ids <= self.ready(), timeout):
             absent = sorted(ids - self.alive - self.co.configured)
             waiting = sorted((ids - self.alive) & self.co.configured)
+            doubled = self.doubled()
             msg = f"agents {absent} did not join within {timeout:g} s" if absent else f"the team was not ready within {timeout:g} s"
             if waiting:
                 msg += f" (agents {waiting} have their configuration and wait for their neighbours)"
-            raise DilicError(
-                f"{msg}; start each missing agent with "
-                f"`dilic agent --id I --experiment {self.exp.name} --connect <this coordinator's endpoint>`"
-            )
+            if absent or waiting:
+                msg += (f"; start each missing agent with `dilic agent --id I --experiment {self.exp.name} "
+                        "--connect <this coordinator's endpoint>`")
+            for i, z in doubled.items():
+                msg += (f"; agent {i}'s credential is held by {len(z)} sessions at the router ({', '.join(z)}): stop "
+                        f"the process that should not have it, or revoke {access.agent_name(i)}'s certificate")
+            raise DilicError(msg)
 
     def run(self, *, join_timeout: float = 60.0, rejoin_timeout: float = 120.0,
             on_trial: Callable[[TrialResult, list[dict]], None] | None = None) -> list[dict]:
@@ -226,8 +268,8 @@ class CoordinatorNode:
         rows: list[dict] = []
         try:
             for k in range(self.first, self.exp.iterations + 1):
-                if k > self.first and set(self.co.ids) - self.alive:
-                    log.warning("trial %d waits for agents %s to come back", k, sorted(set(self.co.ids) - self.alive))
+                if k > self.first and set(self.co.ids) - self.ready():
+                    log.warning("trial %d waits for agents %s to come back", k, sorted(set(self.co.ids) - self.ready()))
                     self.wait_for_agents(rejoin_timeout)
                 with self.bus.lock:
                     start = self.co.start(k)

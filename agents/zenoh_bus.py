@@ -22,6 +22,7 @@ from pathlib import Path
 
 import zenoh
 
+from dilic.protocol import keys
 from dilic.protocol.codec import decode, encode
 from dilic.protocol.messages import Message
 
@@ -225,3 +226,47 @@ class ZenohBus(Bus):
             if first:
                 log.warning("refused a message on %s: %s (counting further ones)", key, reason)
             return None
+
+
+class SessionTokens:
+    """In ``dilic router``: a liveliness token (``keys.router_session``) for each
+    session the router authenticated, so that the coordinator sees a member's
+    credential held by two sessions at once (Zenoh itself accepts any number).
+    Link events queue up in a channel; :meth:`poll`, from the router's own loop
+    (zenoh's API is not called from its callbacks), declares and undeclares the
+    tokens and returns what changed, for the log."""
+
+    def __init__(self, bus: ZenohBus) -> None:
+        self._session = bus.session
+        self._events = bus.session.info.declare_link_events_listener(zenoh.handlers.FifoChannel(4096), history=True)
+        self._links: Counter[tuple[str, str]] = Counter()  # (identity, zid): its open links
+        self._tokens: dict[tuple[str, str], zenoh.LivelinessToken] = {}
+
+    def sessions(self, identity: str) -> list[str]:
+        return sorted(z for i, z in self._tokens if i == identity)
+
+    def poll(self) -> list[str]:
+        changed = []
+        while (event := self._events.try_recv()) is not None:
+            ident, zid = event.link.auth_identifier, str(event.link.zid)
+            if not ident or not keys.IDENTITY.fullmatch(ident):
+                continue  # unauthenticated (no access list), or not a name a key can hold
+            at = (ident, zid)
+            if event.kind == zenoh.SampleKind.PUT:
+                self._links[at] += 1
+                if at not in self._tokens:
+                    self._tokens[at] = self._session.liveliness().declare_token(keys.router_session(ident, zid))
+                    changed.append(ident)
+            elif self._links[at] > 0:
+                self._links[at] -= 1
+                if not self._links[at]:
+                    del self._links[at]
+                    self._tokens.pop(at).undeclare()
+                    changed.append(ident)
+        return changed
+
+    def close(self) -> None:
+        self._events.undeclare()
+        for token in self._tokens.values():
+            token.undeclare()
+        self._tokens.clear()

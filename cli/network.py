@@ -23,7 +23,7 @@ from dilic.protocol import keys
 from dilic.protocol.messages import StopRequest
 
 from .common import (
-    ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, fail, finish_run,
+    ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, err_console, fail, finish_run,
     ResumeOpt, interrupted, load_experiment, results_folder, resume_writer, terminate_like_ctrl_c, trial_progress,
 )
 
@@ -398,10 +398,20 @@ def router(
     if not listen and zenoh_config is None and not os.environ.get("ZENOH_CONFIG"):
         fail("give --listen ENDPOINT, the address the team reaches, e.g. --listen tcp/10.0.0.2:7447 "
              "(tcp/0.0.0.0:7447 opens every interface), or --zenoh-config FILE")
+    from dilic.agents.zenoh_bus import SessionTokens
+
     with _graceful() as stop, _bus(zenoh_config, listen, connect, "router") as bus:
+        sessions = SessionTokens(bus)
         console.print(f"router listening on {listen or bus.listening()}; Ctrl-C to stop")
-        while not stop.wait(0.5):
-            pass
+        try:
+            while not stop.wait(0.05):
+                for who in sessions.poll():
+                    held = sessions.sessions(who)
+                    if len(held) > 1:
+                        err_console.print(f"warning: {who} has {len(held)} sessions ({', '.join(held)}): its "
+                                          "credential is in use by another process", highlight=False)
+        finally:
+            sessions.close()
 
 
 @app.command()

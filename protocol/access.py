@@ -53,7 +53,8 @@ def team_roles(experiment: str, neighbours: Mapping[int, Iterable[int]]) -> list
         reads=[keys.agents_halted(x), keys.agent_reports(x), keys.agent_statuses(x)],
         serves=[keys.agent_config(x, "*"), keys.stop_request(x), keys.team_status(x)],
         tokens=[keys.coordinator_alive(x)],
-        watches=[keys.agent_alive(x, "*")],
+        # the router's token per authenticated session: one session per member
+        watches=[keys.agent_alive(x, "*"), keys.router_sessions()],
     )]
     for i, nbs in sorted(neighbours.items()):
         nbs = sorted(nbs)

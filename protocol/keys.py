@@ -1,4 +1,7 @@
-"""Key expressions, all under ``dilic/<experiment>/`` (the README lists them)."""
+"""Key expressions, all under ``dilic/<experiment>/`` but the router's session
+tokens (the README lists them)."""
+
+import re
 
 
 def root(experiment: str) -> str:
@@ -76,6 +79,29 @@ def stop_request(experiment: str) -> str:
 
 def end(experiment: str) -> str:
     return f"dilic/{experiment}/control/end"
+
+
+def router_session(identity: str, zid: str) -> str:
+    """Liveliness token ``dilic router`` holds for each session it authenticated:
+    the session's identity (certificate common name or user name) and Zenoh id.
+    ``@router`` is a verbatim chunk: no wildcard over a team's keys matches it, and
+    the access list lets no member declare it."""
+    return f"dilic/@router/session/{identity}/{zid}"
+
+
+def router_sessions() -> str:
+    return "dilic/@router/session/*/*"
+
+
+IDENTITY = re.compile(r"[A-Za-z0-9_.-]+")  # an identity that can be a key chunk
+
+
+def session_of(key: str) -> tuple[str, str] | None:
+    """(identity, zid) of a :func:`router_session` key, or None."""
+    parts = key.split("/")
+    if len(parts) == 5 and parts[:3] == ["dilic", "@router", "session"]:
+        return parts[3], parts[4]
+    return None
 
 
 def agent_id(key: str) -> int | None:

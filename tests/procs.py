@@ -45,6 +45,10 @@ class Procs:
         self.procs.append((p, log))
         return p
 
+    def started(self, name: str) -> list[subprocess.Popen]:
+        """The processes started with a name beginning with ``name``."""
+        return [q for q, log in self.procs if log.stem.startswith(name)]
+
     def log(self, p: subprocess.Popen) -> str:
         return next(log for q, log in self.procs if q is p).read_text()
 

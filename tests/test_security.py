@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from dilic.protocol import keys
+
 from .conftest import make_test_ca, simulated_metrics
 from .procs import Procs, free_port, wait_until
 
@@ -70,21 +72,31 @@ def outcome(p: subprocess.Popen, out: Path) -> dict:
     return json.loads(out.read_text().splitlines()[-1])
 
 
-def run_team(procs, tmp_path, conf_dir: Path, args: list[str], confs: list[Path]) -> list[dict]:
+def run_team(procs, tmp_path, conf_dir: Path, args: list[str], confs: list[Path],
+             twin: int | None = None) -> list[dict]:
     """The router, the intruders (trying from before the team joins until it is done),
-    then the coordinator and agents of ``conf_dir``."""
+    then the coordinator and agents of ``conf_dir``. ``twin``: the index of an intruder
+    holding a member's credential; it keeps the team from starting (two sessions of one
+    member), so it leaves once the coordinator has said so and both agents have joined."""
     r = procs.start("router", "--zenoh-config", str(conf_dir / "router.json5"), name="router")
     wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
     tries = intruders(confs, tmp_path)
+    results: dict[int, dict] = {}
     try:
         co = procs.start("coordinator", *args, "--zenoh-config", str(conf_dir / "coordinator.json5"),
                          "--out", str(tmp_path / "run"), "--verbose", name="co")
         for i in (1, 2):
             procs.start("agent", "--id", str(i), "--zenoh-config", str(conf_dir / f"agent-{i}.json5"),
                         "--checkpoint", str(tmp_path / f"agent-{i}.npz"), name=f"agent{i}")
+        if twin is not None:
+            wait_until(lambda: "held by 2 sessions" in procs.log(co) and "agent 1: joined" in procs.log(co)
+                       and "agent 2: joined" in procs.log(co), 120, "the team to join beside the twin")
+            assert "started" not in procs.log(co)
+            results[twin] = outcome(*tries[twin])
         assert procs.wait(co, 240) == 0, procs.log(co)
     finally:
-        results = [outcome(p, out) for p, out in tries]
+        results.update({n: outcome(p, out) for n, (p, out) in enumerate(tries) if n not in results})
+    results = [results[n] for n in range(len(tries))]
     assert (tmp_path / "run" / "metrics.csv").read_text() == simulated_metrics(args, tmp_path / "sim")
     return results
 
@@ -119,8 +131,10 @@ def test_mutual_tls_and_the_acl_keep_out_whoever_is_not_the_team(procs, tmp_path
         conf_dir / "operator.json5",
         conf_dir / "agent-2.json5",  # a member, trying to write agent 1's keys and read its slice
     ]
+    # the member's is a second session of agent 2: no trial starts until it has left; the states
+    # it forged for trial 1 would be agent 2's first ones (kept between trials) had they got through
     no_cert, other_ca, no_role, operator, member = run_team(
-        procs, tmp_path, conf_dir, ["--iterations", "2", "--dt", "0.002"], confs)
+        procs, tmp_path, conf_dir, ["--iterations", "2", "--dt", "0.002"], confs, twin=4)
     assert not no_cert["opened"] and not other_ca["opened"]
     assert no_role["opened"] and no_role["sent"] > 0 and no_role["received"] == {}
     # the operator may only ask the coordinator: the team's status, nothing else
@@ -134,8 +148,8 @@ def test_mutual_tls_and_the_acl_keep_out_whoever_is_not_the_team(procs, tmp_path
     assert not [k for k in member["listeners"] if k.endswith(("/state", "/hello")) and "/agent/2/" not in k]
     assert member["servers"] and set(member["servers"]) <= {f"dilic/paper/agent/{i}/config" for i in (1, 2, 3)}
     assert no_role["listeners"] == [] and no_role["servers"] == []
-    # agent 2 reads what agent 2 may read (agent 1's state: the positive control) and nothing else
-    assert member["received"].get("dilic/paper/agent/1/state", 0) > 0
+    # agent 2 reads what agent 2 may read (agent 1's hellos: the positive control) and nothing else
+    assert member["received"].get("dilic/paper/agent/1/hello", 0) > 0
     allowed = {f"dilic/paper/{k}" for k in ("agent/1/state", "agent/1/hello", "trial/start", "trial/stop",
                                              "control/end", "alive/agent/1", "alive/coordinator")}
     assert set(member["received"]) <= allowed
@@ -263,3 +277,102 @@ def test_a_flood_of_idle_connections_leaves_room_for_the_team(procs, tmp_path):
 def test_dilic_router_listens_only_where_it_is_told(procs):
     p = procs.start("router", name="router")
     assert procs.wait(p, 30) == 2 and "give --listen ENDPOINT" in procs.log(p)
+
+
+def twin(conf_dir: Path, tmp_path: Path, agent: int, *forged: str) -> subprocess.Popen:
+    """A second session holding agent ``agent``'s certificate and presence token (and
+    the ``forged`` tokens)."""
+    out = tmp_path / f"twin-{len(list(tmp_path.glob('twin-*')))}.out"
+    with open(out, "w") as f:
+        p = subprocess.Popen([sys.executable, str(Path(__file__).parent / "twin.py"),
+                              str(conf_dir / f"agent-{agent}.json5"), keys.agent_alive("paper", agent), *forged],
+                             stdin=subprocess.PIPE, stdout=f, text=True)
+    wait_until(lambda: "ready" in out.read_text() or p.poll() is not None, 60, "the twin session")
+    assert p.poll() is None, "the twin's session did not open"
+    return p
+
+
+def leave(p: subprocess.Popen) -> None:
+    p.stdin.close()
+    try:
+        p.wait(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
+def locked_team(procs, tmp_path) -> tuple[Path, subprocess.Popen]:
+    certs = tmp_path / "certs"
+    make_test_ca(certs, *TEAM)
+    conf_dir = lockdown(procs, tmp_path, "--certs", str(certs), "--endpoint", f"tls/localhost:{free_port()}")
+    r = procs.start("router", "--zenoh-config", str(conf_dir / "router.json5"), name="router")
+    wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
+    return conf_dir, r
+
+
+def start_team(procs, tmp_path, conf_dir: Path, args: list[str]) -> subprocess.Popen:
+    co = procs.start("coordinator", *args, "--zenoh-config", str(conf_dir / "coordinator.json5"),
+                     "--out", str(tmp_path / "run"), "--verbose", name="co")
+    for i in (1, 2):
+        procs.start("agent", "--id", str(i), "--zenoh-config", str(conf_dir / f"agent-{i}.json5"),
+                    "--checkpoint", str(tmp_path / f"agent-{i}.npz"), name=f"agent{i}")
+    return co
+
+
+DOUBLED = "agent 1's credential is held by 2 sessions at the router"
+
+
+def wait_logs(procs, cond, timeout: float, what: str, *shown: subprocess.Popen) -> None:
+    try:
+        wait_until(cond, timeout, what)
+    except AssertionError as err:
+        raise AssertionError("\n".join([str(err), *(procs.log(p) for p in shown)])) from None
+
+
+def test_a_second_session_of_a_member_holds_the_team_until_it_leaves(procs, tmp_path):
+    """Issue 14: a session with agent 1's certificate and token, open before the team
+    joins. Zenoh accepts it; the router reports every authenticated session, so the
+    coordinator counts agent 1 absent and starts no trial while two sessions hold its
+    credential; once the second leaves, the run is the one `dilic simulate` gives. The
+    router's session tokens are its own: the twin's forgery of one, saying that agent 2
+    has a second session, is stopped by the access list."""
+    conf_dir, router = locked_team(procs, tmp_path)
+    t = twin(conf_dir, tmp_path, 1, keys.router_session("agent-2", "5" * 32))
+    args = ["--iterations", "3"]
+    try:
+        co = start_team(procs, tmp_path, conf_dir, args)
+        wait_logs(procs, lambda: "held by 2 sessions" in procs.log(co) and "agent 2: joined" in procs.log(co), 60,
+                  "the coordinator to see two sessions and agent 2", co, router, *procs.started("agent"))
+        assert "started" not in procs.log(co)
+        assert "warning: agent-1 has 2 sessions" in procs.log(router)
+    finally:
+        leave(t)
+    assert procs.wait(co, 240) == 0, procs.log(co)
+    log = procs.log(co)
+    assert "agent 1: one session again" in log and "gone" not in log and "agent 2: its credential" not in log, log
+    assert (tmp_path / "run" / "metrics.csv").read_text() == simulated_metrics(args, tmp_path / "sim")
+
+
+def test_a_second_session_during_a_trial_stops_it_and_the_run_goes_on(procs, tmp_path):
+    """The same session, opened while trial 2 runs: that trial stops (its rows say why),
+    the next trial waits until it has left, and the run completes the rest."""
+    import csv
+
+    conf_dir, router = locked_team(procs, tmp_path)
+    co = start_team(procs, tmp_path, conf_dir, ["--iterations", "5"])
+    wait_logs(procs, lambda: "trial 2: started" in procs.log(co), 120, "trial 2", co, *procs.started("agent"))
+    t = twin(conf_dir, tmp_path, 1)
+    try:
+        wait_logs(procs, lambda: "held by 2 sessions" in procs.log(co), 60, "the coordinator to see two sessions",
+                  co, router)
+    finally:
+        leave(t)
+    assert procs.wait(co, 240) == 0, procs.log(co)
+    log = procs.log(co)
+    assert "agent 1: one session again" in log and "gone" not in log, log
+    with open(tmp_path / "run" / "metrics.csv") as f:
+        status = {int(r["iteration"]): r["status"] for r in csv.DictReader(f)}
+    stopped = [k for k, s in status.items() if s != "complete"]
+    assert len(stopped) == 1 and status[stopped[0]] == f"stopped: {DOUBLED}", status
+    assert sorted(status) == [1, 2, 3, 4, 5] and stopped[0] >= 2, status
