@@ -77,6 +77,10 @@ class Bus(ABC):
         no condition to wait for: it need not wake for every message)."""
         self.poll(timeout)
 
+    def drain(self) -> None:
+        """Handle what has arrived, without waiting."""
+        self.poll(0.0)
+
     def run_until(self, done: Callable[[], bool], timeout: float) -> bool:
         """Poll until ``done()`` or ``timeout`` s pass; returns ``done()``."""
         deadline = time.monotonic() + timeout

@@ -12,8 +12,8 @@ import numpy as np
 
 from dilic.protocol import keys
 from dilic.protocol.messages import (
-    AgentConfig, AgentReport, ArmSlice, Bounds, End, Ending, Halted, LeaderSlice, Message, NeighbourSlice, QFilter, TrialEnd,
-    TrialStart, TrialStop,
+    AgentConfig, AgentReport, ArmSlice, Bounds, End, Ending, Halted, LeaderSlice, Message, NeighbourSlice, Pace, QFilter,
+    TrialEnd, TrialStart, TrialStop,
 )
 
 from . import model_files
@@ -148,12 +148,12 @@ class Coordinator:
         f = self.exp.gains.backoff ** self.failures
         return [f * p for p in P] if f != 1.0 else P
 
-    def start(self, k: int) -> TrialStart:
+    def start(self, k: int, pace: Pace | None = None) -> TrialStart:
         e = self.exp
         self._length, S_k = self.draw(k)
         M_d, C_d, K_d = e.impedance.at(k)
         msg = TrialStart(experiment=e.name, iteration=k, samples=S_k, M_d=M_d, C_d=C_d, K_d=K_d,
-                         P=self.P_at(k))
+                         P=self.P_at(k), pace=pace)
         self._reports, self._halts, self._lost, self._causes = {}, {}, {}, []
         self._target, self._stopped, self._end = None, False, None
         self._running = msg

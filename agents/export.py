@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .results import COLUMNS, Results
+from .core.metrics import columns
+from .results import Results
 
 UNITS = {
     "t": "s", "q": "rad", "qd": "rad/s", "tau_l": "N m", "tau": "N m", "gamma": "rad/s", "delta": "rad/s",
@@ -33,8 +34,8 @@ MEANING = {
 def mat_contents(res: Results) -> dict:
     """The dict ``scipy.io.savemat`` writes: nested dicts become MATLAB structs."""
     metrics: dict = {}
-    for c in COLUMNS:
-        vals = [r[c] for r in res.rows]
+    for c in columns(res.rows):
+        vals = [r.get(c, float("nan")) for r in res.rows]
         metrics[c] = np.array(vals, dtype=object) if c == "status" else np.array(vals, dtype=float)
     trials = {}
     for k in res.iterations:

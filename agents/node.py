@@ -21,7 +21,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 from dilic.protocol import access, keys
-from dilic.protocol.messages import End, Hello, Message, Status, StopRequest, TeamStatus, TrialLine
+from dilic.protocol.messages import ClockReading, End, Hello, Message, Pace, Status, StopRequest, TeamStatus, TrialLine
+
+from . import realtime
 
 from .bus import Bus
 from .config import Experiment
@@ -36,6 +38,11 @@ HELLO_PERIOD = 0.05  # s between hellos while the handshake runs
 DEFAULT_WATCHDOG = 1.0  # s without a steppable sample before a trial is ended
 STATUS_PERIOD = 0.5  # s between an agent's status messages
 HISTORY = 30  # trials a team status carries (dilic watch draws them)
+IDLE = 0.02  # s an agent's loop sleeps between trials (a paced trial's t0 is START_LEAD after its start is sent)
+START_LEAD = 0.1  # s from a paced trial's start message to its t0
+DEFAULT_HOLD = 20  # periods an agent of a paced trial waits for a neighbour's late state
+DEFAULT_SPIN = 100e-6  # s of a paced sleep waited out awake (a wake-up from sleep is late by tens of us)
+OFFSET_WARN = 1e-3  # s of clock offset from the coordinator that an agent warns of
 
 
 class Handshake:
@@ -85,12 +92,27 @@ def default_checkpoint(experiment: str, agent: int) -> Path:
     return base / "dilic" / experiment / f"agent-{agent}.npz"
 
 
+def clock_offset(bus: Bus, experiment: str, tries: int = 5) -> tuple[float, float] | None:
+    """This host's clock minus the coordinator's, and its uncertainty (half the
+    shortest of ``tries`` round trips) [s]; None if the coordinator did not answer."""
+    best = None
+    for _ in range(tries):
+        t1 = time.time()
+        msg = _locked(bus, bus.request, keys.clock(experiment), 1.0, ClockReading(experiment=experiment))
+        t2 = time.time()
+        if isinstance(msg, ClockReading) and (best is None or t2 - t1 < 2 * best[1]):
+            best = ((t1 + t2) / 2 - msg.time, (t2 - t1) / 2)
+    return best
+
+
 def run_agent(
     *, agent: int, experiment: str, bus: Bus, checkpoint: Path | None = None,
     stop: threading.Event | None = None, join_timeout: float = 60.0, watchdog: float = DEFAULT_WATCHDOG,
+    spin: float = DEFAULT_SPIN,
 ) -> AgentService | None:
     """Serve as agent ``agent`` until the coordinator ends the experiment or ``stop`` is set
-    (None: stopped before the coordinator answered)."""
+    (None: stopped before the coordinator answered). ``spin``: the end of each sleep
+    to a paced sample's time that is waited out awake."""
     stop = stop or threading.Event()
     # A second process with a live id is refused by the coordinator (fetch_config raises).
     deadline = time.monotonic() + join_timeout
@@ -107,6 +129,13 @@ def run_agent(
     with bus.lock:
         svc = AgentService(config=config, bus=bus, checkpoint=checkpoint)
     log.info("agent %d: configured (%d neighbours%s)", agent, len(svc.neighbour_ids), ", leader" if svc.leader else "")
+    offset = clock_offset(bus, experiment)
+    if offset is not None:
+        svc.clock_offset = offset[0]
+        (log.warning if abs(offset[0]) > OFFSET_WARN else log.info)(
+            "agent %d: this host's clock is %+.3f ms from the coordinator's (+- %.3f ms)%s", agent, offset[0] * 1e3,
+            offset[1] * 1e3, "; paced trials assume clocks in sync (chrony or PTP)" if abs(offset[0]) > OFFSET_WARN
+            else "")
     with bus.lock:
         shake = Handshake(svc, bus)
     status_key = keys.agent_status(experiment, agent)
@@ -124,6 +153,7 @@ def run_agent(
         bus.idle(HELLO_PERIOD / 2)
     bus.declare_token(keys.agent_alive(experiment, agent))
     log.info("agent %d: ready", agent)
+    spin_ns = round(spin * 1e9)
     while not stop.is_set() and not svc.ended:
         with bus.lock:
             now = time.monotonic()
@@ -132,7 +162,14 @@ def run_agent(
             if now >= next_status:  # for `dilic status`, through the coordinator
                 next_status = now + STATUS_PERIOD
                 bus.publish(status_key, svc.status())
-        bus.idle(0.05)
+            wake = svc.next_wake()
+        if wake is None:
+            bus.idle(IDLE)
+        else:  # a paced trial: look again at the next sample's time, or a period on while it waits
+            realtime.sleep_until(min(wake, time.monotonic_ns() + round(IDLE * 1e9)), spin_ns)
+            bus.drain()  # queue delivery: what came in
+            with bus.lock:
+                svc.pace()
     return svc
 
 
@@ -145,10 +182,13 @@ class CoordinatorNode:
     """The coordinator's process loop; :meth:`run` drives every trial."""
 
     def __init__(self, *, experiment: Experiment, bus: Bus, out: Path | None = None,
-                 resume: ResultsWriter | None = None) -> None:
+                 resume: ResultsWriter | None = None, rate: float | None = None, hold: int = DEFAULT_HOLD) -> None:
         """A new run writing to ``out`` (None: no results folder), or, with ``resume``,
-        the run of that folder, continued after its last recorded trial."""
+        the run of that folder, continued after its last recorded trial. ``rate``:
+        pace the trials at this many samples per second (None: as fast as the team
+        can); ``hold``: the periods an agent waits for a neighbour's late state."""
         self.exp, self.bus = experiment, bus
+        self.rate, self.hold = rate, hold
         if resume is not None:
             self.writer, self.run_id = resume, resume.run
         else:
@@ -171,6 +211,7 @@ class CoordinatorNode:
         bus.serve(keys.stop_request(name), self._on_stop_request)
         bus.subscribe(keys.agent_statuses(name), self._on_status)
         bus.serve(keys.team_status(name), self._team_status)
+        bus.serve(keys.clock(name), lambda key, payload: ClockReading(experiment=name, time=time.time()))
         bus.watch_tokens(keys.agent_alive(name, "*"), self._on_token)
         bus.watch_tokens(keys.router_sessions(), self._on_session)
         bus.declare_token(keys.coordinator_alive(name))
@@ -271,8 +312,10 @@ class CoordinatorNode:
                 if k > self.first and set(self.co.ids) - self.ready():
                     log.warning("trial %d waits for agents %s to come back", k, sorted(set(self.co.ids) - self.ready()))
                     self.wait_for_agents(rejoin_timeout)
+                pace = None if self.rate is None else Pace(t0=time.time() + START_LEAD, period=1 / self.rate,
+                                                          hold=self.hold)
                 with self.bus.lock:
-                    start = self.co.start(k)
+                    start = self.co.start(k, pace)
                 self.iteration = k
                 log.info("trial %d: started, %d samples", k, start.samples)
                 stopped = None  # when the trial was stopped

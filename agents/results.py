@@ -4,7 +4,8 @@
     manifest.jsonl       the run's journal, append-only and fsynced line by line:
                          the run (its id), each recorded trial with its rows,
                          each resume; `dilic coordinator --resume` reads it
-    metrics.csv          one row per iteration and agent (columns: metrics.COLUMNS)
+    metrics.csv          one row per iteration and agent (columns: metrics.COLUMNS, then
+                         metrics.TIMING_COLUMNS in a paced run)
     trials/trial-KKKK.npz  per trial: t, and per agent q, qd, tau_l, gamma, delta,
                          tau (executed samples) and the learned profiles after it
     checkpoints/agent-I.npz  each agent's own learned profiles (written by the agent)
@@ -20,6 +21,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import io
+import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +32,7 @@ from .core import ends
 from .config import Experiment, parse
 from .errors import ConfigError
 from .core.metrics import TrialResult
-from .core.metrics import COLUMNS, sample_times
+from .core.metrics import COLUMNS, TIMING_COLUMNS, columns, sample_times
 from .storage import Manifest, atomic_write_text, save_npz
 
 
@@ -44,7 +46,8 @@ def checkpoint_file(out: Path, agent: int) -> Path:
 
 def _row_text(row: dict, columns: tuple[str, ...] = COLUMNS) -> list[str]:
     # repr of a float is the shortest text that reads back to the same float
-    return [repr(row[c]) if isinstance(row[c], float) else str(row[c]) for c in columns]
+    # a row of an unpaced trial in a run paced later has no timing: empty cells
+    return [repr(v) if isinstance(v := row.get(c, ""), float) else str(v) for c in columns]
 
 
 MANIFEST_VERSION = 1
@@ -162,7 +165,7 @@ class ResultsWriter:
 
 
 def metrics_csv(rows: list[dict]) -> str:
-    return csv_text(COLUMNS, rows)
+    return csv_text(columns(rows), rows)
 
 
 def csv_text(columns: tuple[str, ...], rows: list[dict]) -> str:
@@ -215,6 +218,10 @@ def read(out: str | Path) -> Results:
             for c in COLUMNS:
                 v = rec[c]
                 row[c] = int(v) if c in ("iteration", "agent", "samples") else v if c == "status" else float(v)
+            for c in TIMING_COLUMNS:
+                if c in rec:
+                    v = rec[c]
+                    row[c] = int(v) if c in ("periods", "missed_periods") and v.isdigit() else float(v or "nan")
             rows.append(row)
     return Results(out=out, experiment=exp, rows=rows)
 
@@ -260,6 +267,43 @@ class EarlyEnds:
 
     def first_failure(self) -> tuple[int, str] | None:
         return next(((k, t) for k, t in sorted(self.statuses.items()) if ends.kind_of(t) in ends.FAILURES), None)
+
+
+@dataclass
+class AgentTiming:
+    """How one agent kept the periods of a paced run, over its trials."""
+
+    agent: int
+    trials: int  # paced trials it reported on
+    periods: int
+    missed: int
+    late_p50: float  # median of its trials' median lateness [us]
+    late_p99: float  # the worst of its trials' p99 [us]
+    late_max: float  # [us]
+    clock_offset: float  # its last measured offset from the coordinator's clock [us] (nan: not measured)
+
+    @property
+    def missed_share(self) -> float:
+        return self.missed / self.periods if self.periods else 0.0
+
+
+MISSED_FAILING = 0.01  # a paced run in which an agent missed more than this share of its periods failed
+
+
+def timing(rows: list[dict]) -> list[AgentTiming]:
+    """Per agent, the periods of the paced trials of ``rows`` (empty: not a paced run)."""
+    out = []
+    for i in sorted({r["agent"] for r in rows}):
+        rs = [r for r in rows if r["agent"] == i and isinstance(r.get("periods"), int)]
+        if not rs:
+            continue
+        offsets = [r["clock_offset_us"] for r in rs if not math.isnan(r["clock_offset_us"])]
+        out.append(AgentTiming(
+            agent=i, trials=len(rs), periods=sum(r["periods"] for r in rs), missed=sum(r["missed_periods"] for r in rs),
+            late_p50=float(np.median([r["lateness_p50_us"] for r in rs])),
+            late_p99=max(r["lateness_p99_us"] for r in rs), late_max=max(r["lateness_max_us"] for r in rs),
+            clock_offset=offsets[-1] if offsets else float("nan")))
+    return out
 
 
 def early_ends(rows: list[dict]) -> EarlyEnds:

@@ -13,6 +13,7 @@ its configuration slice (:func:`fetch_config` asks the coordinator for it).
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import operator
@@ -25,13 +26,15 @@ import numpy as np
 
 from dilic.protocol import keys
 from dilic.protocol.messages import (
-    AgentConfig, AgentReport, AgentState, End, Ending, Halted, Message, Status, TrialEnd, TrialStart, TrialStop,
+    AgentConfig, AgentReport, AgentState, End, Ending, Halted, Message, Status, Timing, TrialEnd, TrialStart,
+    TrialStop,
 )
 
 from .bus import Bus
 from .core import arms, ends, kernels, tables
 from .core.impedance import split
 from .core.law import Profiles, end_trial, extend, hold_start, load_q_filter, q_filter
+from .core.pacing import Pacer
 from .errors import DilicError
 from .storage import Checkpoint, load_checkpoint, save_checkpoint
 
@@ -76,13 +79,13 @@ def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples:
 
 
 def trial_report(c: AgentConfig, *, iteration: int, samples: int, status: Ending, base: int, traj: np.ndarray,
-                 profiles: Profiles) -> AgentReport:
+                 profiles: Profiles, timing: Timing | None = None) -> AgentReport:
     """The report of one trial: the trajectory ``traj`` (S_k, 5, n) up to ``samples``, and the profiles kept."""
     tr = traj[:samples]
     return AgentReport(
         experiment=c.experiment, iteration=iteration, agent=c.agent, samples=samples, status=status, base=base,
         q=tr[:, 0].copy(), qd=tr[:, 1].copy(), tau_l=tr[:, 2].copy(), tau=tr[:, 3].copy(), delta=tr[:, 4].copy(),
-        **profiles.arrays(),
+        **profiles.arrays(), timing=timing,
     )
 
 
@@ -109,6 +112,7 @@ class _Trial:
     halted: bool = False  # stopped stepping; waits for the TrialEnd
     heard: dict[int, int] = field(default_factory=dict)  # last sample received from each neighbour
     g2: float = 0.0  # sum over the published states of |gamma_hat|^2
+    pacer: Pacer | None = None  # a paced trial's periods
 
 
 def _rms(t: _Trial) -> float:
@@ -266,6 +270,9 @@ class AgentService:
         self.ended = False  # the coordinator declared the experiment over
         self._last_rms = 0.0  # rms gamma_hat of the last trial (for the live view)
         self._progress = 0.0  # monotonic time of the last trial start or step (watchdog)
+        self.clock_offset: float | None = None  # this host's clock minus the coordinator's [s], if measured
+        self._warned = 0  # monotonic time [ns] of the last warning of a missed period (one a second)
+        self._tick = 0  # monotonic time [ns] of the pacing loop's last look at a paced trial
         self._row = {j: 1 + k for k, j in enumerate(tb.neighbours)}  # the neighbours' rows of X
         self._state_key = keys.agent_state(self.experiment, self.id)
         self._state_keys = {keys.agent_state(self.experiment, j): j for j in tb.neighbours}
@@ -332,10 +339,26 @@ class AgentService:
             gains=tables.gains_array(gains, msg.P, c.input_scale), rates=tables.trial_rates(c, tb, gains, msg.P), ref=tb.ref(gains),
             prev=self.profiles, prof=self.profiles.copy(), X=X, traj=np.zeros((S_k, 5, tb.n)), stop_at=S_k,
         )
+        if msg.pace is not None:
+            self.trial.pacer = self._pacer(msg.iteration, msg.pace, S_k)
         self.inbox.forget_before(msg.iteration)
         self._progress = time.monotonic()
         self._publish_state()
         self._advance()
+
+    def _pacer(self, iteration: int, pace, samples: int) -> Pacer:
+        # t0 is on the coordinator's clock: the hosts' clocks are assumed in sync (chrony, PTP)
+        now = time.monotonic_ns()
+        t0 = round(pace.t0 * 1e9) - (time.time_ns() - now)
+        if t0 < now:
+            log.warning("agent %d: trial %d started %.3f ms after its t0 (a slow start message, or this host's "
+                        "clock is ahead of the coordinator's)", self.id, iteration, (now - t0) / 1e6)
+        # no collection pauses in a paced trial: collected now (before t0), then nothing until it ends
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        self._tick = max(now, t0)
+        return Pacer(t0, round(pace.period * 1e9), pace.hold, samples)
 
     def _on_stop(self, key: str, msg: Message) -> None:
         if not isinstance(msg, TrialStop) or msg.experiment != self.experiment:
@@ -410,6 +433,31 @@ class AgentService:
             self._finish(None, ends.status(ends.STOPPED, "coordinator lost"))
         self._unconfirmed = True
 
+    def next_wake(self) -> int | None:
+        """When a paced trial's loop must look again (monotonic ns); None: no paced trial running."""
+        t = self.trial
+        if t is None or t.pacer is None or t.halted:
+            return None
+        return t.pacer.next_wake(time.monotonic_ns())
+
+    def pace(self) -> None:
+        """A paced trial's tick: step the sample due if its inputs are here; end the
+        trial (deadline) if a neighbour's state is later than the hold allows."""
+        t = self.trial
+        if t is None or t.pacer is None or t.halted:
+            return
+        self._advance()
+        p, now = t.pacer, time.monotonic_ns()
+        # after a stall of this agent's own (its loop did not run for two periods), what its
+        # neighbours sent meanwhile may not be delivered yet: it judges them a period later
+        stalled, self._tick = now - self._tick > 2 * p.period, now
+        if not t.halted and not stalled and p.overdue(now):
+            got = self.inbox.get(t.iteration, t.s) or {}
+            missing = [j for j in self.tables.neighbours if j not in got]
+            self._halt(ends.status(
+                ends.DEADLINE, f"agent {self.id} had no state from agent {', '.join(map(str, missing))} for sample "
+                f"{t.s} within {p.hold} periods ({p.hold * p.period / 1e6:g} ms)", agent=self.id, sample=t.s))
+
     def status(self) -> Status:
         t = self.trial
         return Status(experiment=self.experiment, agent=self.id,
@@ -432,12 +480,14 @@ class AgentService:
         t = self.trial
         if t is None or t.halted:
             return
-        inbox, row, stepper, out = self.inbox, self._row, self.stepper, self.stepper.out
+        inbox, row, stepper, out, pacer = self.inbox, self._row, self.stepper, self.stepper.out, t.pacer
         m, X = len(self._row), t.X
         while t.s < t.stop_at or (t.probe and t.s == t.stop_at):
             got = inbox.get(t.iteration, t.s)
             if m and (got is None or len(got) < m):
                 return
+            if pacer is not None and not pacer.due(time.monotonic_ns()):
+                return  # the pacing loop steps it at its time
             s = t.s
             if m:
                 for j, msg in got.items():
@@ -455,7 +505,18 @@ class AgentService:
             t.s = s + 1
             if t.s < t.stop_at or (t.probe and t.s == t.stop_at):
                 self._publish_state()
+            if pacer is not None:
+                self._done(pacer, t)
         self._halt(None)
+
+    def _done(self, pacer: Pacer, t: _Trial) -> None:
+        now = time.monotonic_ns()
+        pacer.done(now)
+        if pacer.last_miss and now - self._warned >= 1_000_000_000:  # warnings: one a second at most
+            self._warned = now
+            log.warning("agent %d: sample %d of trial %d was done %.3f ms late: %d periods missed (%d in this trial)",
+                        self.id, t.s - 1, t.iteration, pacer.last_late / 1e6, pacer.last_miss,
+                        pacer.missed)
 
     def _halt(self, cause: Ending | None) -> None:
         """Stop stepping (``cause``: why this agent cannot go on, None if it reached the
@@ -472,13 +533,18 @@ class AgentService:
         agent got, when there is no team to agree with), learn, checkpoint, report."""
         t, c = self.trial, self.config
         self.trial = None
+        if t.pacer is not None:
+            gc.unfreeze()
+            gc.enable()
         self._last_rms = _rms(t)
         keep = t.s if samples is None else min(samples, t.s)
         self.profiles = learned_profiles(c, t.prof, t.prev, samples=keep, written=t.written, status=status)
         self.last_iteration = t.iteration
         self.checkpointer.save(c.run, t.iteration, self.profiles, self._before)
+        timing = t.pacer.timing(self.clock_offset) if t.pacer is not None else None
         self.bus.publish(keys.agent_report(self.experiment, self.id), trial_report(
-            c, iteration=t.iteration, samples=keep, status=status, base=t.base, traj=t.traj, profiles=self.profiles))
+            c, iteration=t.iteration, samples=keep, status=status, base=t.base, traj=t.traj, profiles=self.profiles,
+            timing=timing))
 
     def _drop(self, reason: str) -> None:
         self.inbox.drop(reason)

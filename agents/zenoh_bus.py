@@ -135,6 +135,10 @@ class ZenohBus(Bus):
         else:
             self.poll(timeout)
 
+    def drain(self) -> None:
+        if not self.direct:  # direct delivery: handled as it came
+            self.poll(0.0)
+
     def poll(self, timeout: float, batch: int = 256) -> bool:
         """Wait up to ``timeout`` s for a delivery. Direct delivery: handlers ran as
         messages arrived. Queue delivery: run up to ``batch`` of them now (a busy

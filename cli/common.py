@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as _dt
+import math
 import os
 import signal
 from collections.abc import Iterator
@@ -79,7 +80,7 @@ def default_out(name: str) -> Path:
     return out
 
 
-FAILING_EXIT = 3  # the exit status of a run whose trials mostly ended on safety stops or divergence
+FAILING_EXIT = 3  # a run whose trials mostly ended on safety stops or divergence, or that missed its periods
 
 
 def summary_table(summaries: list[AgentSummary], complete: int, total: int) -> Table:
@@ -114,24 +115,49 @@ def show_early_ends(early: results_mod.EarlyEnds) -> None:
             "team and sample time: see docs/learning.md (a smaller dt, or the gains).", highlight=False)
 
 
-def show_summary(res: results_mod.Results) -> results_mod.EarlyEnds:
+def timing_table(timing: list[results_mod.AgentTiming]) -> Table:
+    table = Table(title=f"Periods of the paced trials ({timing[0].trials} per agent)" if timing else "Periods")
+    for name in ("agent", "periods", "missed", "lateness p50", "p99 (worst trial)", "max", "clock offset"):
+        table.add_column(name, justify="right")
+    for t in timing:
+        bad = t.missed_share > results_mod.MISSED_FAILING
+        missed = f"{t.missed} ({100 * t.missed_share:.3g} %)"
+        table.add_row(str(t.agent), str(t.periods), f"[red]{missed}[/]" if bad else missed, f"{t.late_p50:.0f} us",
+                      f"{t.late_p99:.0f} us", f"{t.late_max:.0f} us",
+                      "-" if math.isnan(t.clock_offset) else f"{t.clock_offset:+.0f} us")
+    return table
+
+
+def show_summary(res: results_mod.Results) -> tuple[results_mod.EarlyEnds, bool]:
+    """What ended early, the periods of a paced run, the learning; returns the early
+    ends and whether a paced run missed too many periods."""
     early = results_mod.early_ends(res.rows)
     show_early_ends(early)
+    timing = results_mod.timing(res.rows)
+    late = [t for t in timing if t.missed_share > results_mod.MISSED_FAILING]
+    if late:
+        err_console.print(
+            f"[bold red]warning:[/] agents {[t.agent for t in late]} missed more than "
+            f"{100 * results_mod.MISSED_FAILING:g} % of their periods: this team did not keep its rate here "
+            "(docs/benchmarks.md: real time)", highlight=False)
+    if timing:
+        console.print(timing_table(timing))
     console.print(summary_table(results_mod.summarise(res.rows), early.trials - len(early.statuses), early.trials))
-    return early
+    return early, bool(late)
 
 
 def finish_run(out: Path, plots: bool = True) -> None:
     """After a run: what ended early, the figures, the summary table, where the results
-    are; exits with FAILING_EXIT if too many trials ended on safety stops or divergence."""
+    are; exits with FAILING_EXIT if too many trials ended on safety stops or divergence,
+    or a paced run missed too many periods."""
     res = results_mod.read(out)
     if plots:
         from dilic.agents.plots import render  # matplotlib loads only when drawing
 
         render(res)
-    early = show_summary(res)
+    early, late = show_summary(res)
     console.print(f"results in {out}")
-    if early.failing:
+    if early.failing or late:
         raise typer.Exit(FAILING_EXIT)
 
 

@@ -35,6 +35,29 @@ ZenohConfigOpt = Annotated[Optional[Path], typer.Option("--zenoh-config", help="
 ExperimentOpt = Annotated[str, typer.Option("--experiment", "-x", help="Experiment name (the key prefix dilic/<name>/).")]
 ModeOpt = Annotated[Optional[str], typer.Option("--mode", help="Zenoh mode: peer or client (default: the config's, else peer).")]
 JoinOpt = Annotated[float, typer.Option("--join-timeout", help="Seconds to wait for the team (or the coordinator) to appear.")]
+RateOpt = Annotated[Optional[float], typer.Option(
+    "--rate", min=0.001,
+    help="Pace the trials by the wall clock: HZ samples per second, e.g. 1000 (default: as fast as the team can).")]
+PacedOpt = Annotated[bool, typer.Option("--paced", help="Pace the trials at 1/dt: the arms' own time (--rate 1/dt).")]
+HoldOpt = Annotated[int, typer.Option(
+    "--hold", min=1, help="Paced: periods an agent waits for a neighbour's late state before it ends the trial "
+                          "for the team (status deadline).")]
+RtOpt = Annotated[Optional[int], typer.Option(
+    "--rt-priority", min=1, max=99, help="Run the agent's control loop under SCHED_FIFO at this priority (needs "
+                                         "CAP_SYS_NICE or an rtprio limit; see deploy/systemd).")]
+
+
+def _rate(exp, rate: float | None, paced: bool) -> float | None:
+    """The samples per second of a paced run (None: unpaced); says what it means."""
+    if paced and rate is not None:
+        fail("give --rate HZ or --paced (the rate 1/dt), not both")
+    if paced:
+        rate = 1 / exp.dt
+    if rate is not None:
+        speed = rate * exp.dt
+        console.print(f"paced at {rate:g} samples per second (period {1e3 / rate:g} ms, dt {exp.dt * 1e3:g} ms: "
+                      + ("the arms' own time)" if abs(speed - 1) < 1e-9 else f"{speed:g} x the arms' own time)"))
+    return rate
 
 
 def _logging(verbose: bool, coordinator: bool = False) -> None:
@@ -92,7 +115,8 @@ FoxgloveOpt = Annotated[Optional[int], typer.Option(
 
 
 def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None, command: str = "coordinator",
-                     plots: bool = True, record: Path | None = None, foxglove: int | None = None) -> None:
+                     plots: bool = True, record: Path | None = None, foxglove: int | None = None,
+                     rate: float | None = None, hold: int = 20) -> None:
     recorder = server = None
     # subscribed before the node serves anyone: nothing of the run is missed
     if record is not None:
@@ -105,7 +129,7 @@ def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None, comm
         server = FoxgloveServer(foxglove, exp.name, bus)
         console.print(f"Foxglove: open a connection to ws://127.0.0.1:{server.port}")
     try:
-        _coordinate(exp, out, bus, join_timeout, resume, command, plots)
+        _coordinate(exp, out, bus, join_timeout, resume, command, plots, rate, hold)
     finally:
         if server is not None:
             server.close()
@@ -116,10 +140,11 @@ def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None, comm
             console.print(f"recorded {recorder.messages} messages to {record}")
 
 
-def _coordinate(exp, out: Path, bus, join_timeout: float, resume, command: str, plots: bool) -> None:
+def _coordinate(exp, out: Path, bus, join_timeout: float, resume, command: str, plots: bool, rate: float | None,
+                hold: int) -> None:
     from dilic.agents.node import CoordinatorNode
 
-    node = CoordinatorNode(experiment=exp, bus=bus, out=out, resume=resume)
+    node = CoordinatorNode(experiment=exp, bus=bus, out=out, resume=resume, rate=rate, hold=hold)
     if node.first > exp.iterations:
         console.print(f"{out} already holds all {exp.iterations} iterations: nothing to resume")
     else:
@@ -146,7 +171,7 @@ def coordinator(
     resume: ResumeOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True, record: RecordOpt = None,
-    foxglove: FoxgloveOpt = None,
+    foxglove: FoxgloveOpt = None, rate: RateOpt = None, paced: PacedOpt = False, hold: HoldOpt = 20,
 ) -> None:
     """Serve the agents their configuration, run the trials, write the results folder."""
     _logging(verbose, coordinator=True)
@@ -162,9 +187,11 @@ def coordinator(
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
         out = results_folder(out, exp.name)
         console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
+    rate = _rate(exp, rate, paced)
     with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout) as bus:
         try:
-            _run_coordinator(exp, out, bus, join_timeout, resume=writer, plots=plots, record=record, foxglove=foxglove)
+            _run_coordinator(exp, out, bus, join_timeout, resume=writer, plots=plots, record=record, foxglove=foxglove,
+                             rate=rate, hold=hold)
         except DilicError as err:
             fail(str(err), code=1)
 
@@ -177,16 +204,35 @@ def agent(
     checkpoint: Annotated[Optional[Path], typer.Option(help="File for this agent's learned profiles, resumed from after a restart of the same run; default ~/.local/state/dilic/<experiment>/agent-<id>.npz.")] = None,
     watchdog: Annotated[float, typer.Option(help="Seconds without a neighbour's state before the trial is ended early.")] = 1.0,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
+    rt_priority: RtOpt = None,
+    cpus: Annotated[Optional[str], typer.Option(
+        "--cpus", help="Paced trials: run this agent on these CPUs only, e.g. 1 or 2,3.")] = None,
+    spin_us: Annotated[float, typer.Option(
+        "--spin-us", min=0.0, help="Paced trials: the last microseconds before a sample's time waited out awake "
+                                   "rather than asleep (a wake-up is late by tens of us).")] = 100.0,
 ) -> None:
-    """Run one manipulator; it gets its configuration from the coordinator."""
+    """Run one manipulator; it gets its configuration from the coordinator (and, for a
+    paced run, its rate: --rate is the coordinator's)."""
+    from dilic.agents import realtime
     from dilic.agents.node import default_checkpoint, run_agent
 
     _logging(verbose)
     checkpoint = checkpoint or default_checkpoint(experiment, id)
+    cpu_list = None
+    if cpus:
+        try:
+            cpu_list = [int(c) for c in cpus.split(",")]
+        except ValueError:
+            fail(f"--cpus {cpus}: give CPU numbers separated by commas, e.g. 2,3")
+    # the CPUs first: zenoh's threads, started with the session, keep them; the priority is the loop's own
+    for problem in realtime.prepare(cpus=cpu_list):
+        err_console.print(f"warning: agent {id}: {problem}", highlight=False)
     with _graceful() as stop, _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout) as bus:
+        for problem in realtime.prepare(rt_priority=rt_priority):
+            err_console.print(f"warning: agent {id}: {problem}", highlight=False)
         try:
             svc = run_agent(agent=id, experiment=experiment, bus=bus, checkpoint=checkpoint, stop=stop,
-                            join_timeout=join_timeout, watchdog=watchdog)
+                            join_timeout=join_timeout, watchdog=watchdog, spin=spin_us * 1e-6)
         except DilicError as err:
             fail(str(err), code=1)
     if svc is None:  # stopped before the coordinator answered
@@ -211,7 +257,8 @@ def run(
     resume: ResumeOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True, record: RecordOpt = None,
-    foxglove: FoxgloveOpt = None,
+    foxglove: FoxgloveOpt = None, rate: RateOpt = None, paced: PacedOpt = False, hold: HoldOpt = 20,
+    rt_priority: RtOpt = None,
 ) -> None:
     """The coordinator here and one OS process per agent, over Zenoh on loopback."""
     _logging(verbose, coordinator=True)
@@ -224,6 +271,7 @@ def run(
     else:
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
         out = results_folder(out, exp.name)
+    rate = _rate(exp, rate, paced)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     console.print(f"experiment [bold]{exp.name}[/]: coordinator on {endpoint}, {len(exp.agents)} agent processes -> {out}")
@@ -238,9 +286,11 @@ def run(
                        "--checkpoint", str(results_mod.checkpoint_file(out, a.id))]
                 if verbose:
                     cmd.append("--verbose")
+                if rt_priority is not None:
+                    cmd += ["--rt-priority", str(rt_priority)]
                 procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL))
             _run_coordinator(exp, out, bus, join_timeout, resume=writer, command="run", plots=plots, record=record,
-                             foxglove=foxglove)
+                             foxglove=foxglove, rate=rate, hold=hold)
         except DilicError as err:
             fail(str(err), code=1)
         finally:

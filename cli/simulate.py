@@ -82,5 +82,6 @@ def report(
         from dilic.agents.plots import render
 
         render(res)
-    if show_summary(res).failing:
+    early, late = show_summary(res)
+    if early.failing or late:
         raise typer.Exit(FAILING_EXIT)

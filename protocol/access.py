@@ -51,7 +51,7 @@ def team_roles(experiment: str, neighbours: Mapping[int, Iterable[int]]) -> list
         name="coordinator",
         writes=[keys.trial_start(x), keys.trial_stop(x), keys.trial_end(x), keys.end(x)],
         reads=[keys.agents_halted(x), keys.agent_reports(x), keys.agent_statuses(x)],
-        serves=[keys.agent_config(x, "*"), keys.stop_request(x), keys.team_status(x)],
+        serves=[keys.agent_config(x, "*"), keys.clock(x), keys.stop_request(x), keys.team_status(x)],
         tokens=[keys.coordinator_alive(x)],
         # the router's token per authenticated session: one session per member
         watches=[keys.agent_alive(x, "*"), keys.router_sessions()],
@@ -64,7 +64,7 @@ def team_roles(experiment: str, neighbours: Mapping[int, Iterable[int]]) -> list
                     keys.agent_status(x, i)],
             reads=[k for j in nbs for k in (keys.agent_state(x, j), keys.agent_hello(x, j))]
             + [keys.trial_start(x), keys.trial_stop(x), keys.trial_end(x), keys.end(x)],
-            asks=[keys.agent_config(x, i)],
+            asks=[keys.agent_config(x, i), keys.clock(x)],
             tokens=[keys.agent_alive(x, i)],
             watches=[keys.agent_alive(x, j) for j in nbs] + [keys.coordinator_alive(x)],
         ))

@@ -73,6 +73,11 @@ def coordinator_alive(experiment: str) -> str:
     return f"dilic/{experiment}/alive/coordinator"
 
 
+def clock(experiment: str) -> str:
+    """The coordinator's clock (a query): agents measure their offset from it."""
+    return f"dilic/{experiment}/control/clock"
+
+
 def stop_request(experiment: str) -> str:
     return f"dilic/{experiment}/control/stop"
 

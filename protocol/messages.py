@@ -21,8 +21,9 @@ from dilic.agents.core.signals import Signal
 # 3: a state carries the sender's gamma_hat, a neighbour slice says whether j is nearer a leader;
 # 4: the arm of a slice is an ArmSlice (any model, its URDF and MJCF as text);
 # 5: a trial's end is typed (Ending: kind, agent, sample, detail), not a status text;
-# 6: a status carries the running trial's rms gamma_hat, a team status the last trials' errors
-PROTOCOL_VERSION = 6
+# 6: a status carries the running trial's rms gamma_hat, a team status the last trials' errors;
+# 7: paced trials (a trial start's Pace, a report's Timing, the deadline end) and the coordinator's clock
+PROTOCOL_VERSION = 7
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -62,7 +63,7 @@ class Ending:
     status of metrics.csv: ``complete``, or ``<kind>: <detail>``."""
 
     __pydantic_config__ = _CONFIG
-    kind: Literal["complete", "stopped", "lost", "timeout", "safety stop", "diverged", "error"]
+    kind: Literal["complete", "stopped", "lost", "timeout", "deadline", "safety stop", "diverged", "error"]
     detail: str = ""  # e.g. "agent 2, |q2'| = 10.42 rad/s above 10 at sample 2826"
     agent: Id | None = None  # the agent where the end started
     sample: Count | None = None  # the sample at which it started
@@ -172,6 +173,29 @@ class AgentConfig:
 
 
 @_message
+class Pace:
+    """A trial paced by the wall clock: sample s is computed at t0 + s period."""
+
+    __pydantic_config__ = _CONFIG
+    t0: Positive  # the time of sample 0 on the coordinator's clock (Unix time) [s]
+    period: Positive  # [s]
+    hold: Id  # periods an agent waits for a neighbour's late state before it ends the trial (deadline)
+
+
+@_message
+class Timing:
+    """How a paced trial kept its periods, at one agent."""
+
+    __pydantic_config__ = _CONFIG
+    periods: Count  # samples computed
+    missed: Count  # periods missed: a sample computed L after its period ended counts ceil(L / period)
+    late_p50: float  # lateness of a sample: from its time to its state sent (or its last step done) [s]
+    late_p99: float
+    late_max: float
+    clock_offset: float | None = None  # this agent's clock minus the coordinator's, as it measured it [s]
+
+
+@_message
 class TrialStart:
     """Start trial ``iteration`` with this iteration's impedance and gain."""
 
@@ -185,6 +209,7 @@ class TrialStart:
     C_d: FloatVec
     K_d: FloatVec
     P: FloatVec  # (n,) diagonal of this iteration's P
+    pace: Pace | None = None  # None: as fast as the team can (lock-step only)
 
 
 @_message
@@ -269,6 +294,7 @@ class AgentReport:
     theta: Array  # (S, p)
     sigma: Array  # (S, n)
     r: Array  # (S, n)
+    timing: Timing | None = None  # of a paced trial
 
 
 @_message
@@ -294,6 +320,17 @@ class StopRequest:
     experiment: str
     reason: str
     at_sample: Count | None = None  # end the trial after this many samples; None: at once
+
+
+@_message
+class ClockReading:
+    """The coordinator's clock (Unix time), asked by an agent to measure its offset."""
+
+    __pydantic_config__ = _CONFIG
+    v: int = PROTOCOL_VERSION
+    kind: Literal["clock"] = "clock"
+    experiment: str
+    time: float = 0.0  # [s]; 0 in the question
 
 
 @_message
@@ -351,11 +388,11 @@ class TeamStatus:
 
 
 Message = (AgentConfig | TrialStart | TrialStop | Halted | TrialEnd | AgentState | AgentReport | Hello | StopRequest
-           | End | Status | TeamStatus)
+           | ClockReading | End | Status | TeamStatus)
 KINDS: dict[str, type] = {
     cls.__dataclass_fields__["kind"].default: cls
     for cls in (AgentConfig, TrialStart, TrialStop, Halted, TrialEnd, AgentState, AgentReport, Hello, StopRequest,
-                End, Status, TeamStatus)
+                ClockReading, End, Status, TeamStatus)
 }
 _ADAPTERS = {kind: TypeAdapter(cls) for kind, cls in KINDS.items()}
 

@@ -1,6 +1,5 @@
 """The deployment files load and name what they should."""
 
-import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -9,7 +8,6 @@ import pytest
 
 from dilic.agents.zenoh_bus import session_config
 
-from .conftest import make_test_ca
 
 DEPLOY = Path(__file__).parent.parent / "deploy"
 
@@ -47,6 +45,9 @@ def test_the_coordinator_unit_starts_a_run_then_resumes_it(tmp_path):
     run = tmp_path / "current"
     first = subprocess.run(["sh", "-c", script], env={"RUN": str(run)}, capture_output=True, text=True, check=True)
     assert first.stdout.startswith(f"coordinator /etc/dilic/experiment.toml --out {run}")
+    paced = subprocess.run(["sh", "-c", script], env={"RUN": str(run), "DILIC_COORDINATOR_OPTS": "--paced --hold 30"},
+                           capture_output=True, text=True, check=True)
+    assert paced.stdout.split()[-3:] == ["--paced", "--hold", "30"]
     run.mkdir()
     (run / "manifest.jsonl").write_text("{}\n")
     again = subprocess.run(["sh", "-c", script], env={"RUN": str(run)}, capture_output=True, text=True, check=True)
@@ -65,25 +66,15 @@ def test_locked_down_configs_load(path):
 @pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed to make the test certificates")
 @pytest.mark.parametrize("auth", ["mtls", "password"])
 def test_the_locked_down_examples_are_what_dilic_lockdown_writes(auth, tmp_path):
-    """deploy/secure/<auth>/ is `dilic lockdown` for the paper's team (passwords replaced by placeholders)."""
-    from typer.testing import CliRunner
+    """deploy/secure/<auth>/ is `dilic lockdown` for the paper's team (passwords replaced by
+    placeholders); `python -m tests.secure_examples` writes them again."""
+    from .secure_examples import lockdown, placeholders
 
-    from dilic.cli.main import app
-
-    make_test_ca(tmp_path / "certs", "router", "coordinator", "operator", "agent-1", "agent-2")
-    out = tmp_path / auth
-    result = CliRunner().invoke(app, ["lockdown", "--out", str(out), "--auth", auth, "--certs", str(tmp_path / "certs"),
-                                      "--certs-at", "/etc/dilic/certs", "--endpoint", "tls/hub.lab:7447"])
-    assert result.exit_code == 0, result.output
+    out = lockdown(auth, tmp_path)
     names = sorted(p.name for p in out.iterdir())
     assert names == sorted(p.name for p in (SECURE / auth).iterdir())
     for name in names:
-        text = (out / name).read_text()
-        if name == "credentials.txt" or "usrpwd" in text:
-            text = re.sub(r"([\w-]+):[\w-]+\n", r"\1:example-\1-make-your-own\n", text) if name == "credentials.txt" \
-                else re.sub(r'"user": "([\w-]+)",(\s+)"password": "[^"]*"',
-                            r'"user": "\1",\2"password": "example-\1-make-your-own"', text)
-        assert text == (SECURE / auth / name).read_text(), name
+        assert placeholders(name, (out / name).read_text()) == (SECURE / auth / name).read_text(), name
 
 
 def test_the_acl_lets_each_agent_write_only_its_own_keys_and_read_its_neighbours():
@@ -93,7 +84,7 @@ def test_the_acl_lets_each_agent_write_only_its_own_keys_and_read_its_neighbours
     a1 = roles["agent-1"]
     assert all(k.startswith("dilic/x/agent/1/") for k in a1.writes)
     assert {k for k in a1.reads if k.endswith("/state")} == {"dilic/x/agent/2/state", "dilic/x/agent/4/state"}
-    assert a1.asks == ["dilic/x/agent/1/config"] and a1.serves == []
+    assert a1.asks == ["dilic/x/agent/1/config", "dilic/x/control/clock"] and a1.serves == []
     assert roles["operator"].writes == [] and roles["operator"].reads == []
     acl = access_control("x", list(roles.values()), "mtls")
     assert acl["default_permission"] == "deny"

@@ -15,10 +15,11 @@ COMPLETE = "complete"
 STOPPED = "stopped"  # a stop was requested (dilic stop), or the experiment or coordinator ended
 LOST = "lost"  # an agent's process ended or became unreachable
 TIMEOUT = "timeout"  # an agent waited too long for a neighbour's state
+DEADLINE = "deadline"  # paced: a neighbour's state came later than the hold allows
 SAFETY = "safety stop"  # a state beyond the joint limits
 DIVERGED = "diverged"  # a non-finite state or torque
 ERROR = "error"  # the agent's own code failed
-KINDS = (COMPLETE, STOPPED, LOST, TIMEOUT, SAFETY, DIVERGED, ERROR)
+KINDS = (COMPLETE, STOPPED, LOST, TIMEOUT, DEADLINE, SAFETY, DIVERGED, ERROR)
 # Ends decided by the law and the plant alone: a run with many of them is not learning.
 FAILURES = (SAFETY, DIVERGED)
 

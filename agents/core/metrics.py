@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dilic.protocol.messages import AgentReport, Ending
+from dilic.protocol.messages import AgentReport, Ending, Timing
 
 from .signals import Signal
 
@@ -19,6 +19,23 @@ COLUMNS = (
     "iteration", "agent", "samples", "trial_length",
     "gamma_l2", "gamma_rms", "gamma_mean", "gamma_max", "tau_l2", "status",
 )
+# after them, in a paced run only: how each agent kept its periods (nan: an agent lost in that trial)
+TIMING_COLUMNS = (
+    "periods", "missed_periods", "lateness_p50_us", "lateness_p99_us", "lateness_max_us", "clock_offset_us",
+)
+
+
+def columns(rows: Sequence[dict]) -> tuple[str, ...]:
+    """The columns of metrics.csv for ``rows``: the fixed ones, then the timing ones if a row has them."""
+    return COLUMNS + TIMING_COLUMNS if any("periods" in r for r in rows) else COLUMNS
+
+
+def timing_columns(t: Timing | None) -> dict[str, float | int]:
+    if t is None:
+        return dict.fromkeys(TIMING_COLUMNS, float("nan"))
+    return {"periods": t.periods, "missed_periods": t.missed, "lateness_p50_us": t.late_p50 * 1e6,
+            "lateness_p99_us": t.late_p99 * 1e6, "lateness_max_us": t.late_max * 1e6,
+            "clock_offset_us": float("nan") if t.clock_offset is None else t.clock_offset * 1e6}
 
 
 def sample_times(samples: int, dt: float) -> np.ndarray:
@@ -84,9 +101,11 @@ class TrialResult:
     status: Ending  # complete, or why the trial ended early (dilic.agents.core.ends)
 
     def rows(self, dt: float) -> list[dict]:
-        """The metrics.csv rows of this trial, one per agent (columns: metrics.COLUMNS)."""
+        """The metrics.csv rows of this trial, one per agent (columns: :func:`columns`)."""
+        paced = any(a.report.timing is not None for a in self.agents.values())
         return [
             {"iteration": self.iteration, "agent": i, "samples": self.executed,
-             "trial_length": self.executed * dt, **a.metrics, "status": self.status.text}
+             "trial_length": self.executed * dt, **a.metrics, "status": self.status.text,
+             **(timing_columns(a.report.timing) if paced else {})}
             for i, a in sorted(self.agents.items())
         ]
