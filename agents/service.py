@@ -19,7 +19,7 @@ import math
 import operator
 import time
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -273,6 +273,7 @@ class AgentService:
         self.clock_offset: float | None = None  # this host's clock minus the coordinator's [s], if measured
         self._warned = 0  # monotonic time [ns] of the last warning of a missed period (one a second)
         self._tick = 0  # monotonic time [ns] of the pacing loop's last look at a paced trial
+        self._warm = False  # the compiled step has run once in this process
         self._row = {j: 1 + k for k, j in enumerate(tb.neighbours)}  # the neighbours' rows of X
         self._state_key = keys.agent_state(self.experiment, self.id)
         self._state_keys = {keys.agent_state(self.experiment, j): j for j in tb.neighbours}
@@ -353,8 +354,12 @@ class AgentService:
         if t0 < now:
             log.warning("agent %d: trial %d started %.3f ms after its t0 (a slow start message, or this host's "
                         "clock is ahead of the coordinator's)", self.id, iteration, (now - t0) / 1e6)
-        # no collection pauses in a paced trial: collected now (before t0), then nothing until it ends
-        gc.collect()
+        if self.stepper.fused and not self._warm:
+            # the compiled kernel's first call loads it (10-15 ms here): before t0, on scratch copies
+            t = self.trial
+            self.stepper.step(replace(t, prof=t.prev.copy(), X=t.X.copy(), traj=t.traj[:1].copy()), 0)
+            self._warm = True
+        # no collection pauses in a paced trial: what exists now is frozen, nothing is collected until it ends
         gc.freeze()
         gc.disable()
         self._tick = max(now, t0)

@@ -4,7 +4,8 @@
 
 All in one run on this machine, so the figures compare as ratios:
   * ping-pong round trip between two processes over Zenoh (peer, TCP loopback,
-    ~100-byte payloads, callback + queue as in dilic's bus): median and p99;
+    ~100-byte payloads, express publishers; each side answers from its
+    subscriber's callback, the receive path of dilic's agents): median and p99;
   * for each team size N (ring, agent 1 the only leader, the paper's arms): one
     trial of S samples with every agent its own process over Zenoh, against the
     same trial in-process; lock-steps (samples) per second both ways;
@@ -20,6 +21,7 @@ import argparse
 import json
 import os
 import queue
+import threading
 import socket
 import statistics
 import subprocess
@@ -48,7 +50,7 @@ import sys, zenoh, json
 conf = zenoh.Config.from_json5(json.dumps({"mode": "peer", "connect": {"endpoints": [sys.argv[1]]},
                                            "scouting": {"multicast": {"enabled": False}}}))
 with zenoh.open(conf) as s:
-    pub = s.declare_publisher("bench/pong", congestion_control=zenoh.CongestionControl.BLOCK)
+    pub = s.declare_publisher("bench/pong", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
     sub = s.declare_subscriber("bench/ping", lambda sample: pub.put(sample.payload.to_bytes()))
     tok = s.liveliness().declare_token("bench/pong/alive")
     sys.stdin.read()
@@ -56,6 +58,50 @@ with zenoh.open(conf) as s:
 
 
 def ping_pong(n: int = 3000) -> tuple[float, float]:
+    import zenoh
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    conf = zenoh.Config.from_json5(json.dumps({"mode": "peer", "listen": {"endpoints": [ep]},
+                                               "scouting": {"multicast": {"enabled": False}}}))
+    with zenoh.open(conf) as s:
+        # a rally: each side answers from its subscriber's callback, as an agent's handler
+        # publishes its next state from the callback that brought its neighbour's
+        stamps: list[float] = []
+        done = threading.Event()
+        payload = bytes(100)
+        pub = s.declare_publisher("bench/ping", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+
+        def on_pong(sample) -> None:
+            stamps.append(time.perf_counter())
+            if len(stamps) < n + 201:
+                pub.put(payload)
+            else:
+                done.set()
+
+        sub = s.declare_subscriber("bench/pong", on_pong)
+        alive = s.liveliness().declare_subscriber("bench/pong/alive", zenoh.handlers.FifoChannel(4), history=True)
+        pong = subprocess.Popen([sys.executable, "-c", PONG, ep], stdin=subprocess.PIPE)
+        try:
+            alive.recv()
+            deadline = time.monotonic() + 10
+            while not pub.matching_status.matching and time.monotonic() < deadline:
+                time.sleep(0.01)
+            pub.put(payload)
+            if not done.wait(60):
+                raise RuntimeError("the ping-pong rally stalled")
+        finally:
+            pong.stdin.close()
+            pong.wait(10)
+        sub.undeclare()
+        alive.undeclare()
+    rtts = [b - a for a, b in zip(stamps[200:], stamps[201:])]  # after 200 of warm-up
+    rtts.sort()
+    return statistics.median(rtts), rtts[int(0.99 * len(rtts))]
+
+
+def ping_pong_queue(n: int = 3000) -> tuple[float, float]:
+    """The round trip as the previous sessions measured it: the ping side hands each
+    pong to its main thread through a queue (one thread hand-over more than an agent)."""
     import zenoh
 
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -198,7 +244,10 @@ def main() -> None:
                     help="also compare session layouts at N = 2 (direct delivery): mesh router tls lockdown")
     args = ap.parse_args()
     med, p99 = ping_pong()
-    print(f"zenoh ping-pong round trip: median {med * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us (one way ~ {med * 5e5:.0f} us)")
+    qmed, qp99 = ping_pong_queue()
+    print(f"zenoh ping-pong round trip, answered from the callbacks (the agents' path): median {med * 1e6:.0f} us, "
+          f"p99 {p99 * 1e6:.0f} us (one way ~ {med * 5e5:.0f} us); through a queue to the main thread: median "
+          f"{qmed * 1e6:.0f} us, p99 {qp99 * 1e6:.0f} us")
     print(f"{'N':>3} {'delivery':>8} {'in-process steps/s':>19} {'zenoh steps/s':>14} {'ratio':>6} "
           f"{'us/step zenoh':>14} {'floor us':>9} {'x floor':>8}")
     for N in args.sizes:
