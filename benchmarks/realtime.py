@@ -17,6 +17,7 @@ All in one run, so the figures compare:
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -48,7 +49,7 @@ def floor(seconds: float, rt_priority: int | None = None, period: int = 1_000_00
             "over": float((late > period).mean())}
 
 
-def paced(exp: config.Experiment, rate: float, rt_priority: int | None) -> list[dict]:
+def paced(exp: config.Experiment, rate: float, rt_priority: int | None, pin: bool = False) -> list[dict]:
     """One paced trial of ``exp``; the metrics rows (with the timing columns) of each agent."""
     procs = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -57,10 +58,11 @@ def paced(exp: config.Experiment, rate: float, rt_priority: int | None) -> list[
         try:
             node = CoordinatorNode(experiment=exp, bus=bus, out=None, rate=rate, hold=200)
             rt = ["--rt-priority", str(rt_priority)] if rt_priority else []
-            for a in exp.agents:
+            for n, a in enumerate(exp.agents):
+                cpus = ["--cpus", str(n % os.cpu_count())] if pin else []
                 procs.append(subprocess.Popen(
                     [sys.executable, "-m", "dilic.cli.main", "agent", "--id", str(a.id), "--experiment", exp.name,
-                     "--mode", "peer", "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}", *rt,
+                     "--mode", "peer", "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}", *rt, *cpus,
                      "--checkpoint", str(Path(tmp) / f"agent-{a.id}.npz")], stdin=subprocess.DEVNULL))
             return node.run(join_timeout=120)
         finally:
@@ -78,6 +80,9 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[2, 8])
     ap.add_argument("--rt-priority", type=int, default=None, help="agents under SCHED_FIFO at this priority")
     ap.add_argument("--floor-only", action="store_true")
+    ap.add_argument("--settings", nargs="+", default=["plain"],
+                    help="agent settings to run in turns: plain, rt (SCHED_FIFO at --rt-priority, default 80), "
+                         "pin (agent i on CPU i-1 mod CPUs), rt+pin")
     args = ap.parse_args()
     f = floor(min(args.seconds, 60.0), args.rt_priority)
     rt = f", SCHED_FIFO {args.rt_priority}" if args.rt_priority else ""
@@ -88,9 +93,11 @@ def main() -> None:
         return
     print(f"{'N':>3} {'agent':>5} {'periods':>8} {'missed':>7} {'missed %':>9} {'p50 us':>7} {'p99 us':>7} "
           f"{'max us':>8}")
-    for N in args.sizes:
+    for N, setting in [(N, st) for N in args.sizes for st in args.settings]:
         exp = team(N, 12_000, iterations=max(1, round(args.seconds / 12)))
-        rows = paced(exp, 1000.0, args.rt_priority)
+        rt = (args.rt_priority or 80) if "rt" in setting else args.rt_priority
+        rows = paced(exp, 1000.0, rt, pin="pin" in setting)
+        print(f"{N:>3} settings: {setting}")
         early = sorted({r["status"] for r in rows} - {"complete"})
         for i in sorted({r["agent"] for r in rows}):
             rs = [r for r in rows if r["agent"] == i]

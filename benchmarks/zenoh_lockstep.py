@@ -206,9 +206,9 @@ def over_zenoh(exp: config.Experiment, layout: str = "mesh") -> list[float]:
             marks = []
             orig_start = node.co.start
 
-            def start(k):
+            def start(k, pace=None):
                 marks.append(time.perf_counter())
-                return orig_start(k)
+                return orig_start(k, pace)
 
             node.co.start = start
             ends = []
