@@ -31,7 +31,7 @@ from dilic.agents.node import CoordinatorNode
 from dilic.agents.zenoh_bus import ZenohBus, session_config
 
 sys.path.insert(0, str(Path(__file__).parent))
-from zenoh_lockstep import free_port, team  # noqa: E402
+from zenoh_lockstep import free_port, reap, team  # noqa: E402
 
 
 def floor(seconds: float, rt_priority: int | None = None, period: int = 1_000_000, spin: int = 100_000) -> dict:
@@ -67,11 +67,7 @@ def paced(exp: config.Experiment, rate: float, rt_priority: int | None, pin: boo
             return node.run(join_timeout=120)
         finally:
             bus.close()
-            for p in procs:
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+            reap(procs)
 
 
 def main() -> None:

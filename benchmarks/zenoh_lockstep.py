@@ -216,14 +216,20 @@ def over_zenoh(exp: config.Experiment, layout: str = "mesh") -> list[float]:
             return [e - s for s, e in zip(marks, ends)]
         finally:
             bus.close()
-            for p in procs:
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+            reap(procs)
             for h in helpers:
                 h.terminate()
                 h.wait(10)
+
+
+def reap(procs: list[subprocess.Popen], grace: float = 10.0) -> None:
+    """Wait for the agent processes (they leave at the experiment's end); kill what stays."""
+    for p in procs:
+        try:
+            p.wait(grace)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
 
 
 def in_process(exp: config.Experiment) -> list[float]:

@@ -9,6 +9,20 @@ def rng():
     return np.random.default_rng(12345)
 
 
+@pytest.fixture
+def procs(tmp_path):
+    """``dilic`` processes of a test (tests/procs.py), all ended when it ends."""
+    from .procs import Procs
+
+    p = Procs(tmp_path)
+    yield p
+    p.close()
+
+
+# short trials (1-2 s) for the runs of integration tests, as dilic options
+SHORT = ["--set", "T=2.0", "--set", 'trial_length={kind="uniform", low=1.0, high=2.0}']
+
+
 def experiment(*overrides: str) -> config.Experiment:
     """The paper's experiment with ``field=value`` overrides."""
     return config.load(None, list(overrides))

@@ -17,16 +17,9 @@ import pytest
 from dilic.agents.results import read
 
 from .conftest import simulated_metrics
-from .procs import Procs, free_port, wait_until
+from .procs import free_port, wait_until
 
 pytestmark = pytest.mark.integration
-
-
-@pytest.fixture
-def procs(tmp_path):
-    p = Procs(tmp_path)
-    yield p
-    p.close()
 
 
 def team(procs, tmp_path, args, *, agents=(1, 2), verbose=False):

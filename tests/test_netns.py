@@ -9,7 +9,6 @@ import pytest
 
 from .conftest import cli_overrides, experiment, make_test_ca, simulated_metrics
 from .netns import Hosts, why_not
-from .procs import Procs
 
 pytestmark = pytest.mark.integration
 
@@ -23,13 +22,6 @@ def hosts():
     h = Hosts(["c", "a1", "a2", "a3"])
     yield h
     h.close()
-
-
-@pytest.fixture
-def procs(tmp_path):
-    p = Procs(tmp_path)
-    yield p
-    p.close()
 
 
 @pytest.mark.parametrize("mode", ["peer", "client", "lockdown"])

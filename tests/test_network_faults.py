@@ -9,19 +9,12 @@ import time
 import pytest
 
 from .conftest import simulated_metrics
-from .procs import Procs, free_port, wait_until
+from .procs import free_port, wait_until
 from .tcpproxy import Proxy
 
 pytestmark = pytest.mark.integration
 
 ARGS = ["--iterations", "3", "--dt", "0.002", "--set", "T=4.0", "--set", 'trial_length={kind="fixed"}']
-
-
-@pytest.fixture
-def procs(tmp_path):
-    p = Procs(tmp_path)
-    yield p
-    p.close()
 
 
 def start_team(procs, tmp_path, proxy_kw):

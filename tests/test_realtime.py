@@ -12,19 +12,11 @@ import pytest
 
 from dilic.agents.core.metrics import COLUMNS, TIMING_COLUMNS
 
-from .conftest import simulated_metrics
-from .procs import Procs, free_port, wait_until
+from .conftest import SHORT, simulated_metrics
+from .procs import free_port, wait_until
 
 pytestmark = pytest.mark.integration
 
-SHORT = ["--set", "T=2.0", "--set", 'trial_length={kind="uniform", low=1.0, high=2.0}']
-
-
-@pytest.fixture
-def procs(tmp_path):
-    p = Procs(tmp_path)
-    yield p
-    p.close()
 
 
 def rows(path) -> list[dict]:

@@ -14,7 +14,7 @@ import pytest
 from dilic.protocol import keys
 
 from .conftest import make_test_ca, simulated_metrics
-from .procs import Procs, free_port, wait_until
+from .procs import free_port, wait_until
 
 pytestmark = [
     pytest.mark.integration,
@@ -22,13 +22,6 @@ pytestmark = [
 ]
 
 TEAM = ["router", "coordinator", "operator", "agent-1", "agent-2"]
-
-
-@pytest.fixture
-def procs(tmp_path):
-    p = Procs(tmp_path)
-    yield p
-    p.close()
 
 
 def lockdown(procs, tmp_path, *args: str) -> Path:

@@ -8,19 +8,11 @@ import time
 
 import pytest
 
-from .conftest import cli_overrides, simulated_metrics
-from .procs import Procs, free_port, wait_until
+from .conftest import SHORT, cli_overrides, simulated_metrics
+from .procs import free_port, wait_until
 
 pytestmark = pytest.mark.integration
 
-SHORT = ["--set", "T=2.0", "--set", 'trial_length={kind="uniform", low=1.0, high=2.0}']
-
-
-@pytest.fixture
-def procs(tmp_path):
-    p = Procs(tmp_path)
-    yield p
-    p.close()
 
 
 def sim_metrics(args: list[str], tmp_path) -> str:
