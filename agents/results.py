@@ -219,9 +219,9 @@ def read(out: str | Path) -> Results:
                 v = rec[c]
                 row[c] = int(v) if c in ("iteration", "agent", "samples") else v if c == "status" else float(v)
             for c in TIMING_COLUMNS:
-                if c in rec:
+                if rec.get(c):  # an unpaced trial of a run paced later has empty cells: no timing
                     v = rec[c]
-                    row[c] = int(v) if c in ("periods", "missed_periods") and v.isdigit() else float(v or "nan")
+                    row[c] = int(v) if c in ("periods", "missed_periods") and v.isdigit() else float(v)
             rows.append(row)
     return Results(out=out, experiment=exp, rows=rows)
 

@@ -120,3 +120,35 @@ def test_an_interrupted_simulation_resumed_writes_the_bytes_of_one_uninterrupted
     assert [r["iteration"] for r in rows] == [1, 1, 2, 2, 3, 3, 4, 4]
     for name in ("metrics.csv", "trials/trial-0004.npz", "checkpoints/agent-2.npz"):
         assert (tmp_path / "cut" / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
+
+
+def test_a_paced_runs_timing_columns_read_back_and_sum_up_per_agent(tmp_path):
+    """metrics.csv of a paced run: the timing columns after the fixed ones, read back as
+    written (an unpaced trial of the same run has empty cells), summed per agent by
+    results.timing, and in the MATLAB export."""
+    from dilic.agents.core.metrics import COLUMNS, TIMING_COLUMNS
+    from dilic.agents.export import mat_contents
+    from dilic.agents.results import Results, metrics_csv, timing
+
+    base = dict(samples=1000, trial_length=1.0, gamma_l2=0.5, gamma_rms=0.25, gamma_mean=0.2, gamma_max=0.4,
+                tau_l2=3.0, status="complete")
+    paced = [dict(iteration=k, agent=i, **base, periods=1000, missed_periods=k * i, lateness_p50_us=80.0 + i,
+                  lateness_p99_us=400.0 * k, lateness_max_us=900.0 * k, clock_offset_us=float("nan") if i == 2 else -3.5)
+             for k in (2, 3) for i in (1, 2)]
+    rows = [dict(iteration=1, agent=i, **base) for i in (1, 2)] + paced  # trial 1 ran unpaced
+    text = metrics_csv(rows)
+    assert text.splitlines()[0].split(",") == list(COLUMNS + TIMING_COLUMNS)
+    assert text.splitlines()[1].endswith("complete" + "," * len(TIMING_COLUMNS))
+    exp = experiment("iterations=3")
+    (tmp_path / "config.toml").write_text(exp.to_toml())
+    (tmp_path / "metrics.csv").write_text(text)
+    back = read(tmp_path).rows
+    assert metrics_csv(back) == text
+    t1, t2 = timing(back)
+    assert (t1.agent, t1.trials, t1.periods, t1.missed) == (1, 2, 2000, 5)
+    assert (t2.missed, t2.late_p99, t2.late_max) == (10, 1200.0, 2700.0)
+    assert t1.late_p50 == 81.0 and t1.clock_offset == -3.5 and t2.clock_offset != t2.clock_offset  # nan
+    assert t2.missed_share == 0.005
+    mat = mat_contents(Results(out=tmp_path, experiment=exp, rows=back))["metrics"]
+    assert list(mat["missed_periods"][2:]) == [2.0, 4.0, 3.0, 6.0]
+    assert timing([dict(iteration=1, agent=1, **base)]) == []  # an unpaced run has no timing
