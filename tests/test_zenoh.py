@@ -291,7 +291,10 @@ def test_a_websocket_client_receives_a_running_teams_states_from_dilic_run_foxgl
                 if isinstance(data, bytes) and data[0] == 1 and struct.unpack_from("<I", data, 1)[0] == 1:
                     return json.loads(data[13:])
 
-    state = asyncio.run(client())
+    try:
+        state = asyncio.run(client())
+    except (TimeoutError, asyncio.TimeoutError):  # say where the run was (a rare time-out under load)
+        raise AssertionError(f"no state reached the WebSocket client; the run's log:\n{procs.log(p)[-3000:]}") from None
     assert state["kind"] == "state" and state["agent"] == 2 and len(state["q"]) == 2
     assert "Foxglove: open a connection to ws://127.0.0.1:" in procs.log(p)
     p.send_signal(__import__("signal").SIGINT)
