@@ -185,9 +185,11 @@ def coordinator(
                       f"of {exp.iterations}; waiting for agents {[a.id for a in exp.agents]}")
     else:
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
+        rate = _rate(exp, rate, paced)  # refused before a results folder is made
         out = results_folder(out, exp.name)
         console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
-    rate = _rate(exp, rate, paced)
+    if resume is not None:
+        rate = _rate(exp, rate, paced)
     with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout) as bus:
         try:
             _run_coordinator(exp, out, bus, join_timeout, resume=writer, plots=plots, record=record, foxglove=foxglove,
@@ -270,8 +272,9 @@ def run(
         exp, out = writer.exp, resume
     else:
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
+    rate = _rate(exp, rate, paced)  # refused before a results folder is made
+    if resume is None:
         out = results_folder(out, exp.name)
-    rate = _rate(exp, rate, paced)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     console.print(f"experiment [bold]{exp.name}[/]: coordinator on {endpoint}, {len(exp.agents)} agent processes -> {out}")

@@ -2,6 +2,7 @@
 
 import tomllib
 
+import pytest
 from typer.testing import CliRunner
 
 from dilic.agents import config
@@ -178,3 +179,11 @@ def test_ctrl_c_on_dilic_simulate_says_what_is_recorded_and_resume_finishes_the_
         assert again.exit_code != 0 and "drop --iterations" in again.output
     finally:
         procs.close()
+
+
+@pytest.mark.parametrize("command", ["run", "coordinator"])
+def test_a_pace_given_twice_is_refused_before_a_results_folder_is_made(command, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, [command, "--paced", "--rate", "500", "--iterations", "1"])
+    assert res.exit_code == 2 and "give --rate HZ or --paced (the rate 1/dt), not both" in res.output
+    assert not (tmp_path / "runs").exists()
