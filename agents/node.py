@@ -131,11 +131,13 @@ def run_agent(
     log.info("agent %d: configured (%d neighbours%s)", agent, len(svc.neighbour_ids), ", leader" if svc.leader else "")
     offset = clock_offset(bus, experiment)
     if offset is not None:
-        svc.clock_offset = offset[0]
-        (log.warning if abs(offset[0]) > OFFSET_WARN else log.info)(
-            "agent %d: this host's clock is %+.3f ms from the coordinator's (+- %.3f ms)%s", agent, offset[0] * 1e3,
-            offset[1] * 1e3, "; paced trials assume clocks in sync (chrony or PTP)" if abs(offset[0]) > OFFSET_WARN
-            else "")
+        svc.clock_offset, error = offset
+        say = (f"agent {agent}: this host's clock is {offset[0] * 1e3:+.3f} ms from the coordinator's "
+               f"(+- {error * 1e3:.3f} ms)")
+        if abs(offset[0]) > OFFSET_WARN:
+            log.warning("%s; paced trials assume clocks in sync (chrony or PTP)", say)
+        else:
+            log.info("%s", say)
     with bus.lock:
         shake = Handshake(svc, bus)
     status_key = keys.agent_status(experiment, agent)

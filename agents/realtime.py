@@ -13,12 +13,9 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
-import logging
 import os
 import sys
 import time
-
-log = logging.getLogger(__name__)
 
 CLOCK_MONOTONIC = 1  # linux/time.h; time.monotonic_ns reads this clock
 TIMER_ABSTIME = 1

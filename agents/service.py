@@ -417,11 +417,13 @@ class AgentService:
         """End the running trial if no sample could be stepped for ``timeout`` s."""
         t = self.trial
         if t is not None and not t.halted and now - self._progress > timeout:
-            got = self.inbox.get(t.iteration, t.s) or {}
-            missing = [j for j in self.tables.neighbours if j not in got]
-            self._halt(ends.status(ends.TIMEOUT, f"agent {self.id} had no state from agent "
-                                   f"{', '.join(map(str, missing))} for {timeout:g} s at sample {t.s}",
-                                   agent=self.id, sample=t.s))
+            self._halt(ends.status(ends.TIMEOUT, f"agent {self.id} had no state from agent {self._missing(t)} "
+                                   f"for {timeout:g} s at sample {t.s}", agent=self.id, sample=t.s))
+
+    def _missing(self, t: _Trial) -> str:
+        """The neighbours whose state of the sample due has not come, as a list for a status."""
+        got = self.inbox.get(t.iteration, t.s) or {}
+        return ", ".join(str(j) for j in self.tables.neighbours if j not in got)
 
     def peer_lost(self, agent: int) -> None:
         """A neighbour's process is gone: the running trial stops here."""
@@ -438,18 +440,21 @@ class AgentService:
             self._finish(None, ends.status(ends.STOPPED, "coordinator lost"))
         self._unconfirmed = True
 
+    def _paced(self) -> _Trial | None:
+        """The running trial if it is paced and still stepping."""
+        t = self.trial
+        return t if t is not None and t.pacer is not None and not t.halted else None
+
     def next_wake(self) -> int | None:
         """When a paced trial's loop must look again (monotonic ns); None: no paced trial running."""
-        t = self.trial
-        if t is None or t.pacer is None or t.halted:
-            return None
-        return t.pacer.next_wake(time.monotonic_ns())
+        t = self._paced()
+        return None if t is None else t.pacer.next_wake(time.monotonic_ns())
 
     def pace(self) -> None:
         """A paced trial's tick: step the sample due if its inputs are here; end the
         trial (deadline) if a neighbour's state is later than the hold allows."""
-        t = self.trial
-        if t is None or t.pacer is None or t.halted:
+        t = self._paced()
+        if t is None:
             return
         self._advance()
         p, now = t.pacer, time.monotonic_ns()
@@ -457,11 +462,9 @@ class AgentService:
         # neighbours sent meanwhile may not be delivered yet: it judges them a period later
         stalled, self._tick = now - self._tick > 2 * p.period, now
         if not t.halted and not stalled and p.overdue(now):
-            got = self.inbox.get(t.iteration, t.s) or {}
-            missing = [j for j in self.tables.neighbours if j not in got]
             self._halt(ends.status(
-                ends.DEADLINE, f"agent {self.id} had no state from agent {', '.join(map(str, missing))} for sample "
-                f"{t.s} within {p.hold} periods ({p.hold * p.period / 1e6:g} ms)", agent=self.id, sample=t.s))
+                ends.DEADLINE, f"agent {self.id} had no state from agent {self._missing(t)} for sample {t.s} "
+                f"within {p.hold} periods ({p.hold * p.period / 1e6:g} ms)", agent=self.id, sample=t.s))
 
     def status(self) -> Status:
         t = self.trial

@@ -128,9 +128,10 @@ def timing_table(timing: list[results_mod.AgentTiming]) -> Table:
     return table
 
 
-def show_summary(res: results_mod.Results) -> tuple[results_mod.EarlyEnds, bool]:
-    """What ended early, the periods of a paced run, the learning; returns the early
-    ends and whether a paced run missed too many periods."""
+def show_summary(res: results_mod.Results) -> bool:
+    """What ended early, the periods of a paced run, the learning; returns whether the
+    run failed: too many trials ended on safety stops or divergence, or a paced run
+    missed too many periods."""
     early = results_mod.early_ends(res.rows)
     show_early_ends(early)
     timing = results_mod.timing(res.rows)
@@ -143,7 +144,7 @@ def show_summary(res: results_mod.Results) -> tuple[results_mod.EarlyEnds, bool]
     if timing:
         console.print(timing_table(timing))
     console.print(summary_table(results_mod.summarise(res.rows), early.trials - len(early.statuses), early.trials))
-    return early, bool(late)
+    return early.failing or bool(late)
 
 
 def finish_run(out: Path, plots: bool = True) -> None:
@@ -155,9 +156,9 @@ def finish_run(out: Path, plots: bool = True) -> None:
         from dilic.agents.plots import render  # matplotlib loads only when drawing
 
         render(res)
-    early, late = show_summary(res)
+    failed = show_summary(res)
     console.print(f"results in {out}")
-    if early.failing or late:
+    if failed:
         raise typer.Exit(FAILING_EXIT)
 
 

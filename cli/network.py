@@ -185,11 +185,10 @@ def coordinator(
                       f"of {exp.iterations}; waiting for agents {[a.id for a in exp.agents]}")
     else:
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
-        rate = _rate(exp, rate, paced)  # refused before a results folder is made
+    rate = _rate(exp, rate, paced)  # refused before a results folder is made
+    if resume is None:
         out = results_folder(out, exp.name)
         console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
-    if resume is not None:
-        rate = _rate(exp, rate, paced)
     with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout) as bus:
         try:
             _run_coordinator(exp, out, bus, join_timeout, resume=writer, plots=plots, record=record, foxglove=foxglove,

@@ -82,6 +82,5 @@ def report(
         from dilic.agents.plots import render
 
         render(res)
-    early, late = show_summary(res)
-    if early.failing or late:
+    if show_summary(res):
         raise typer.Exit(FAILING_EXIT)
