@@ -28,6 +28,7 @@ from . import realtime
 from .bus import Bus
 from .config import Experiment
 from .coordinator import Coordinator, TrialResult
+from .core.pacing import DEFAULT_HOLD
 from .errors import DilicError
 from .results import ResultsWriter, early_ends
 from .service import AgentService, fetch_config
@@ -40,7 +41,6 @@ STATUS_PERIOD = 0.5  # s between an agent's status messages
 HISTORY = 30  # trials a team status carries (dilic watch draws them)
 IDLE = 0.02  # s an agent's loop sleeps between trials (a paced trial's t0 is START_LEAD after its start is sent)
 START_LEAD = 0.25  # s from a paced trial's start message to its t0 (8 agents on 2 cores need more than 0.1)
-DEFAULT_HOLD = 20  # periods an agent of a paced trial waits for a neighbour's late state
 DEFAULT_SPIN = 100e-6  # s of a paced sleep waited out awake (a wake-up from sleep is late by tens of us)
 OFFSET_WARN = 1e-3  # s of clock offset from the coordinator that an agent warns of
 

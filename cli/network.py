@@ -18,6 +18,7 @@ import typer
 from rich.table import Table
 
 from dilic.agents import results as results_mod
+from dilic.agents.core.pacing import DEFAULT_HOLD
 from dilic.agents.errors import DilicError
 from dilic.protocol import keys
 from dilic.protocol.messages import StopRequest
@@ -116,7 +117,7 @@ FoxgloveOpt = Annotated[Optional[int], typer.Option(
 
 def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None, command: str = "coordinator",
                      plots: bool = True, record: Path | None = None, foxglove: int | None = None,
-                     rate: float | None = None, hold: int = 20) -> None:
+                     rate: float | None = None, hold: int = DEFAULT_HOLD) -> None:
     recorder = server = None
     # subscribed before the node serves anyone: nothing of the run is missed
     if record is not None:
@@ -171,7 +172,7 @@ def coordinator(
     resume: ResumeOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True, record: RecordOpt = None,
-    foxglove: FoxgloveOpt = None, rate: RateOpt = None, paced: PacedOpt = False, hold: HoldOpt = 20,
+    foxglove: FoxgloveOpt = None, rate: RateOpt = None, paced: PacedOpt = False, hold: HoldOpt = DEFAULT_HOLD,
 ) -> None:
     """Serve the agents their configuration, run the trials, write the results folder."""
     _logging(verbose, coordinator=True)
@@ -258,7 +259,7 @@ def run(
     resume: ResumeOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True, record: RecordOpt = None,
-    foxglove: FoxgloveOpt = None, rate: RateOpt = None, paced: PacedOpt = False, hold: HoldOpt = 20,
+    foxglove: FoxgloveOpt = None, rate: RateOpt = None, paced: PacedOpt = False, hold: HoldOpt = DEFAULT_HOLD,
     rt_priority: RtOpt = None,
 ) -> None:
     """The coordinator here and one OS process per agent, over Zenoh on loopback."""

@@ -17,6 +17,8 @@ import numpy as np
 
 from dilic.protocol.messages import Timing
 
+DEFAULT_HOLD = 20  # periods an agent of a paced trial waits for a neighbour's late state
+
 
 class Pacer:
     """The periods of one trial at one agent, from its t0 on this host's monotonic clock."""
