@@ -1,6 +1,8 @@
 """Agents and coordinator over the in-memory bus."""
 
 import dataclasses
+import math
+
 import numpy as np
 import pytest
 
@@ -250,3 +252,32 @@ def test_a_neighbours_late_state_of_the_trial_that_just_ended_is_not_a_refusal()
     agents[2].last_iteration = 2
     agents[2]._on_state(keys.agent_state("paper", 1), older)
     assert agents[2].dropped == {"state of a finished trial": 1}
+
+
+def test_an_agent_gone_after_the_trial_ended_but_before_its_report_leaves_a_trial_that_does_not_read_as_complete():
+    # The team ran the trial through; agent 1's report never reached the coordinator
+    # (its process ended, or its link dropped, in between). Its rows are empty: the
+    # trial must say why, and must not count among the complete ones.
+    from dilic.agents.coordinator import Coordinator
+    from dilic.agents.results import early_ends
+    from dilic.agents.service import AgentService, fetch_config
+    from dilic.protocol import keys
+
+    exp = experiment("iterations=1", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
+    bus = InMemoryBus()
+    co = Coordinator(experiment=exp, bus=bus)
+    co.serve()
+    publish = bus.publish
+    bus.publish = lambda key, msg: None if key == keys.agent_report("paper", 1) else publish(key, msg)
+    for i in (1, 2):
+        AgentService(config=fetch_config(bus, "paper", i, 0.0), bus=bus)
+    co.start(1)
+    bus.poll()
+    assert co.missing() == [1] and not co.complete()
+    co.agent_lost(1, "its process ended")
+    assert co.complete()
+    rows = co.result().rows(exp.dt)
+    assert {r["status"] for r in rows} == {
+        "lost: agent 1's report never came (its process ended after the trial ended at sample 500)"}
+    assert math.isnan(next(r for r in rows if r["agent"] == 1)["gamma_rms"])
+    assert early_ends(rows).statuses == {1: rows[0]["status"]}
