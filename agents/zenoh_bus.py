@@ -6,13 +6,19 @@ hand-off to another thread cost about a third of a lock-step
 (docs/benchmarks.md). Whatever else touches the services (a process's main loop:
 watchdog, status, starting trials) holds the same lock. A payload that does not
 decode is counted and logged once per reason, never handed on.
+
+A message larger than one chunk (32 KiB, less when the configuration's batch is
+smaller) is put, or replied, as chunks in order and joined by the receiver
+(protocol.codec): Zenoh's low-latency transport does not fragment.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import os
+import random
 import queue
 import threading
 import time
@@ -23,8 +29,8 @@ from pathlib import Path
 import zenoh
 
 from dilic.protocol import keys
-from dilic.protocol.codec import decode, encode
-from dilic.protocol.messages import Message
+from dilic.protocol.codec import CHUNK, Reassembler, chunks, decode, decode_part, encode
+from dilic.protocol.messages import Chunk, Message
 
 from .bus import Bus, Handler
 from .errors import ConfigError, ProtocolError, TransportError
@@ -34,11 +40,13 @@ log = logging.getLogger(__name__)
 
 def session_config(
     *, zenoh_config: str | Path | None = None, listen: Sequence[str] = (), connect: Sequence[str] = (),
-    mode: str | None = None,
+    mode: str | None = None, lowlatency: bool = False,
 ) -> zenoh.Config:
     """A session configuration: from a JSON5 file, else ``ZENOH_CONFIG``, else the
     defaults; ``listen``/``connect`` endpoints are added on top, and with explicit
-    endpoints multicast scouting is turned off (teams name their peers)."""
+    endpoints multicast scouting is turned off (teams name their peers).
+    ``lowlatency``: Zenoh's low-latency transport, with QoS off (it needs both on
+    each side of a link; a link to a session without them is an ordinary one)."""
     try:
         if zenoh_config is not None:
             if not Path(zenoh_config).is_file():
@@ -56,6 +64,9 @@ def session_config(
             conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
         if listen or connect:
             conf.insert_json5("scouting/multicast/enabled", "false")
+        if lowlatency:
+            conf.insert_json5("transport/unicast/lowlatency", "true")
+            conf.insert_json5("transport/unicast/qos/enabled", "false")
     except ConfigError:
         raise
     except Exception as err:  # zenoh raises ZError for bad JSON5 or endpoints
@@ -74,6 +85,9 @@ class ZenohBus(Bus):
         ``$DILIC_DELIVERY``, else direct. docs/benchmarks.md compares them."""
         self.direct = (delivery or os.environ.get("DILIC_DELIVERY") or "direct") == "direct"
         self._listen = json.loads(conf.get_json("listen/endpoints"))
+        batch = int(json.loads(conf.get_json("transport/link/tx/batch_size")))
+        self.chunk = max(512, min(CHUNK, batch - 1024))  # a chunk and its headers fit in one batch
+        self._ids = itertools.count(random.getrandbits(32))  # numbers of chunked messages
         deadline = time.monotonic() + open_timeout
         while True:
             try:
@@ -101,12 +115,19 @@ class ZenohBus(Bus):
             pub = self._publishers[key] = self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
                 express=True)
-        pub.put(encode(message))
+        data = encode(message)
+        if len(data) <= self.chunk:  # every per-sample message
+            pub.put(data)
+            return
+        for part in chunks(data, next(self._ids), self.chunk):
+            pub.put(part)
 
     def subscribe(self, pattern: str, handler: Handler) -> None:
+        parts = Reassembler()  # a key's chunked messages, joined
+
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
-            msg = self._decode(key, sample.payload.to_bytes())
+            msg = self._decode(key, sample.payload.to_bytes(), parts, key)
             if msg is not None:
                 self._deliver(handler, key, msg)
 
@@ -190,7 +211,8 @@ class ZenohBus(Bus):
                         return
                 msg = respond(key, payload)
                 if msg is not None:
-                    query.reply(query.key_expr, encode(msg))
+                    for part in chunks(encode(msg), next(self._ids), self.chunk):
+                        query.reply(query.key_expr, part)
             except Exception:
                 log.exception("answering a query on %s", query.key_expr)
 
@@ -199,9 +221,11 @@ class ZenohBus(Bus):
     def request(self, key: str, timeout: float, payload: Message | None = None) -> Message | None:
         """The first valid reply to a query on ``key`` (carrying ``payload``), or None within ``timeout`` s."""
         extra = {} if payload is None else {"payload": encode(payload)}
-        for reply in self.session.get(key, timeout=timeout, **extra):
+        parts = Reassembler()  # a chunked reply, joined per replier
+        # consolidation off: the chunks of one reply share its key
+        for reply in self.session.get(key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE, **extra):
             if reply.ok is not None:
-                msg = self._decode(key, reply.ok.payload.to_bytes())
+                msg = self._decode(key, reply.ok.payload.to_bytes(), parts, str(reply.replier_id))
                 if msg is not None:
                     return msg
         return None
@@ -219,9 +243,17 @@ class ZenohBus(Bus):
 
     # decoding
 
-    def _decode(self, key: str, payload: bytes) -> Message | None:
+    def _decode(self, key: str, payload: bytes, parts: Reassembler | None = None,
+                source: object = None) -> Message | None:
+        """The message, or None: refused (counted), or its chunks still coming.
+        Without ``parts`` (a query's payload), a chunk is refused."""
         try:
-            return decode(payload)
+            if parts is None:
+                msg = decode(payload)
+                if type(msg) is Chunk:
+                    raise ProtocolError("a query's payload is a chunk: a query carries one small message")
+                return msg
+            return decode_part(payload, parts, source)
         except ProtocolError as err:
             reason = str(err)
             with self._count_lock:

@@ -9,7 +9,8 @@ All in one run, so the figures compare:
     on this machine can beat;
   * for each team size N (ring, agent 1 the only leader, the paper's arms):
     trials of 12 s (the paper's T) paced at 1 kHz for --seconds in all, every
-    agent its own process over Zenoh (peer mesh on loopback), the coordinator
+    agent its own process over Zenoh (peer mesh on loopback, or with the setting
+    ll the low-latency transport over Unix sockets), the coordinator
     in this process; per agent the periods, the missed ones and the lateness
     (median of the trials' p50, worst p99, max), from metrics.csv's columns.
 """
@@ -28,10 +29,10 @@ import numpy as np
 
 from dilic.agents import config, realtime
 from dilic.agents.node import CoordinatorNode
-from dilic.agents.zenoh_bus import ZenohBus, session_config
+from dilic.agents.zenoh_bus import ZenohBus
 
 sys.path.insert(0, str(Path(__file__).parent))
-from zenoh_lockstep import free_port, reap, team  # noqa: E402
+from zenoh_lockstep import _layout, reap, team  # noqa: E402
 
 
 def floor(seconds: float, rt_priority: int | None = None, period: int = 1_000_000, spin: int = 100_000) -> dict:
@@ -49,21 +50,22 @@ def floor(seconds: float, rt_priority: int | None = None, period: int = 1_000_00
             "over": float((late > period).mean())}
 
 
-def paced(exp: config.Experiment, rate: float, rt_priority: int | None, pin: bool = False) -> list[dict]:
+def paced(exp: config.Experiment, rate: float, rt_priority: int | None, pin: bool = False,
+          layout: str = "mesh") -> list[dict]:
     """One paced trial of ``exp``; the metrics rows (with the timing columns) of each agent."""
     procs = []
     with tempfile.TemporaryDirectory() as tmp:
-        ep = f"tcp/127.0.0.1:{free_port()}"
-        bus = ZenohBus(session_config(listen=[ep], mode="peer"), open_timeout=10)
+        conf, agent_opts = _layout(exp, layout, Path(tmp), [])
+        bus = ZenohBus(conf, open_timeout=10)
         try:
             node = CoordinatorNode(experiment=exp, bus=bus, out=None, rate=rate, hold=200)
             rt = ["--rt-priority", str(rt_priority)] if rt_priority else []
-            for n, a in enumerate(exp.agents):
+            for n, (a, opts) in enumerate(zip(exp.agents, agent_opts)):
                 cpus = ["--cpus", str(n % os.cpu_count())] if pin else []
                 procs.append(subprocess.Popen(
                     [sys.executable, "-m", "dilic.cli.main", "agent", "--id", str(a.id), "--experiment", exp.name,
-                     "--mode", "peer", "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}", *rt, *cpus,
-                     "--checkpoint", str(Path(tmp) / f"agent-{a.id}.npz")], stdin=subprocess.DEVNULL))
+                     *opts, *rt, *cpus, "--checkpoint", str(Path(tmp) / f"agent-{a.id}.npz")],
+                    stdin=subprocess.DEVNULL))
             return node.run(join_timeout=120)
         finally:
             bus.close()
@@ -78,7 +80,8 @@ def main() -> None:
     ap.add_argument("--floor-only", action="store_true")
     ap.add_argument("--settings", nargs="+", default=["plain"],
                     help="agent settings to run in turns: plain, rt (SCHED_FIFO at --rt-priority, default 80), "
-                         "pin (agent i on CPU i-1 mod CPUs), rt+pin")
+                         "pin (agent i on CPU i-1 mod CPUs), rt+pin, ll (the low-latency transport over Unix "
+                         "sockets; with the others: rt+ll, ...)")
     args = ap.parse_args()
     f = floor(min(args.seconds, 60.0), args.rt_priority)
     rt = f", SCHED_FIFO {args.rt_priority}" if args.rt_priority else ""
@@ -92,7 +95,7 @@ def main() -> None:
     for N, setting in [(N, st) for N in args.sizes for st in args.settings]:
         exp = team(N, 12_000, iterations=max(1, round(args.seconds / 12)))
         rt = (args.rt_priority or 80) if "rt" in setting else args.rt_priority
-        rows = paced(exp, 1000.0, rt, pin="pin" in setting)
+        rows = paced(exp, 1000.0, rt, pin="pin" in setting, layout="lowlatency" if "ll" in setting else "mesh")
         print(f"{N:>3} settings: {setting}")
         early = sorted({r["status"] for r in rows} - {"complete"})
         for i in sorted({r["agent"] for r in rows}):

@@ -1,16 +1,19 @@
 """Lock-steps per second over Zenoh against in-process, and the Zenoh round trip.
 
-    .venv/bin/python benchmarks/zenoh_lockstep.py [--samples S] [--sizes 2 4 8 16] [--paper] [--layouts mesh router lockdown]
+    .venv/bin/python benchmarks/zenoh_lockstep.py [--samples S] [--sizes 2 4 8 16] [--transports mesh lowlatency]
+        [--paper] [--layouts mesh lowlatency router lockdown]
 
 All in one run on this machine, so the figures compare as ratios:
-  * ping-pong round trip between two processes over Zenoh (peer, TCP loopback,
-    ~100-byte payloads, express publishers; each side answers from its
-    subscriber's callback, the receive path of dilic's agents): median and p99;
-  * for each team size N (ring, agent 1 the only leader, the paper's arms): one
-    trial of S samples with every agent its own process over Zenoh, against the
-    same trial in-process; lock-steps (samples) per second both ways;
-  * with --paper: the paper's experiment (50 iterations) wall time both ways,
-    twice each in the order in-process, Zenoh, Zenoh, in-process.
+  * ping-pong round trip between two processes over Zenoh (peer, ~100-byte
+    payloads, express publishers; each side answers from its subscriber's
+    callback, the receive path of dilic's agents), for each transport: TCP on
+    loopback (mesh), and the low-latency transport over Unix sockets
+    (lowlatency, `dilic run --lowlatency`): median and p99;
+  * for each team size N (ring, agent 1 the only leader, the paper's arms) and
+    transport: one trial of S samples with every agent its own process over
+    Zenoh, against the same trial in-process; lock-steps (samples) per second;
+  * with --paper: the paper's experiment (50 iterations) wall time in-process
+    and over each transport, in the order A B C C B A.
 The floor for one lock-step over Zenoh is half the round trip plus one agent's
 compute for a sample (the in-process time per agent-step).
 """
@@ -47,8 +50,7 @@ def free_port() -> int:
 
 PONG = r"""
 import sys, zenoh, json
-conf = zenoh.Config.from_json5(json.dumps({"mode": "peer", "connect": {"endpoints": [sys.argv[1]]},
-                                           "scouting": {"multicast": {"enabled": False}}}))
+conf = zenoh.Config.from_json5(sys.argv[1])
 with zenoh.open(conf) as s:
     pub = s.declare_publisher("bench/pong", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
     sub = s.declare_subscriber("bench/ping", lambda sample: pub.put(sample.payload.to_bytes()))
@@ -57,13 +59,25 @@ with zenoh.open(conf) as s:
 """
 
 
-def ping_pong(n: int = 3000) -> tuple[float, float]:
+def _pair(transport: str, tmp: str) -> tuple[dict, dict]:
+    """Session configs (JSON) of the ping side (listens) and the pong side (connects)."""
+    if transport == "mesh":
+        ep, extra = f"tcp/127.0.0.1:{free_port()}", {}
+    elif transport == "lowlatency":
+        ep, extra = f"unixsock-stream/{tmp}/ping.sock", {
+            "transport": {"unicast": {"lowlatency": True, "qos": {"enabled": False}}}}
+    else:
+        raise ValueError(f"unknown transport {transport!r}: mesh or lowlatency")
+    base = {"mode": "peer", "scouting": {"multicast": {"enabled": False}}, **extra}
+    return {**base, "listen": {"endpoints": [ep]}}, {**base, "connect": {"endpoints": [ep]}}
+
+
+def ping_pong(n: int = 3000, transport: str = "mesh") -> tuple[float, float]:
     import zenoh
 
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    conf = zenoh.Config.from_json5(json.dumps({"mode": "peer", "listen": {"endpoints": [ep]},
-                                               "scouting": {"multicast": {"enabled": False}}}))
-    with zenoh.open(conf) as s:
+    tmp = tempfile.mkdtemp(prefix="dilic-pp-")
+    ping_conf, pong_conf = _pair(transport, tmp)
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(ping_conf))) as s:
         # a rally: each side answers from its subscriber's callback, as an agent's handler
         # publishes its next state from the callback that brought its neighbour's
         stamps: list[float] = []
@@ -80,7 +94,7 @@ def ping_pong(n: int = 3000) -> tuple[float, float]:
 
         sub = s.declare_subscriber("bench/pong", on_pong)
         alive = s.liveliness().declare_subscriber("bench/pong/alive", zenoh.handlers.FifoChannel(4), history=True)
-        pong = subprocess.Popen([sys.executable, "-c", PONG, ep], stdin=subprocess.PIPE)
+        pong = subprocess.Popen([sys.executable, "-c", PONG, json.dumps(pong_conf)], stdin=subprocess.PIPE)
         try:
             alive.recv()
             deadline = time.monotonic() + 10
@@ -104,14 +118,12 @@ def ping_pong_queue(n: int = 3000) -> tuple[float, float]:
     pong to its main thread through a queue (one thread hand-over more than an agent)."""
     import zenoh
 
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    conf = zenoh.Config.from_json5(json.dumps({"mode": "peer", "listen": {"endpoints": [ep]},
-                                               "scouting": {"multicast": {"enabled": False}}}))
-    with zenoh.open(conf) as s:
+    ping_conf, pong_conf = _pair("mesh", "")
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(ping_conf))) as s:
         q: queue.SimpleQueue = queue.SimpleQueue()
         sub = s.declare_subscriber("bench/pong", lambda sample: q.put(sample.payload.to_bytes()))
         alive = s.liveliness().declare_subscriber("bench/pong/alive", zenoh.handlers.FifoChannel(4), history=True)
-        pong = subprocess.Popen([sys.executable, "-c", PONG, ep], stdin=subprocess.PIPE)
+        pong = subprocess.Popen([sys.executable, "-c", PONG, json.dumps(pong_conf)], stdin=subprocess.PIPE)
         try:
             alive.recv()
             pub = s.declare_publisher("bench/ping", congestion_control=zenoh.CongestionControl.BLOCK)
@@ -155,7 +167,8 @@ def _wait_listening(port: int, timeout: float = 30.0) -> None:
 
 def _layout(exp: config.Experiment, layout: str, tmp: Path, helpers: list) -> tuple[object, list[list[str]]]:
     """The coordinator's session config and each agent's session options for ``layout``:
-    mesh (peers), router (clients of `dilic router`), lockdown (clients of a
+    mesh (peers), lowlatency (peers on the low-latency transport over Unix sockets,
+    as `dilic run --lowlatency`), router (clients of `dilic router`), lockdown (clients of a
     `dilic lockdown` router: mutual TLS and the team's access-control list), tls
     (the same without the list)."""
     dilic = [sys.executable, "-m", "dilic.cli.main"]
@@ -163,6 +176,11 @@ def _layout(exp: config.Experiment, layout: str, tmp: Path, helpers: list) -> tu
         ep = f"tcp/127.0.0.1:{free_port()}"
         return session_config(listen=[ep], mode="peer"), [
             ["--mode", "peer", "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}"] for _ in exp.agents]
+    if layout == "lowlatency":
+        ep = f"unixsock-stream/{tmp}/coordinator.sock"
+        return session_config(listen=[ep], mode="peer", lowlatency=True), [
+            ["--mode", "peer", "--lowlatency", "--connect", ep, "--listen", f"unixsock-stream/{tmp}/agent-{a.id}.sock"]
+            for a in exp.agents]
     port = free_port()
     if layout == "router":
         ep = f"tcp/127.0.0.1:{port}"
@@ -186,7 +204,7 @@ def _layout(exp: config.Experiment, layout: str, tmp: Path, helpers: list) -> tu
         _wait_listening(port)
         return session_config(zenoh_config=tmp / "lockdown" / "coordinator.json5"), [
             ["--zenoh-config", str(tmp / "lockdown" / f"agent-{a.id}.json5")] for a in exp.agents]
-    raise ValueError(f"unknown layout {layout!r}: mesh, router, tls or lockdown")
+    raise ValueError(f"unknown layout {layout!r}: mesh, lowlatency, router, tls or lockdown")
 
 
 def over_zenoh(exp: config.Experiment, layout: str = "mesh") -> list[float]:
@@ -244,29 +262,35 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=int, default=3000, help="samples per trial")
     ap.add_argument("--sizes", type=int, nargs="+", default=[2, 4, 8, 16])
-    ap.add_argument("--delivery", nargs="+", default=["direct", "queue"], help="bus delivery modes to compare")
-    ap.add_argument("--paper", action="store_true", help="also the paper's experiment, 50 iterations, both ways")
+    ap.add_argument("--transports", nargs="+", default=["mesh", "lowlatency"],
+                    help="transports to compare: mesh (TCP on loopback), lowlatency (Unix sockets)")
+    ap.add_argument("--delivery", nargs="+", default=["direct"], help="bus delivery modes to compare: direct queue")
+    ap.add_argument("--paper", action="store_true", help="also the paper's experiment, 50 iterations, every way")
     ap.add_argument("--layouts", nargs="+", default=[],
-                    help="also compare session layouts at N = 2 (direct delivery): mesh router tls lockdown")
+                    help="also compare session layouts at N = 2 (direct delivery): mesh lowlatency router tls lockdown")
     args = ap.parse_args()
-    med, p99 = ping_pong()
-    qmed, qp99 = ping_pong_queue()
-    print(f"zenoh ping-pong round trip, answered from the callbacks (the agents' path): median {med * 1e6:.0f} us, "
-          f"p99 {p99 * 1e6:.0f} us (one way ~ {med * 5e5:.0f} us); through a queue to the main thread: median "
-          f"{qmed * 1e6:.0f} us, p99 {qp99 * 1e6:.0f} us")
-    print(f"{'N':>3} {'delivery':>8} {'in-process steps/s':>19} {'zenoh steps/s':>14} {'ratio':>6} "
+    rtt = {}
+    for transport in args.transports:
+        med, p99 = rtt[transport] = ping_pong(transport=transport)
+        print(f"zenoh ping-pong round trip, {transport}, answered from the callbacks (the agents' path): median "
+              f"{med * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us (one way ~ {med * 5e5:.0f} us)")
+    if "queue" in args.delivery:
+        qmed, qp99 = ping_pong_queue()
+        print(f"  mesh, through a queue to the main thread: median {qmed * 1e6:.0f} us, p99 {qp99 * 1e6:.0f} us")
+    print(f"{'N':>3} {'transport':>10} {'delivery':>8} {'in-process steps/s':>19} {'zenoh steps/s':>14} {'ratio':>6} "
           f"{'us/step zenoh':>14} {'floor us':>9} {'x floor':>8}")
     for N in args.sizes:
         exp = team(N, args.samples)
         t_in = in_process(exp)[-1]  # the second trial: no start-up in it
         S = exp.samples
         per_agent_step = t_in / (S * N)
-        floor = med / 2 + per_agent_step
-        for delivery in args.delivery:
-            os.environ["DILIC_DELIVERY"] = delivery  # the agent processes inherit it
-            t_z = over_zenoh(exp)[-1]
-            print(f"{N:>3} {delivery:>8} {S / t_in:>19.0f} {S / t_z:>14.0f} {t_z / t_in:>6.2f} {t_z / S * 1e6:>14.1f} "
-                  f"{floor * 1e6:>9.1f} {t_z / S / floor:>8.2f}")
+        for transport in args.transports:
+            floor = rtt[transport][0] / 2 + per_agent_step  # over this transport's own round trip
+            for delivery in args.delivery:
+                os.environ["DILIC_DELIVERY"] = delivery  # the agent processes inherit it
+                t_z = over_zenoh(exp, transport)[-1]
+                print(f"{N:>3} {transport:>10} {delivery:>8} {S / t_in:>19.0f} {S / t_z:>14.0f} {t_z / t_in:>6.2f} "
+                      f"{t_z / S * 1e6:>14.1f} {floor * 1e6:>9.1f} {t_z / S / floor:>8.2f}")
     if args.layouts:
         exp = team(2, args.samples)
         t_in = in_process(exp)[-1]
@@ -279,17 +303,21 @@ def main() -> None:
             base = base or t_z
             print(f"  {layout:>9}: {t_z / S * 1e6:7.1f} us per lock-step, {t_z / base:.2f}x the first layout")
     if args.paper:
-        # In the order in-process, Zenoh, Zenoh, in-process (ABBA): this machine's speed
-        # drifts by up to 2x over minutes, and the order cancels a steady drift.
+        # In the order in-process, then each transport, then back (A B C C B A): this
+        # machine's speed drifts by up to 2x over minutes, and the order cancels a steady drift.
         exp = config.Experiment()
-        times: dict[str, list[float]] = {"in-process": [], "zenoh": []}
-        for way in ("in-process", "zenoh", "zenoh", "in-process"):
+        ways = ["in-process", *args.transports]
+        times: dict[str, list[float]] = {w: [] for w in ways}
+        for way in ways + ways[::-1]:
             t0 = time.perf_counter()
-            in_process(exp) if way == "in-process" else over_zenoh(exp)
+            in_process(exp) if way == "in-process" else over_zenoh(exp, way)
             times[way].append(time.perf_counter() - t0)
-        t_in, t_z = sum(times["in-process"]), sum(times["zenoh"])
-        print(f"paper experiment (50 iterations), ABBA: in-process {' + '.join(f'{t:.1f}' for t in times['in-process'])} s, "
-              f"over zenoh {' + '.join(f'{t:.1f}' for t in times['zenoh'])} s, ratio {t_z / t_in:.2f}")
+        t_in = sum(times["in-process"])
+        print(f"paper experiment (50 iterations), {' '.join(ways + ways[::-1])}: in-process "
+              f"{' + '.join(f'{t:.1f}' for t in times['in-process'])} s")
+        for way in args.transports:
+            print(f"  over zenoh, {way}: {' + '.join(f'{t:.1f}' for t in times[way])} s, ratio "
+                  f"{sum(times[way]) / t_in:.2f}")
 
 
 if __name__ == "__main__":

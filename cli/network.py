@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from contextlib import contextmanager
@@ -43,6 +45,9 @@ PacedOpt = Annotated[bool, typer.Option("--paced", help="Pace the trials at 1/dt
 HoldOpt = Annotated[int, typer.Option(
     "--hold", min=1, help="Paced: periods an agent waits for a neighbour's late state before it ends the trial "
                           "for the team (status deadline).")]
+LowLatencyOpt = Annotated[bool, typer.Option(
+    "--lowlatency", help="Zenoh's low-latency transport (QoS off); every process of the team must use it. "
+                         "Faster on one host over Unix-socket endpoints (unixsock-stream/PATH): docs/benchmarks.md.")]
 RtOpt = Annotated[Optional[int], typer.Option(
     "--rt-priority", min=1, max=99, help="Run the agent's control loop under SCHED_FIFO at this priority (needs "
                                          "CAP_SYS_NICE or an rtprio limit; see deploy/systemd).")]
@@ -73,11 +78,12 @@ def _logging(verbose: bool, coordinator: bool = False) -> None:
 
 @contextmanager
 def _bus(zenoh_config: Path | None, listen: list[str] | None, connect: list[str] | None, mode: str | None = None,
-         open_timeout: float = 0.0):
+         open_timeout: float = 0.0, lowlatency: bool = False):
     from dilic.agents.zenoh_bus import ZenohBus, session_config  # zenoh only where a command needs it
 
     try:
-        conf = session_config(zenoh_config=zenoh_config, listen=listen or (), connect=connect or (), mode=mode)
+        conf = session_config(zenoh_config=zenoh_config, listen=listen or (), connect=connect or (), mode=mode,
+                              lowlatency=lowlatency)
         bus = ZenohBus(conf, open_timeout=open_timeout)
     except DilicError as err:
         fail(str(err))
@@ -173,6 +179,7 @@ def coordinator(
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True, record: RecordOpt = None,
     foxglove: FoxgloveOpt = None, rate: RateOpt = None, paced: PacedOpt = False, hold: HoldOpt = DEFAULT_HOLD,
+    lowlatency: LowLatencyOpt = False,
 ) -> None:
     """Serve the agents their configuration, run the trials, write the results folder."""
     _logging(verbose, coordinator=True)
@@ -190,7 +197,7 @@ def coordinator(
     if resume is None:
         out = results_folder(out, exp.name)
         console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
-    with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout) as bus:
+    with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout, lowlatency=lowlatency) as bus:
         try:
             _run_coordinator(exp, out, bus, join_timeout, resume=writer, plots=plots, record=record, foxglove=foxglove,
                              rate=rate, hold=hold)
@@ -212,6 +219,7 @@ def agent(
     spin_us: Annotated[float, typer.Option(
         "--spin-us", min=0.0, help="Paced trials: the last microseconds before a sample's time waited out awake "
                                    "rather than asleep (a wake-up is late by tens of us).")] = 100.0,
+    lowlatency: LowLatencyOpt = False,
 ) -> None:
     """Run one manipulator; it gets its configuration from the coordinator (and, for a
     paced run, its rate: --rate is the coordinator's)."""
@@ -229,7 +237,8 @@ def agent(
     # the CPUs first: zenoh's threads, started with the session, keep them; the priority is the loop's own
     for problem in realtime.prepare(cpus=cpu_list):
         err_console.print(f"warning: agent {id}: {problem}", highlight=False)
-    with _graceful() as stop, _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout) as bus:
+    with _graceful() as stop, _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout,
+                                   lowlatency=lowlatency) as bus:
         for problem in realtime.prepare(rt_priority=rt_priority):
             err_console.print(f"warning: agent {id}: {problem}", highlight=False)
         try:
@@ -261,8 +270,12 @@ def run(
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True, record: RecordOpt = None,
     foxglove: FoxgloveOpt = None, rate: RateOpt = None, paced: PacedOpt = False, hold: HoldOpt = DEFAULT_HOLD,
     rt_priority: RtOpt = None,
+    lowlatency: Annotated[bool, typer.Option(
+        "--lowlatency", help="Zenoh's low-latency transport (QoS off) over Unix sockets in a temporary folder, "
+                             "instead of TCP on loopback: faster (docs/benchmarks.md).")] = False,
 ) -> None:
-    """The coordinator here and one OS process per agent, over Zenoh on loopback."""
+    """The coordinator here and one OS process per agent, over Zenoh on loopback
+    (or Unix sockets)."""
     _logging(verbose, coordinator=True)
     terminate_like_ctrl_c()
     writer = None
@@ -275,20 +288,27 @@ def run(
     rate = _rate(exp, rate, paced)  # refused before a results folder is made
     if resume is None:
         out = results_folder(out, exp.name)
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    console.print(f"experiment [bold]{exp.name}[/]: coordinator on {endpoint}, {len(exp.agents)} agent processes -> {out}")
+    sockets = Path(tempfile.mkdtemp(prefix="dilic-")) if lowlatency else None  # the Unix sockets' folder
+
+    def endpoint_of(name: str) -> str:
+        return f"unixsock-stream/{sockets / name}.sock" if sockets else f"tcp/127.0.0.1:{free_port()}"
+
+    endpoint = endpoint_of("coordinator")
+    console.print(f"experiment [bold]{exp.name}[/]: coordinator on {endpoint}"
+                  f"{' (low-latency transport)' if lowlatency else ''}, {len(exp.agents)} agent processes -> {out}")
     procs: list[subprocess.Popen] = []
     # Ctrl-C raises KeyboardInterrupt here: the finally below ends every agent process.
-    with _bus(None, [endpoint], None, "peer") as bus:
+    with _bus(None, [endpoint], None, "peer", lowlatency=lowlatency) as bus:
         try:
             for a in exp.agents:
                 cmd = [sys.executable, "-m", "dilic.cli.main", "agent", "--id", str(a.id), "--experiment", exp.name,
-                       "--mode", "peer", "--connect", endpoint, "--listen", f"tcp/127.0.0.1:{free_port()}",
+                       "--mode", "peer", "--connect", endpoint, "--listen", endpoint_of(f"agent-{a.id}"),
                        "--join-timeout", str(join_timeout),
                        "--checkpoint", str(results_mod.checkpoint_file(out, a.id))]
                 if verbose:
                     cmd.append("--verbose")
+                if lowlatency:
+                    cmd.append("--lowlatency")
                 if rt_priority is not None:
                     cmd += ["--rt-priority", str(rt_priority)]
                 procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL))
@@ -298,6 +318,8 @@ def run(
             fail(str(err), code=1)
         finally:
             _cleanup(procs)
+            if sockets:
+                shutil.rmtree(sockets, ignore_errors=True)
 
 
 def _cleanup(procs: list[subprocess.Popen], grace: float = 5.0) -> None:

@@ -5,10 +5,15 @@ A message is a msgpack map of its fields; a numpy array travels as
 :class:`ProtocolError` saying why: bytes that are not msgpack, a payload that is
 not a map, a wrong protocol version, an unknown kind, a missing or unknown
 field, a vector or array of the wrong shape, or a non-finite number.
+
+A message larger than :data:`CHUNK` bytes travels as :class:`Chunk` parts on its
+own key (:func:`chunks`): Zenoh's low-latency transport does not fragment, and a
+message must fit in one batch (64 KiB). :class:`Reassembler` joins them.
 """
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import msgpack
@@ -17,7 +22,7 @@ from pydantic import ValidationError
 
 from dilic.agents.errors import ProtocolError
 
-from .messages import KINDS, PROTOCOL_VERSION, AgentReport, AgentState, Message, validate
+from .messages import KINDS, PROTOCOL_VERSION, AgentReport, AgentState, Chunk, Message, validate
 
 _FIELDS = {cls: tuple(cls.__dataclass_fields__) for cls in KINDS.values()}
 _ARRAYS = ("q", "qd", "tau_l", "tau", "delta", "alpha", "theta", "sigma", "r")
@@ -128,3 +133,71 @@ def _check_shapes(msg: Message) -> None:
         S = len(msg.alpha)
         if msg.alpha.ndim != 1 or msg.sigma.shape != (S, n) or msg.r.shape != (S, n) or msg.theta.shape[0] != S:
             raise ProtocolError("report: profiles have inconsistent shapes")
+
+
+CHUNK = 32 * 1024  # bytes of a message per chunk: a chunk with its headers fits in one 64 KiB batch
+MAX_BYTES = 1 << 30  # the largest message joined: 1 GiB, zenoh's own default bound on a message
+
+
+def chunks(payload: bytes, msg_id: int, limit: int = CHUNK) -> list[bytes]:
+    """``payload`` as it goes on the wire: itself if it fits in ``limit`` bytes,
+    else the encoded :class:`Chunk` parts of it, to be sent in this order."""
+    if len(payload) <= limit:
+        return [payload]
+    count = -(-len(payload) // limit)
+    return [msgpack.packb({"v": PROTOCOL_VERSION, "kind": "chunk", "id": msg_id, "index": i, "count": count,
+                           "data": payload[i * limit:(i + 1) * limit]}) for i in range(count)]
+
+
+class Reassembler:
+    """Joins the chunks of messages, one message at a time per source (a key, or a
+    key and a replier): a sender puts a message's parts in order on one reliable
+    stream, so a part out of its place means parts were lost, and the message is
+    dropped. A message begun and never finished is replaced by the next one."""
+
+    def __init__(self) -> None:
+        self._pending: dict[object, tuple[int, int, list[bytes], int]] = {}  # source: id, count, parts, bytes
+        self._lock = threading.Lock()  # zenoh may deliver from more than one thread
+        self.lost = 0  # messages begun and never finished
+
+    def add(self, source: object, chunk: Chunk) -> bytes | None:
+        """The whole message's bytes once ``chunk`` completes it, else None; raises
+        :class:`ProtocolError` for a part out of its place or a message too large."""
+        with self._lock:
+            if chunk.index == 0:
+                if source in self._pending:
+                    self.lost += 1
+                entry = (chunk.id, chunk.count, [], 0)
+            else:
+                entry = self._pending.pop(source, None)
+                if entry is None or entry[:2] != (chunk.id, chunk.count) or len(entry[2]) != chunk.index:
+                    if entry is not None:
+                        self.lost += 1
+                    raise ProtocolError(f"chunk {chunk.index} of {chunk.count} of message {chunk.id} came out of "
+                                        "its place (parts were lost): the message is dropped")
+            msg_id, count, parts, size = entry
+            size += len(chunk.data)
+            if size > MAX_BYTES:
+                self._pending.pop(source, None)
+                raise ProtocolError(f"chunked message {msg_id} is larger than {MAX_BYTES} bytes: dropped")
+            parts.append(chunk.data)
+            if len(parts) == count:
+                self._pending.pop(source, None)
+                return b"".join(parts)
+            self._pending[source] = (msg_id, count, parts, size)
+            return None
+
+
+def decode_part(payload: bytes, reassembler: Reassembler, source: object) -> Message | None:
+    """:func:`decode` for a payload that may be a chunk: the message, or None while
+    its chunks are still coming; raises :class:`ProtocolError` as decode does."""
+    msg = decode(payload)
+    if type(msg) is not Chunk:
+        return msg
+    whole = reassembler.add(source, msg)
+    if whole is None:
+        return None
+    msg = decode(whole)
+    if type(msg) is Chunk:
+        raise ProtocolError("a chunk holds a chunk")
+    return msg

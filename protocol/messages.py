@@ -22,8 +22,9 @@ from dilic.agents.core.signals import Signal
 # 4: the arm of a slice is an ArmSlice (any model, its URDF and MJCF as text);
 # 5: a trial's end is typed (Ending: kind, agent, sample, detail), not a status text;
 # 6: a status carries the running trial's rms gamma_hat, a team status the last trials' errors;
-# 7: paced trials (a trial start's Pace, a report's Timing, the deadline end) and the coordinator's clock
-PROTOCOL_VERSION = 7
+# 7: paced trials (a trial start's Pace, a report's Timing, the deadline end) and the coordinator's clock;
+# 8: a message larger than a chunk travels as Chunks (the low-latency transport does not fragment)
+PROTOCOL_VERSION = 8
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -345,6 +346,21 @@ class End:
 
 
 @_message
+class Chunk:
+    """One part of a message too large for one transport batch: the message's bytes,
+    split into ``count`` parts sent in order on the message's own key (codec.chunks);
+    the receiver joins them (codec.Reassembler) and decodes the whole."""
+
+    __pydantic_config__ = _CONFIG
+    v: int = PROTOCOL_VERSION
+    kind: Literal["chunk"] = "chunk"
+    id: Count  # the message's number, from its sender: the parts of one message share it
+    index: Count  # this part's place, from 0
+    count: Annotated[int, Field(ge=2, strict=True)]  # parts of the message
+    data: Annotated[bytes, Field(strict=True)]
+
+
+@_message
 class Status:
     """An agent's answer to ``dilic status``."""
 
@@ -388,11 +404,11 @@ class TeamStatus:
 
 
 Message = (AgentConfig | TrialStart | TrialStop | Halted | TrialEnd | AgentState | AgentReport | Hello | StopRequest
-           | ClockReading | End | Status | TeamStatus)
+           | ClockReading | End | Chunk | Status | TeamStatus)
 KINDS: dict[str, type] = {
     cls.__dataclass_fields__["kind"].default: cls
     for cls in (AgentConfig, TrialStart, TrialStop, Halted, TrialEnd, AgentState, AgentReport, Hello, StopRequest,
-                ClockReading, End, Status, TeamStatus)
+                ClockReading, End, Chunk, Status, TeamStatus)
 }
 _ADAPTERS = {kind: TypeAdapter(cls) for kind, cls in KINDS.items()}
 

@@ -10,10 +10,10 @@ from dilic.agents.config import Experiment
 from dilic.agents.coordinator import agent_slice
 from dilic.agents.errors import ProtocolError
 from dilic.protocol import keys
-from dilic.protocol.codec import decode, encode
+from dilic.protocol.codec import CHUNK, Reassembler, chunks, decode, decode_part, encode
 from dilic.protocol.messages import (
-    PROTOCOL_VERSION, AgentReport, AgentState, End, Ending, Halted, Hello, Status, StopRequest, TeamStatus, TrialEnd,
-    TrialStart, TrialStop, validate,
+    PROTOCOL_VERSION, AgentReport, AgentState, Chunk, End, Ending, Halted, Hello, Status, StopRequest, TeamStatus,
+    TrialEnd, TrialStart, TrialStop, validate,
 )
 
 STATE = dict(v=PROTOCOL_VERSION, kind="state", experiment="paper", iteration=3, sample=17, agent=2,
@@ -138,3 +138,50 @@ def test_the_wire_schema_changes_only_with_the_protocol_version():
                                f"run .venv/bin/python -m tests.schema_snapshot")
     assert fingerprint() == known, ("a message's schema changed, but PROTOCOL_VERSION did not: bump it "
                                     "(protocol/messages.py), then run .venv/bin/python -m tests.schema_snapshot")
+
+
+def test_a_message_larger_than_a_chunk_travels_in_parts_that_each_fit_a_batch_and_join_bit_for_bit():
+    rep = report(S_k=3000, S=3000)  # 3000 x 18 floats: about 430 KB
+    data = encode(rep)
+    parts = chunks(data, msg_id=41)
+    assert len(parts) == -(-len(data) // CHUNK) > 1
+    assert all(len(p) <= CHUNK + 100 < 65535 for p in parts)  # one batch of Zenoh's, with its headers
+    joiner = Reassembler()
+    got = [decode_part(p, joiner, "agent/1/report") for p in parts]
+    assert got[:-1] == [None] * (len(parts) - 1)
+    for name in ("q", "tau", "alpha", "theta", "r"):
+        np.testing.assert_array_equal(getattr(got[-1], name), getattr(rep, name))
+    small = encode(End(experiment="paper", reason="over"))
+    assert chunks(small, msg_id=42) == [small]  # a message that fits goes as itself
+
+
+def test_chunks_out_of_their_place_drop_their_message_with_the_reason_and_the_next_one_joins():
+    data = encode(report(S_k=3000, S=3000))
+    a, b = chunks(data, msg_id=1), chunks(data, msg_id=2)
+    joiner = Reassembler()
+    decode_part(a[0], joiner, "k")
+    with pytest.raises(ProtocolError, match="chunk 2 of .* came out of its place"):
+        decode_part(a[2], joiner, "k")  # part 1 lost
+    assert joiner.lost == 1
+    for stray in a[1], a[3]:  # the rest of the dropped message: refused, never joined
+        with pytest.raises(ProtocolError, match="came out of its place"):
+            decode_part(stray, joiner, "k")
+    decode_part(b[0], joiner, "other")  # another source's message goes on beside
+    decode_part(a[0], joiner, "k")
+    decode_part(b[0], joiner, "k")  # a new message before the last one ended: that one is lost
+    assert joiner.lost == 2
+    assert [decode_part(p, joiner, "k") for p in b[1:]][-1].samples == 3000
+
+
+def test_a_chunk_that_holds_a_chunk_or_says_too_few_parts_is_refused():
+    inner = chunks(encode(report(S_k=3000, S=3000)), msg_id=1)[0]
+    outer = chunks(inner, msg_id=2, limit=len(inner) // 2 + 1)
+    joiner = Reassembler()
+    decode_part(outer[0], joiner, "k")
+    with pytest.raises(ProtocolError, match="a chunk holds a chunk"):
+        decode_part(outer[1], joiner, "k")
+    lone = msgpack.packb({"v": PROTOCOL_VERSION, "kind": "chunk", "id": 1, "index": 0, "count": 1, "data": b"x"})
+    with pytest.raises(ProtocolError, match="count"):
+        decode(lone)
+    assert isinstance(decode(msgpack.packb({"v": PROTOCOL_VERSION, "kind": "chunk", "id": 1, "index": 0, "count": 2,
+                                            "data": b"x"})), Chunk)

@@ -69,6 +69,25 @@ def test_dilic_run_writes_the_numbers_of_dilic_simulate(team, procs, tmp_path):
     wait_until(lambda: no_process_left(p), 10, "every agent process to exit")
 
 
+@pytest.mark.parametrize("team", ["paper", "ring4"])
+def test_dilic_run_over_the_low_latency_transport_writes_the_numbers_of_dilic_simulate(team, procs, tmp_path):
+    # the low-latency transport does not fragment: the configuration slices and the
+    # reports (hundreds of KB) reach the agents and the coordinator only as chunks,
+    # and a recording made beside holds the reports whole
+    from dilic.agents import recording
+    from dilic.agents.results import metrics_csv
+
+    args, out = TEAMS[team], tmp_path / "run"
+    p = procs.start("run", *args, "--lowlatency", "--no-plots", "--out", str(out),
+                    "--record", str(tmp_path / "run.mcap"), name="run")
+    assert procs.wait(p, 180) == 0, procs.log(p)
+    assert "unixsock-stream/" in procs.log(p) and "(low-latency transport)" in procs.log(p)
+    assert (out / "metrics.csv").read_text() == sim_metrics(args, tmp_path)
+    assert trial_files(out) == trial_files(tmp_path / "sim")
+    assert metrics_csv(recording.recorded_metrics(tmp_path / "run.mcap")) == (out / "metrics.csv").read_text()
+    wait_until(lambda: no_process_left(p), 10, "every agent process to exit")
+
+
 def test_a_stop_at_a_given_sample_gives_the_numbers_of_simulate(procs, tmp_path):
     from dilic.agents import config
     from dilic.agents.simulate import simulate
