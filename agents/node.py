@@ -134,7 +134,7 @@ def run_agent(
         svc.clock_offset, error = offset
         say = (f"agent {agent}: this host's clock is {offset[0] * 1e3:+.3f} ms from the coordinator's "
                f"(+- {error * 1e3:.3f} ms)")
-        if abs(offset[0]) > OFFSET_WARN:
+        if abs(offset[0]) - error > OFFSET_WARN:  # beyond 1 ms for certain, not a slow round trip's doubt
             log.warning("%s; paced trials assume clocks in sync (chrony or PTP)", say)
         else:
             log.info("%s", say)

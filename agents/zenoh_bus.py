@@ -94,6 +94,10 @@ class ZenohBus(Bus):
                 self.session = zenoh.open(conf)
                 break
             except Exception as err:
+                if "Address already in use" in str(err):  # waiting would not free it
+                    raise TransportError(
+                        f"cannot listen on {', '.join(self._listen)}: the address is in use (another process listens "
+                        "there, or holds it as its connection's port); give another --listen") from None
                 if time.monotonic() >= deadline:
                     raise TransportError(f"could not open a zenoh session: {err}") from None
                 time.sleep(0.25)

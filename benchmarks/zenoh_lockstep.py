@@ -35,17 +35,13 @@ from pathlib import Path
 
 from dilic.agents import config
 from dilic.agents.node import CoordinatorNode
+from dilic.agents.ports import free_port
+from dilic.cli.network import local_team
 from dilic.agents.simulate import simulate
 from dilic.agents.zenoh_bus import ZenohBus, session_config
 
 
 ROOT = Path(__file__).parent.parent
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 PONG = r"""
@@ -176,11 +172,10 @@ def _layout(exp: config.Experiment, layout: str, tmp: Path, helpers: list) -> tu
         ep = f"tcp/127.0.0.1:{free_port()}"
         return session_config(listen=[ep], mode="peer"), [
             ["--mode", "peer", "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}"] for _ in exp.agents]
-    if layout == "lowlatency":
-        ep = f"unixsock-stream/{tmp}/coordinator.sock"
-        return session_config(listen=[ep], mode="peer", lowlatency=True), [
-            ["--mode", "peer", "--lowlatency", "--connect", ep, "--listen", f"unixsock-stream/{tmp}/agent-{a.id}.sock"]
-            for a in exp.agents]
+    if layout == "lowlatency":  # as dilic run --lowlatency opens them
+        ep, conf, opts = local_team(exp, tmp)
+        return session_config(zenoh_config=conf, listen=[ep], mode="peer", lowlatency=True), [
+            opts[a.id] for a in exp.agents]
     port = free_port()
     if layout == "router":
         ep = f"tcp/127.0.0.1:{port}"

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+
+from dilic.agents.ports import free_port  # noqa: F401 (the tests take their ports from here)
 
 
 def wait_until(cond: Callable[[], bool], timeout: float, what: str = "condition") -> None:
@@ -18,12 +19,6 @@ def wait_until(cond: Callable[[], bool], timeout: float, what: str = "condition"
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout} s waiting for {what}")
         time.sleep(0.02)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Procs:

@@ -133,6 +133,20 @@ def test_agent_reports_a_missing_coordinator(procs):
     assert "no coordinator of experiment 'paper' answered" in procs.log(a)
 
 
+def test_an_agent_that_cannot_listen_says_so_at_once(procs):
+    # its address taken (by a listener, or as another process's connection port):
+    # waiting out the join timeout would not free it
+    import socket
+
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        a = procs.start("agent", "--id", "1", "--listen", f"tcp/127.0.0.1:{port}", "--join-timeout", "60", name="a")
+        assert procs.wait(a, 20) != 0
+    assert f"cannot listen on tcp/127.0.0.1:{port}: the address is in use" in procs.log(a), procs.log(a)
+
+
 def test_coordinator_names_the_missing_agents(procs, tmp_path):
     port = free_port()
     co = procs.start("coordinator", "--listen", f"tcp/127.0.0.1:{port}", "--join-timeout", "3",
