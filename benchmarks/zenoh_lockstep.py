@@ -71,8 +71,13 @@ def _pair(transport: str, tmp: str) -> tuple[dict, dict]:
 def ping_pong(n: int = 3000, transport: str = "mesh") -> tuple[float, float]:
     import zenoh
 
-    tmp = tempfile.mkdtemp(prefix="dilic-pp-")
-    ping_conf, pong_conf = _pair(transport, tmp)
+    with tempfile.TemporaryDirectory(prefix="dilic-pp-") as tmp:
+        return _rally(n, *_pair(transport, tmp))
+
+
+def _rally(n: int, ping_conf: dict, pong_conf: dict) -> tuple[float, float]:
+    import zenoh
+
     with zenoh.open(zenoh.Config.from_json5(json.dumps(ping_conf))) as s:
         # a rally: each side answers from its subscriber's callback, as an agent's handler
         # publishes its next state from the callback that brought its neighbour's
