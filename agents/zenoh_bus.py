@@ -18,8 +18,8 @@ import itertools
 import json
 import logging
 import os
-import random
 import queue
+import random
 import threading
 import time
 from collections import Counter

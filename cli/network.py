@@ -46,8 +46,9 @@ HoldOpt = Annotated[int, typer.Option(
     "--hold", min=1, help="Paced: periods an agent waits for a neighbour's late state before it ends the trial "
                           "for the team (status deadline).")]
 LowLatencyOpt = Annotated[bool, typer.Option(
-    "--lowlatency", help="Zenoh's low-latency transport (QoS off); every process of the team must use it. "
-                         "Faster on one host over Unix-socket endpoints (unixsock-stream/PATH): docs/benchmarks.md.")]
+    "--lowlatency", help="Zenoh's low-latency transport (QoS off); every process of the team must use it. On one "
+                         "host over Unix-socket endpoints (unixsock-stream/PATH) it was faster for a pair, not for "
+                         "larger teams: docs/benchmarks.md.")]
 RtOpt = Annotated[Optional[int], typer.Option(
     "--rt-priority", min=1, max=99, help="Run the agent's control loop under SCHED_FIFO at this priority (needs "
                                          "CAP_SYS_NICE or an rtprio limit; see deploy/systemd).")]
@@ -266,7 +267,7 @@ def run(
     rt_priority: RtOpt = None,
     lowlatency: Annotated[bool, typer.Option(
         "--lowlatency", help="Zenoh's low-latency transport (QoS off) over Unix sockets in a temporary folder, "
-                             "instead of TCP on loopback: faster (docs/benchmarks.md).")] = False,
+                             "instead of TCP on loopback: faster for a pair (docs/benchmarks.md).")] = False,
 ) -> None:
     """The coordinator here and one OS process per agent, over Zenoh on loopback
     (or Unix sockets)."""
