@@ -209,7 +209,7 @@ class CoordinatorNode:
         self.iteration = 0
         self._ended = False  # the End was sent: agents leaving is expected
         name = experiment.name
-        self.co.serve(busy=lambda i: i in self.alive)
+        self.co.serve(busy=self._busy)
         bus.serve(keys.stop_request(name), self._on_stop_request)
         bus.subscribe(keys.agent_statuses(name), self._on_status)
         bus.serve(keys.team_status(name), self._team_status)
@@ -252,6 +252,15 @@ class CoordinatorNode:
                 return
             log.warning("agent %d: gone (its process ended or its link was lost)", i)
             self.co.agent_lost(i, "process ended or unreachable")
+
+    def _busy(self, i: int) -> bool:
+        """Agent i's configuration is refused to a second process while its token is
+        up; but not where the router vouches for the sessions of its credential (a
+        locked-down team): there the asker is one of them, and a second session
+        holds the team (:meth:`doubled`) until one is left. Refusing it there raced
+        with the router's report: a real agent that asked while a twin held its
+        token was sent away, and the team waited for the twin."""
+        return i in self.alive and not self.sessions.get(access.agent_name(i))
 
     def doubled(self) -> dict[int, list[str]]:
         """Agents whose credential more than one session holds at the router (the

@@ -304,9 +304,13 @@ def locked_team(procs, tmp_path) -> tuple[Path, subprocess.Popen]:
     return conf_dir, r
 
 
-def start_team(procs, tmp_path, conf_dir: Path, args: list[str]) -> subprocess.Popen:
+def start_team(procs, tmp_path, conf_dir: Path, args: list[str], agents_after: str | None = None) -> subprocess.Popen:
+    """The coordinator and both agents; ``agents_after``: the agents start once the
+    coordinator's log says that."""
     co = procs.start("coordinator", *args, "--zenoh-config", str(conf_dir / "coordinator.json5"),
                      "--out", str(tmp_path / "run"), "--verbose", name="co")
+    if agents_after is not None:
+        wait_logs(procs, lambda: agents_after in procs.log(co), 60, agents_after, co)
     for i in (1, 2):
         procs.start("agent", "--id", str(i), "--zenoh-config", str(conf_dir / f"agent-{i}.json5"),
                     "--checkpoint", str(tmp_path / f"agent-{i}.npz"), name=f"agent{i}")
@@ -334,7 +338,10 @@ def test_a_second_session_of_a_member_holds_the_team_until_it_leaves(procs, tmp_
     t = twin(conf_dir, tmp_path, 1, keys.router_session("agent-2", "5" * 32))
     args = ["--iterations", "3"]
     try:
-        co = start_team(procs, tmp_path, conf_dir, args)
+        # the agents start once the coordinator holds the twin's token for agent 1's: the
+        # real agent 1 then asks for its configuration while that token is up (it was
+        # sent away as "already running" before, and the team waited for the twin)
+        co = start_team(procs, tmp_path, conf_dir, args, agents_after="agent 1: joined")
         wait_logs(procs, lambda: "held by 2 sessions" in procs.log(co) and "agent 2: joined" in procs.log(co), 60,
                   "the coordinator to see two sessions and agent 2", co, router, *procs.started("agent"))
         assert "started" not in procs.log(co)
