@@ -317,17 +317,20 @@ def local_team(exp, sockets: Path | None = None) -> tuple[str, Path | None, dict
 
     TCP on loopback (``sockets`` None): peers; each agent connects to the
     coordinator and listens, and the agents find each other by gossip.
-    The low-latency transport (``sockets``: a folder for the Unix sockets): gossip
-    off, and each agent connects to the coordinator and to its neighbours of lower
-    id, so that each link is opened from one side. With gossip, the links of 16
-    such peers failed to form in 4 of 5 runs here (an agent never configured, or
-    never heard by a neighbour); with these links, 9 of 9 formed."""
+    The low-latency transport (``sockets``: a folder for the Unix sockets): each
+    agent connects to the coordinator and to its neighbours of lower id, so that
+    each link is opened from one side, and no process of the team links to the
+    peers gossip tells it of. With those gossip links, the links of 16 such peers
+    failed to form in 4 of 5 runs here (an agent never configured, or never heard
+    by a neighbour); with these, 14 of 14 formed. Gossip itself stays on, so that
+    a tool given only the coordinator's endpoint (`dilic record`) still finds the
+    agents and links to them."""
     if sockets is None:
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         return endpoint, None, {a.id: ["--mode", "peer", "--connect", endpoint, "--listen",
                                        f"tcp/127.0.0.1:{free_port()}"] for a in exp.agents}
     config = sockets / "zenoh.json5"
-    config.write_text('{ scouting: { gossip: { enabled: false } } }\n')
+    config.write_text('{ scouting: { gossip: { autoconnect: { peer: [] } } } }\n')
     endpoint = f"unixsock-stream/{sockets / 'coordinator.sock'}"
     own = {a.id: f"unixsock-stream/{sockets / f'agent-{a.id}.sock'}" for a in exp.agents}
     opts = {}

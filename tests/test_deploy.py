@@ -26,12 +26,12 @@ def test_the_low_latency_example_sets_what_dilic_run_lowlatency_sets(tmp_path):
     flag = session_config(lowlatency=True)  # --lowlatency
     _, run_config, _ = local_team(Experiment(), tmp_path)  # dilic run --lowlatency's own file
     run = session_config(zenoh_config=run_config, lowlatency=True)
-    for key in ("transport/unicast/lowlatency", "transport/unicast/qos/enabled", "scouting/gossip/enabled"):
+    for key in ("transport/unicast/lowlatency", "transport/unicast/qos/enabled", "scouting/gossip"):
         assert example.get_json(key) == run.get_json(key), key
     for key in ("transport/unicast/lowlatency", "transport/unicast/qos/enabled"):
         assert example.get_json(key) == flag.get_json(key), key
-    assert (example.get_json("transport/unicast/lowlatency"), example.get_json("scouting/gossip/enabled")) == (
-        "true", "false")
+    assert example.get_json("transport/unicast/lowlatency") == "true"
+    assert example.get_json("scouting/gossip/autoconnect").replace(" ", "") == '{"peer":[]}'  # links by hand
 
 
 def test_bad_zenoh_config_is_refused(tmp_path):

@@ -8,6 +8,8 @@ import time
 
 import pytest
 
+from dilic.protocol import keys
+
 from .conftest import SHORT, cli_overrides, simulated_metrics
 from .procs import free_port, wait_until
 
@@ -263,6 +265,35 @@ def test_dilic_record_records_a_team_from_a_subscriber_of_its_own(procs, tmp_pat
     exp = config.load(None, cli_overrides(args))
     rows = recording.recorded_metrics(tmp_path / "team.mcap", exp)  # no experiment in it: given here
     assert metrics_csv(rows) == (tmp_path / "run" / "metrics.csv").read_text()
+
+
+def test_dilic_record_reaches_the_agents_of_a_low_latency_run(procs, tmp_path):
+    # the team's processes do not link to others found by gossip (dilic run
+    # --lowlatency links them itself), but they tell of them: a recorder given only
+    # the coordinator's socket finds every agent and records their states and reports
+    import re
+
+    from dilic.agents import config, recording
+    from dilic.agents.results import metrics_csv
+
+    from .conftest import cli_overrides
+
+    args, out = ["--iterations", "3", "--dt", "0.002", *SHORT], tmp_path / "run"
+    run = procs.start("run", *args, "--lowlatency", "--no-plots", "--out", str(out), name="run")
+    found = lambda: re.search(r"unixsock-stream/\S+coordinator\.sock", procs.log(run))  # noqa: E731
+    wait_until(found, 30, "dilic run to print its endpoint")
+    rec = procs.start("record", "--connect", found().group(0), "--out", str(tmp_path / "team.mcap"), name="record")
+    assert procs.wait(run, 180) == 0, procs.log(run)
+    assert procs.wait(rec, 30) == 0, procs.log(rec)
+    _, messages = recording.read(tmp_path / "team.mcap")
+    senders = {keys.agent_id(m.key) for m in messages if m.key.endswith("/state")}
+    assert senders == {1, 2}, procs.log(rec)
+    rows = recording.recorded_metrics(tmp_path / "team.mcap", config.load(None, cli_overrides(args)))
+    whole = sorted(k for k in {r["iteration"] for r in rows} if sum(r["iteration"] == k for r in rows) == 2)
+    assert whole and whole[-1] == 3  # it subscribed in time for the last trials at least
+    lines = (out / "metrics.csv").read_text().splitlines(keepends=True)
+    assert metrics_csv([r for r in rows if r["iteration"] in whole]) == "".join(
+        [lines[0], *(line for line in lines[1:] if int(line.split(",")[0]) in whole)])
 
 
 def test_dilic_watch_shows_each_agent_and_its_last_trials_while_the_team_runs(procs, tmp_path):
