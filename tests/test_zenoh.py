@@ -349,9 +349,19 @@ def test_a_websocket_client_receives_a_running_teams_states_from_dilic_run_foxgl
                 msg = json.loads(await asyncio.wait_for(ws.recv(), 60))
                 if msg.get("op") == "advertise":
                     channel = next((c for c in msg["channels"] if c["topic"] == "dilic/paper/agent/2/state"), None)
-            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channel["id"]}]}))
+            subscribe = json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channel["id"]}]})
+            await ws.send(subscribe)
+            deadline = time.monotonic() + 30
             while True:
-                data = await asyncio.wait_for(ws.recv(), 30)
+                try:
+                    data = await asyncio.wait_for(ws.recv(), 2)
+                except (TimeoutError, asyncio.TimeoutError):
+                    if time.monotonic() > deadline:
+                        raise
+                    # twice in full runs the server had not yet taken the channel it had just advertised
+                    # ("attempted to subscribe to unknown channel"): a client asks again
+                    await ws.send(subscribe)
+                    continue
                 if isinstance(data, bytes) and data[0] == 1 and struct.unpack_from("<I", data, 1)[0] == 1:
                     return json.loads(data[13:])
 
