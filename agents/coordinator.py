@@ -107,7 +107,6 @@ class Coordinator:
         self._reports: dict[int, AgentReport] = {}
         self._halts: dict[int, Halted] = {}
         self._lost: dict[int, str] = {}  # agents gone during the running trial, and why
-        self._unreported: dict[int, str] = {}  # agents gone after the trial's end, before their report
         self._causes: list[tuple[int, int, Ending]] = []  # (samples, agent or 0, why) of early ends
         self._target: int | None = None  # the sample the team was last told to halt at
         self._stopped = False
@@ -156,7 +155,6 @@ class Coordinator:
         msg = TrialStart(experiment=e.name, iteration=k, samples=S_k, M_d=M_d, C_d=C_d, K_d=K_d,
                          P=self.P_at(k), pace=pace)
         self._reports, self._halts, self._lost, self._causes = {}, {}, {}, []
-        self._unreported: dict[int, str] = {}  # agents gone after the trial's end, before their report
         self._target, self._stopped, self._end = None, False, None
         self._running = msg
         self.bus.publish(keys.trial_start(e.name), msg)
@@ -215,9 +213,7 @@ class Coordinator:
         report is not awaited (its row says how far its neighbours saw it get)."""
         if self._running is not None and i in self.ids and i not in self._reports and i not in self._lost:
             self._lost[i] = why
-            if self._end is not None:  # after the team's end, before its report: the trial's record is not whole
-                self._unreported.setdefault(i, why)
-            else:
+            if self._end is None:  # after the team's end it only leaves its rows empty (see result)
                 self._causes.append((self._progress(i), i, ends.status(ends.LOST, f"agent {i}, {why}", agent=i,
                                                                        sample=self._progress(i))))
                 self._halt_at(None)
@@ -269,15 +265,15 @@ class Coordinator:
                             start.iteration, i, rep.base, start.iteration - 1, rep.base)
             agents[i] = agent_result(rep, self._q0, self._q0d, self.exp.agent(i).offset, gains.lam, self.exp.dt)
         status = end.status
-        lost = [i for i in unreported if i in self._unreported]
-        if lost and status.kind == ends.COMPLETE:
-            # the team ran the trial through, but what an agent ran never came: its rows
-            # are empty, and the trial must not read as complete
-            i = lost[0]
-            status = ends.status(ends.LOST, f"agent {i}'s report never came ({self._unreported[i]} after the "
+        if unreported and status.kind == ends.COMPLETE:
+            # the team ran the trial through (a loss before its end would have ended it
+            # early), but what an agent ran never came: its rows are empty, and the
+            # trial must not read as complete
+            i = unreported[0]
+            status = ends.status(ends.LOST, f"agent {i}'s report never came ({self._lost[i]} after the "
                                             f"trial ended at sample {end.samples})", agent=i, sample=end.samples)
         self._running = None
-        self._lost, self._unreported = {}, {}
+        self._lost = {}
         if status.kind in ends.FAILURES:
             self.failures += 1
         return TrialResult(iteration=start.iteration, samples=start.samples, trial_length=self._length,

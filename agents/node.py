@@ -132,9 +132,9 @@ def run_agent(
     offset = clock_offset(bus, experiment)
     if offset is not None:
         svc.clock_offset, error = offset
-        say = (f"agent {agent}: this host's clock is {offset[0] * 1e3:+.3f} ms from the coordinator's "
+        say = (f"agent {agent}: this host's clock is {svc.clock_offset * 1e3:+.3f} ms from the coordinator's "
                f"(+- {error * 1e3:.3f} ms)")
-        if abs(offset[0]) - error > OFFSET_WARN:  # beyond 1 ms for certain, not a slow round trip's doubt
+        if abs(svc.clock_offset) - error > OFFSET_WARN:  # beyond 1 ms for certain, not a slow round trip's doubt
             log.warning("%s; paced trials assume clocks in sync (chrony or PTP)", say)
         else:
             log.info("%s", say)

@@ -119,11 +119,7 @@ class ZenohBus(Bus):
             pub = self._publishers[key] = self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
                 express=True)
-        data = encode(message)
-        if len(data) <= self.chunk:  # every per-sample message
-            pub.put(data)
-            return
-        for part in chunks(data, next(self._ids), self.chunk):
+        for part in chunks(encode(message), next(self._ids), self.chunk):  # a per-sample state: itself
             pub.put(part)
 
     def subscribe(self, pattern: str, handler: Handler) -> None:

@@ -173,13 +173,10 @@ def _layout(exp: config.Experiment, layout: str, tmp: Path, helpers: list) -> tu
     `dilic lockdown` router: mutual TLS and the team's access-control list), tls
     (the same without the list)."""
     dilic = [sys.executable, "-m", "dilic.cli.main"]
-    if layout == "mesh":
-        ep = f"tcp/127.0.0.1:{free_port()}"
-        return session_config(listen=[ep], mode="peer"), [
-            ["--mode", "peer", "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}"] for _ in exp.agents]
-    if layout == "lowlatency":  # as dilic run --lowlatency opens them
-        ep, conf, opts = local_team(exp, tmp)
-        return session_config(zenoh_config=conf, listen=[ep], mode="peer", lowlatency=True), [
+    if layout in ("mesh", "lowlatency"):  # as dilic run (--lowlatency) opens them
+        low = layout == "lowlatency"
+        ep, conf, opts = local_team(exp, tmp if low else None)
+        return session_config(zenoh_config=conf, listen=[ep], mode="peer", lowlatency=low), [
             opts[a.id] for a in exp.agents]
     port = free_port()
     if layout == "router":

@@ -333,10 +333,9 @@ def local_team(exp, sockets: Path | None = None) -> tuple[str, Path | None, dict
     config.write_text('{ scouting: { gossip: { autoconnect: { peer: [] } } } }\n')
     endpoint = f"unixsock-stream/{sockets / 'coordinator.sock'}"
     own = {a.id: f"unixsock-stream/{sockets / f'agent-{a.id}.sock'}" for a in exp.agents}
-    opts = {}
+    opts, graph = {}, exp.graph
     for a in exp.agents:
-        lower = sorted({j for i, j, *_ in exp.edges if i == a.id and j < a.id}
-                       | {i for i, j, *_ in exp.edges if j == a.id and i < a.id})
+        lower = sorted(j for j, _ in graph.neighbours(a.id) if j < a.id)
         opts[a.id] = ["--mode", "peer", "--lowlatency", "--zenoh-config", str(config), "--connect", endpoint,
                       *(x for j in lower for x in ("--connect", own[j])), "--listen", own[a.id]]
     return endpoint, config, opts
