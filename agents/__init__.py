@@ -1,7 +1,13 @@
-"""The pure core of dilic (plant, reference, graph, impedance model, controller,
-learner, trial lengths, metrics) and, apart from it, the agent and coordinator
-services that drive the core over a bus.
+"""dilic's agents, in layers; imports point down only (``tests/test_layout.py``):
 
-Nothing under the core modules imports a network library; the services talk only
-through :class:`dilic.agents.bus.Bus`.
+    studies/     sweeps over many runs                         (imported by no one here)
+    services/    the agent, the coordinator, their loops, the engines
+    results/     the results folder, checkpoints, recordings, exports, plots, live view
+    transport/   the bus interface, the in-memory bus, Zenoh
+    config/      the typed experiment, read by every layer
+    core/        the pure law and arm models: no file, no network
+    errors       the error root, shared by all
+
+Nothing in ``core`` imports a network library; the services talk only through
+:class:`dilic.agents.transport.bus.Bus`.
 """

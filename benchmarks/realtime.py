@@ -4,7 +4,7 @@
 
 All in one run, so the figures compare:
   * the floor: one process sleeping to absolute 1 ms deadlines as a paced agent
-    does (dilic.agents.realtime.sleep_until, 100 us awake), nothing else: the
+    does (dilic.agents.transport.realtime.sleep_until, 100 us awake), nothing else: the
     lateness of its wake-ups and the share later than a period, which no agent
     on this machine can beat;
   * for each team size N (ring, agent 1 the only leader, the paper's arms):
@@ -27,9 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from dilic.agents import config, realtime
-from dilic.agents.node import CoordinatorNode
-from dilic.agents.zenoh_bus import ZenohBus
+from dilic.agents import config
+from dilic.agents.transport import realtime
+from dilic.agents.services.node import CoordinatorNode
+from dilic.agents.transport.zenoh_bus import ZenohBus
 
 sys.path.insert(0, str(Path(__file__).parent))
 from zenoh_lockstep import _layout, reap, team  # noqa: E402

@@ -45,7 +45,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def engine_figures(engine: str, iterations: int) -> tuple[float, float]:
     """(us per agent-step over whole trials 2-K, median) for the paper's experiment with full trials."""
     from dilic.agents import config
-    from dilic.agents.simulate import simulate
+    from dilic.agents.services.simulate import simulate
 
     exp = config.load(None, [f"iterations={iterations}", 'trial_length={kind="fixed"}'])
     marks = [time.perf_counter()]
@@ -58,7 +58,7 @@ def engine_figures(engine: str, iterations: int) -> tuple[float, float]:
 def arm_figures(name: str | None, iterations: int, *overrides: str) -> float:
     """us per agent-step (best of trials 2-K) of an example's pair in the services engine, full trials."""
     from dilic.agents import config
-    from dilic.agents.simulate import simulate
+    from dilic.agents.services.simulate import simulate
 
     path = ROOT / "examples" / f"{name}.toml" if name else None
     exp = config.load(path, [f"iterations={iterations}", 'trial_length={kind="fixed"}', *overrides])
@@ -71,7 +71,7 @@ def plant_step(repeat: int) -> tuple[float, float]:
     """us per step of the built-in two-link plant and of MuJoCo's (examples/arms/two_link.xml)."""
     from dilic.agents import config
     from dilic.agents.core import arms, tables
-    from dilic.agents.coordinator import agent_slice
+    from dilic.agents.services.coordinator import agent_slice
 
     out = []
     for name in (None, "paper_mujoco"):
@@ -90,9 +90,9 @@ def loop_alone(iterations: int) -> float:
     """us per agent-step of kernels.team_trial by itself (no filter, report or metrics)."""
     from dilic.agents import config
     from dilic.agents.core import kernels
-    from dilic.agents.bus import InMemoryBus
-    from dilic.agents.coordinator import Coordinator
-    from dilic.agents.team import TeamEngine
+    from dilic.agents.transport.bus import InMemoryBus
+    from dilic.agents.services.coordinator import Coordinator
+    from dilic.agents.services.team import TeamEngine
 
     exp = config.load(None, ["iterations=2", 'trial_length={kind="fixed"}'])
     bus = InMemoryBus()
@@ -138,7 +138,7 @@ def service_call(repeat: int) -> float:
 
 def paper_wall(engine: str, iterations: int) -> float:
     from dilic.agents import config
-    from dilic.agents.simulate import simulate
+    from dilic.agents.services.simulate import simulate
 
     exp = config.load(None, [f"iterations={iterations}"])
     t0 = time.perf_counter()
@@ -148,7 +148,7 @@ def paper_wall(engine: str, iterations: int) -> float:
 
 def cold_start() -> tuple[float, float]:
     """(seconds to compile the kernels with an empty cache, seconds with the cache warm), each in a fresh process."""
-    code = ("import time; t = time.perf_counter(); from dilic.agents.sweep import warm_cache; warm_cache(); "
+    code = ("import time; t = time.perf_counter(); from dilic.agents.studies.sweep import warm_cache; warm_cache(); "
             "print(time.perf_counter() - t)")
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}

@@ -34,11 +34,11 @@ import time
 from pathlib import Path
 
 from dilic.agents import config
-from dilic.agents.node import CoordinatorNode
-from dilic.agents.ports import free_port
-from dilic.cli.network import local_team
-from dilic.agents.simulate import simulate
-from dilic.agents.zenoh_bus import ZenohBus, session_config
+from dilic.agents.services.node import CoordinatorNode
+from dilic.agents.transport.ports import free_port
+from dilic.agents.services.launch import local_team
+from dilic.agents.services.simulate import simulate
+from dilic.agents.transport.zenoh_bus import ZenohBus, session_config
 
 
 ROOT = Path(__file__).parent.parent

@@ -153,7 +153,7 @@ def finish_run(out: Path, plots: bool = True) -> None:
     or a paced run missed too many periods."""
     res = results_mod.read(out)
     if plots:
-        from dilic.agents.plots import render  # matplotlib loads only when drawing
+        from dilic.agents.results.plots import render  # matplotlib loads only when drawing
 
         render(res)
     failed = show_summary(res)

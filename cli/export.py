@@ -21,7 +21,7 @@ def export(
 ) -> None:
     """Write a results folder as one MATLAB .mat file: per trial and agent t, q, q', tau_l,
     tau, gamma, delta and the profiles, with the resolved configuration, the metrics and the units."""
-    from dilic.agents.export import write_mat
+    from dilic.agents.results.export import write_mat
 
     try:
         res = results_mod.read(folder)

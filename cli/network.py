@@ -4,11 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
-import shutil
 import signal
-import subprocess
-import sys
-import tempfile
 import threading
 import time
 from contextlib import contextmanager
@@ -18,10 +14,9 @@ from typing import Annotated, Optional
 import typer
 from rich.table import Table
 
-from dilic.agents import results as results_mod
 from dilic.agents.core.pacing import DEFAULT_HOLD
 from dilic.agents.errors import DilicError
-from dilic.agents.ports import free_port
+from dilic.agents.services import launch
 from dilic.protocol import keys
 from dilic.protocol.messages import StopRequest
 
@@ -74,13 +69,13 @@ def _logging(verbose: bool, coordinator: bool = False) -> None:
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if coordinator and not console.is_terminal:
-        logging.getLogger("dilic.agents.node").setLevel(logging.INFO)
+        logging.getLogger("dilic.agents.services.node").setLevel(logging.INFO)
 
 
 @contextmanager
 def _bus(zenoh_config: Path | None, listen: list[str] | None, connect: list[str] | None, mode: str | None = None,
          open_timeout: float = 0.0, lowlatency: bool = False):
-    from dilic.agents.zenoh_bus import ZenohBus, session_config  # zenoh only where a command needs it
+    from dilic.agents.transport.zenoh_bus import ZenohBus, session_config  # zenoh only where a command needs it
 
     try:
         conf = session_config(zenoh_config=zenoh_config, listen=listen or (), connect=connect or (), mode=mode,
@@ -122,53 +117,27 @@ FoxgloveOpt = Annotated[Optional[int], typer.Option(
                                          "(the channels of a recording).")]
 
 
-def _run_coordinator(exp, out: Path, bus, join_timeout: float, resume=None, command: str = "coordinator",
-                     plots: bool = True, record: Path | None = None, foxglove: int | None = None,
-                     rate: float | None = None, hold: int = DEFAULT_HOLD) -> None:
-    recorder = server = None
-    # subscribed before the node serves anyone: nothing of the run is missed
-    if record is not None:
-        from dilic.agents.recording import Recorder
-
-        recorder = Recorder(record, exp.name, bus, experiment=exp)
-    if foxglove is not None:
-        from dilic.agents.live import FoxgloveServer
-
-        server = FoxgloveServer(foxglove, exp.name, bus)
-        console.print(f"Foxglove: open a connection to ws://127.0.0.1:{server.port}")
+def _coordinate(exp, out: Path, bus, join_timeout: float, resume=None, command: str = "coordinator",
+               plots: bool = True, record: Path | None = None, foxglove: int | None = None,
+               rate: float | None = None, hold: int = DEFAULT_HOLD) -> None:
+    """`dilic coordinator`'s run on ``bus``, with its progress bar, then the figures and the summary."""
+    done = resume.recorded if resume is not None else 0
     try:
-        _coordinate(exp, out, bus, join_timeout, resume, command, plots, rate, hold)
-    finally:
-        if server is not None:
-            server.close()
-        if recorder is not None:
-            bus.poll(0.1)  # deliveries still queued (the experiment's end)
-            with bus.lock:
-                recorder.close()
-            console.print(f"recorded {recorder.messages} messages to {record}")
-
-
-def _coordinate(exp, out: Path, bus, join_timeout: float, resume, command: str, plots: bool, rate: float | None,
-                hold: int) -> None:
-    from dilic.agents.node import CoordinatorNode
-
-    node = CoordinatorNode(experiment=exp, bus=bus, out=out, resume=resume, rate=rate, hold=hold)
-    if node.first > exp.iterations:
-        console.print(f"{out} already holds all {exp.iterations} iterations: nothing to resume")
-    else:
-        try:
-            with trial_progress(exp.iterations, waiting="waiting for agents", done=node.first - 1) as on_trial:
-                node.run(join_timeout=join_timeout, on_trial=on_trial)
-        except DilicError as err:
-            if resume is None and node.writer is not None and node.writer.discard():
-                raise DilicError(f"{err}\nnothing was recorded: {out} is removed, and the same --out can be used "
-                                 f"again") from None
-            raise
-        except KeyboardInterrupt:
-            how = " (with the same --listen / --connect)" if command == "coordinator" else ""
-            raise interrupted(out, node.writer.recorded if node.writer is not None else 0, exp.iterations, command,
-                              how) from None
+        with trial_progress(exp.iterations, waiting="waiting for agents", done=done) as on_trial:
+            launch.coordinate(experiment=exp, bus=bus, out=out, join_timeout=join_timeout, resume=resume,
+                              record=record, foxglove=foxglove, rate=rate, hold=hold, on_trial=on_trial, say=_say)
+    except launch.RunInterrupted as stop:
+        raise _interrupted(stop, command) from None
     finish_run(out, plots)
+
+
+def _say(text: str) -> None:
+    console.print(text, highlight=False, markup=False)
+
+
+def _interrupted(stop, command: str):
+    how = " (with the same --listen / --connect)" if command == "coordinator" else ""
+    return interrupted(stop.out, stop.recorded, stop.total, command, how)
 
 
 @app.command()
@@ -200,8 +169,8 @@ def coordinator(
         console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
     with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout, lowlatency=lowlatency) as bus:
         try:
-            _run_coordinator(exp, out, bus, join_timeout, resume=writer, plots=plots, record=record, foxglove=foxglove,
-                             rate=rate, hold=hold)
+            _coordinate(exp, out, bus, join_timeout, resume=writer, plots=plots, record=record, foxglove=foxglove,
+                        rate=rate, hold=hold)
         except DilicError as err:
             fail(str(err), code=1)
 
@@ -224,8 +193,8 @@ def agent(
 ) -> None:
     """Run one manipulator; it gets its configuration from the coordinator (and, for a
     paced run, its rate: --rate is the coordinator's)."""
-    from dilic.agents import realtime
-    from dilic.agents.node import default_checkpoint, run_agent
+    from dilic.agents.transport import realtime
+    from dilic.agents.services.node import default_checkpoint, run_agent
 
     _logging(verbose)
     checkpoint = checkpoint or default_checkpoint(experiment, id)
@@ -283,78 +252,17 @@ def run(
     rate = _rate(exp, rate, paced)  # refused before a results folder is made
     if resume is None:
         out = results_folder(out, exp.name)
-    sockets = Path(tempfile.mkdtemp(prefix="dilic-")) if lowlatency else None  # the Unix sockets' folder
-    endpoint, zenoh_config, agent_opts = local_team(exp, sockets)
-    console.print(f"experiment [bold]{exp.name}[/]: coordinator on {endpoint}"
-                  f"{' (low-latency transport)' if lowlatency else ''}, {len(exp.agents)} agent processes -> {out}")
-    procs: list[subprocess.Popen] = []
-    # Ctrl-C raises KeyboardInterrupt here: the finally below ends every agent process.
-    with _bus(zenoh_config, [endpoint], None, "peer", lowlatency=lowlatency) as bus:
-        try:
-            for a in exp.agents:
-                cmd = [sys.executable, "-m", "dilic.cli.main", "agent", "--id", str(a.id), "--experiment", exp.name,
-                       *agent_opts[a.id], "--join-timeout", str(join_timeout),
-                       "--checkpoint", str(results_mod.checkpoint_file(out, a.id))]
-                if verbose:
-                    cmd.append("--verbose")
-                if rt_priority is not None:
-                    cmd += ["--rt-priority", str(rt_priority)]
-                procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL))
-            _run_coordinator(exp, out, bus, join_timeout, resume=writer, command="run", plots=plots, record=record,
-                             foxglove=foxglove, rate=rate, hold=hold)
-        except DilicError as err:
-            fail(str(err), code=1)
-        finally:
-            _cleanup(procs)
-            if sockets:
-                shutil.rmtree(sockets, ignore_errors=True)
-
-
-def local_team(exp, sockets: Path | None = None) -> tuple[str, Path | None, dict[int, list[str]]]:
-    """The sessions of a team on this host, as `dilic run` opens them: the
-    coordinator's endpoint, its Zenoh config file (None: the defaults), and each
-    agent's session options.
-
-    TCP on loopback (``sockets`` None): peers; each agent connects to the
-    coordinator and listens, and the agents find each other by gossip.
-    The low-latency transport (``sockets``: a folder for the Unix sockets): each
-    agent connects to the coordinator and to its neighbours of lower id, so that
-    each link is opened from one side, and no process of the team links to the
-    peers gossip tells it of. With those gossip links, the links of 16 such peers
-    failed to form in 4 of 5 runs here (an agent never configured, or never heard
-    by a neighbour); with these, 14 of 14 formed. Gossip itself stays on, so that
-    a tool given only the coordinator's endpoint (`dilic record`) still finds the
-    agents and links to them."""
-    if sockets is None:
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
-        return endpoint, None, {a.id: ["--mode", "peer", "--connect", endpoint, "--listen",
-                                       f"tcp/127.0.0.1:{free_port()}"] for a in exp.agents}
-    config = sockets / "zenoh.json5"
-    config.write_text('{ scouting: { gossip: { autoconnect: { peer: [] } } } }\n')
-    endpoint = f"unixsock-stream/{sockets / 'coordinator.sock'}"
-    own = {a.id: f"unixsock-stream/{sockets / f'agent-{a.id}.sock'}" for a in exp.agents}
-    opts, graph = {}, exp.graph
-    for a in exp.agents:
-        lower = sorted(j for j, _ in graph.neighbours(a.id) if j < a.id)
-        opts[a.id] = ["--mode", "peer", "--lowlatency", "--zenoh-config", str(config), "--connect", endpoint,
-                      *(x for j in lower for x in ("--connect", own[j])), "--listen", own[a.id]]
-    return endpoint, config, opts
-
-
-def _cleanup(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
-    """End every agent process: they exit on their own after the experiment; else SIGTERM, then SIGKILL."""
-    deadline = time.monotonic() + grace
-    for p in procs:
-        try:
-            p.wait(timeout=max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.terminate()
-    for p in procs:
-        try:
-            p.wait(timeout=2.0)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+    try:
+        with trial_progress(exp.iterations, waiting="waiting for agents",
+                            done=writer.recorded if writer is not None else 0) as on_trial:
+            launch.run_team(experiment=exp, out=out, join_timeout=join_timeout, resume=writer, record=record,
+                            foxglove=foxglove, rate=rate, hold=hold, rt_priority=rt_priority, lowlatency=lowlatency,
+                            verbose=verbose, on_trial=on_trial, say=_say)
+    except launch.RunInterrupted as stop:
+        raise _interrupted(stop, "run") from None
+    except DilicError as err:
+        fail(str(err), code=1)
+    finish_run(out, plots)
 
 
 def _ask_coordinator(bus, key: str, experiment: str, timeout: float, payload=None):
@@ -492,7 +400,7 @@ def router(
     if not listen and zenoh_config is None and not os.environ.get("ZENOH_CONFIG"):
         fail("give --listen ENDPOINT, the address the team reaches, e.g. --listen tcp/10.0.0.2:7447 "
              "(tcp/0.0.0.0:7447 opens every interface), or --zenoh-config FILE")
-    from dilic.agents.zenoh_bus import SessionTokens
+    from dilic.agents.transport.zenoh_bus import SessionTokens
 
     with _graceful() as stop, _bus(zenoh_config, listen, connect, "router") as bus:
         sessions = SessionTokens(bus)
@@ -517,7 +425,7 @@ def record(
                                                            "experiment's end, or Ctrl-C.")] = None,
 ) -> None:
     """Record a running team's bus traffic to MCAP, from a subscriber of its own."""
-    from dilic.agents.recording import Recorder
+    from dilic.agents.results.recording import Recorder
     from dilic.protocol.messages import End
 
     with _graceful() as stop, _bus(zenoh_config, listen, connect, mode) as bus:
@@ -543,7 +451,7 @@ def replay(
     speed: Annotated[float, typer.Option(min=1e-6, help="Times faster than recorded.")] = 1.0,
 ) -> None:
     """Publish a recording again, with its original timing (for a viewer, or to test a tool)."""
-    from dilic.agents.recording import replay as replay_file
+    from dilic.agents.results.recording import replay as replay_file
 
     if not file.is_file():
         fail(f"{file}: no such recording")

@@ -9,7 +9,7 @@ import typer
 
 from dilic.agents import results as results_mod
 from dilic.agents.errors import DilicError
-from dilic.agents.simulate import ENGINES, simulate as run_simulation
+from dilic.agents.services.simulate import ENGINES, simulate as run_simulation
 
 from .common import (
     FAILING_EXIT, ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, ResumeOpt, SeedOpt, SetOpt, console,
@@ -79,7 +79,7 @@ def report(
     if not res.rows:
         fail(f"{folder}: metrics.csv holds no iteration yet")
     if plots:
-        from dilic.agents.plots import render
+        from dilic.agents.results.plots import render
 
         render(res)
     if show_summary(res):

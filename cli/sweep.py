@@ -11,9 +11,9 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from dilic.agents import sweep as sweep_mod
+from dilic.agents.studies import sweep as sweep_mod
 from dilic.agents.errors import DilicError
-from dilic.agents.storage import atomic_write_text
+from dilic.agents.results.storage import atomic_write_text
 
 from .common import console, fail, results_folder
 

@@ -36,7 +36,7 @@ def cli_overrides(cli_args: list[str]) -> list[str]:
 
 def simulated_metrics(cli_args: list[str], out) -> str:
     """metrics.csv of ``dilic simulate CLI_ARGS`` (options --set/--iterations/--dt/--seed), run in-process."""
-    from dilic.agents.simulate import simulate
+    from dilic.agents.services.simulate import simulate
 
     simulate(experiment=experiment(*cli_overrides(cli_args)), out=out)
     return (out / "metrics.csv").read_text()

@@ -8,13 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dilic.agents import config, model_files
+from dilic.agents import config
+from dilic.agents.config import model_files
 from dilic.agents.core import arms, kernels, tables
-from dilic.agents.coordinator import agent_slice
+from dilic.agents.services.coordinator import agent_slice
 from dilic.agents.errors import ConfigError, DilicError
 from dilic.agents.core.impedance import split
 from dilic.agents.core.law import Profiles
-from dilic.agents.simulate import simulate
+from dilic.agents.services.simulate import simulate
 
 pin = pytest.importorskip("pinocchio")
 mujoco = pytest.importorskip("mujoco")

@@ -117,7 +117,7 @@ def test_bad_override_syntax():
 def test_toml_writer_round_trips_awkward_values():
     import math
 
-    from dilic.agents import tomlout
+    from dilic.agents.config import tomlout
     data = {"s": 'a "quoted"\\ line\nnext \u00e9', "weird key": 1, "f": [0.1, 1e-300, -2.5e17, 3.0],
             "b": True, "t": {"x": {"y": [1, 2]}}, "arr": [{"a": 1}, {"a": 2, "b": "x" * 120}],
             "inf": math.inf}
@@ -147,7 +147,7 @@ def test_the_exact_law_has_none_of_the_defaults_additions_and_the_papers_rates()
     # a rate the user chose is a parameter of the law, kept under --exact-law
     assert config.load(None, ["gains.eta_theta=0.3"], exact=True).gains.eta_theta == 0.3
     # the agents' slices carry the choice
-    from dilic.agents.coordinator import agent_slice
+    from dilic.agents.services.coordinator import agent_slice
     e = config.load(None, exact=True)
     assert not agent_slice(e, 2).estimate and not agent_slice(e, 2).hold_start
     assert agent_slice(config.load(None), 2).estimate

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from dilic.agents.zenoh_bus import session_config
+from dilic.agents.transport.zenoh_bus import session_config
 
 
 DEPLOY = Path(__file__).parent.parent / "deploy"
@@ -20,7 +20,7 @@ def test_zenoh_configs_load(path):
 
 def test_the_low_latency_example_sets_what_dilic_run_lowlatency_sets(tmp_path):
     from dilic.agents.config import Experiment
-    from dilic.cli.network import local_team
+    from dilic.agents.services.launch import local_team
 
     example = session_config(zenoh_config=DEPLOY / "zenoh" / "lowlatency.json5")
     flag = session_config(lowlatency=True)  # --lowlatency

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from dilic.agents.core import ends
-from dilic.agents.bus import InMemoryBus
+from dilic.agents.transport.bus import InMemoryBus
 from dilic.agents.results import read
-from dilic.agents.simulate import simulate
+from dilic.agents.services.simulate import simulate
 
 from .conftest import experiment
 

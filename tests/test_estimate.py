@@ -5,9 +5,9 @@ from the nearest leader."""
 import numpy as np
 import pytest
 
-from dilic.agents.bus import InMemoryBus
+from dilic.agents.transport.bus import InMemoryBus
 from dilic.agents.results import read
-from dilic.agents.simulate import simulate
+from dilic.agents.services.simulate import simulate
 from dilic.protocol.messages import AgentState
 
 from .conftest import experiment

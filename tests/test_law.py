@@ -207,7 +207,7 @@ def test_extend_gives_the_samples_no_trial_reached_the_profiles_of_the_last_one_
 
 
 def test_a_checkpoint_keeps_how_far_its_profiles_were_learned(tmp_path):
-    from dilic.agents.storage import Checkpoint, load_checkpoint, save_checkpoint
+    from dilic.agents.results.storage import Checkpoint, load_checkpoint, save_checkpoint
 
     p = Profiles.initial(20, 2, 3)
     p.reach = 13

@@ -6,7 +6,8 @@ import sys
 from pathlib import Path
 
 CORE = sorted(p.stem for p in (Path(__file__).parent.parent / "agents" / "core").glob("*.py") if p.stem != "__init__")
-IN_PROCESS = [f"core.{m}" for m in CORE] + ["config", "service", "coordinator", "simulate", "results", "bus", "storage"]
+IN_PROCESS = [f"core.{m}" for m in CORE] + ["config", "services.service", "services.coordinator", "services.simulate",
+                                             "services.team", "results", "results.storage", "transport.bus"]
 
 
 def test_the_core_and_the_in_process_simulation_import_no_network_library():
@@ -44,8 +45,8 @@ def test_the_services_are_built_whole_no_attribute_is_born_outside_init():
     __init__: an object is fully configured once built."""
     import ast
 
-    root = Path(__file__).parent.parent / "agents"
-    for name in ("service.py", "coordinator.py", "node.py", "team.py"):
+    root = Path(__file__).parent.parent / "agents" / "services"
+    for name in sorted(p.name for p in root.glob("*.py") if p.name != "__init__.py"):
         tree = ast.parse((root / name).read_text())
         for cls in [n for n in tree.body if isinstance(n, ast.ClassDef)]:
             born: dict[str, set[str]] = {}
@@ -59,4 +60,96 @@ def test_the_services_are_built_whole_no_attribute_is_born_outside_init():
                                 born.setdefault(fn.name, set()).add(e.attr)
             init = born.pop("__init__", set())
             late = {(f, a) for f, attrs in born.items() for a in attrs if a not in init}
-            assert not late, f"agents/{name}: {cls.name} sets attributes outside __init__: {sorted(late)}"
+            assert not late, f"agents/services/{name}: {cls.name} sets attributes outside __init__: {sorted(late)}"
+
+
+# The layers of dilic.agents, lowest first, and what each may import of dilic (beyond
+# itself, dilic.agents.errors and the package roots). cli may import anything.
+LAYERS = {
+    "core": {"protocol"},
+    "config": {"core", "protocol"},
+    "transport": {"core", "config", "protocol"},
+    "results": {"core", "config", "transport", "protocol"},
+    "services": {"core", "config", "transport", "results", "protocol"},
+    "studies": {"core", "config", "transport", "results", "services", "protocol"},
+    "protocol": {"core"},  # the wire types of the core's own (signals); never the configuration
+}
+ROOT = Path(__file__).parent.parent
+
+
+def _layer_of(module: str) -> str | None:
+    """The layer of a dotted dilic module (None: the error root or a package root)."""
+    parts = module.split(".")
+    if parts[:2] == ["dilic", "protocol"]:
+        return "protocol"
+    if parts[:2] == ["dilic", "agents"] and len(parts) > 2 and parts[2] in LAYERS:
+        return parts[2]
+    return None
+
+
+def _imports(path: Path, package: str):
+    """(line, dotted module) for each import of dilic in a source file, relative ones resolved."""
+    import ast
+
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield node.lineno, a.name
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            if node.module is None or not node.level:
+                # from PKG import a, b: a and b may be modules of their own layer
+                for a in node.names:
+                    yield node.lineno, f"{mod}.{a.name}"
+            else:
+                yield node.lineno, mod
+
+
+def _violations(root: Path, name: str) -> list[str]:
+    bad = []
+    for path in sorted((root / "agents").rglob("*.py")) + sorted((root / "protocol").rglob("*.py")):
+        rel = path.relative_to(root)
+        top = "protocol" if rel.parts[0] == "protocol" else "agents"
+        package = ".".join(["dilic", *rel.parts[:-1]]) if top == "agents" else "dilic.protocol"
+        layer = _layer_of(package)
+        if layer is None:
+            continue
+        for line, mod in _imports(path, package):
+            target = _layer_of(mod)
+            if mod.startswith("dilic.") and target is not None and target != layer and target not in LAYERS[layer]:
+                bad.append(f"{rel}:{line} imports {mod}: {layer} may not import {target}")
+    return bad
+
+
+def test_imports_point_down_only():
+    """core imports nothing above it, config only the core, transport nothing of the
+    services or results, results nothing of the services, and nothing imports the
+    studies (only the command line runs them)."""
+    assert _violations(ROOT, "agents") == []
+
+
+def test_the_layer_check_names_an_upward_import(tmp_path):
+    """The check above can fail: a copy of the tree with one import pointing up."""
+    import shutil
+
+    for d in ("agents", "protocol"):
+        shutil.copytree(ROOT / d, tmp_path / d)
+    bus = tmp_path / "agents" / "transport" / "bus.py"
+    bus.write_text(bus.read_text() + "\nfrom ..services.coordinator import Coordinator\n")
+    core = tmp_path / "agents" / "core" / "graph.py"
+    core.write_text(core.read_text() + "\nfrom dilic.agents.results import storage\n")
+    bad = _violations(tmp_path, "agents")
+    assert len(bad) == 2
+    assert bad[0].startswith("agents/core/graph.py:") and "core may not import results" in bad[0]
+    assert "agents/transport/bus.py" in bad[1] and "dilic.agents.services.coordinator" in bad[1]
+    assert "transport may not import services" in bad[1]
+
+
+def test_every_package_says_what_lives_there():
+    for init in sorted((ROOT / "agents").rglob("__init__.py")):
+        doc = __import__("ast").get_docstring(__import__("ast").parse(init.read_text()))
+        assert doc and "import" in doc, f"{init.relative_to(ROOT)}: a docstring saying what lives there and what it may import"

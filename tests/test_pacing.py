@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from dilic.agents import realtime
+from dilic.agents.transport import realtime
 from dilic.agents.core.pacing import Pacer
 
 MS = 1_000_000

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from dilic.agents import plots
-from dilic.agents.simulate import simulate
+from dilic.agents.results import plots
+from dilic.agents.services.simulate import simulate
 
 from .conftest import experiment
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dilic.agents.config import Experiment
-from dilic.agents.coordinator import agent_slice
+from dilic.agents.services.coordinator import agent_slice
 from dilic.agents.errors import ProtocolError
 from dilic.protocol import keys
 from dilic.protocol.codec import CHUNK, Reassembler, chunks, decode, decode_part, encode

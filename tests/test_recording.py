@@ -6,10 +6,10 @@ import json
 
 import pytest
 
-from dilic.agents import recording
-from dilic.agents.bus import InMemoryBus, key_matches
+from dilic.agents.results import recording
+from dilic.agents.transport.bus import InMemoryBus, key_matches
 from dilic.agents.results import metrics_csv
-from dilic.agents.simulate import simulate
+from dilic.agents.services.simulate import simulate
 
 from .conftest import experiment
 
@@ -77,7 +77,7 @@ def test_a_websocket_client_receives_the_teams_states_from_the_foxglove_server()
 
     websockets = pytest.importorskip("websockets")
     pytest.importorskip("foxglove")
-    from dilic.agents.live import FoxgloveServer
+    from dilic.agents.results.live import FoxgloveServer
     from dilic.protocol.messages import AgentState
 
     from .procs import free_port

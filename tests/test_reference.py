@@ -3,7 +3,7 @@
 import pytest
 
 from dilic.agents import config
-from dilic.agents.simulate import simulate
+from dilic.agents.services.simulate import simulate
 
 from .reference_impl import run
 

@@ -6,13 +6,13 @@ import json
 
 import pytest
 
-from dilic.agents.bus import InMemoryBus
-from dilic.agents.coordinator import Coordinator, config_run_id
+from dilic.agents.transport.bus import InMemoryBus
+from dilic.agents.services.coordinator import Coordinator, config_run_id
 from dilic.agents.errors import ConfigError
 from dilic.agents.results import ResultsWriter, checkpoint_file, read
-from dilic.agents.service import AgentService, fetch_config
-from dilic.agents.simulate import simulate
-from dilic.agents.storage import Manifest
+from dilic.agents.services.service import AgentService, fetch_config
+from dilic.agents.services.simulate import simulate
+from dilic.agents.results.storage import Manifest
 
 from .conftest import experiment
 
@@ -127,7 +127,7 @@ def test_a_paced_runs_timing_columns_read_back_and_sum_up_per_agent(tmp_path):
     written (an unpaced trial of the same run has empty cells), summed per agent by
     results.timing, and in the MATLAB export."""
     from dilic.agents.core.metrics import COLUMNS, TIMING_COLUMNS
-    from dilic.agents.export import mat_contents
+    from dilic.agents.results.export import mat_contents
     from dilic.agents.results import Results, metrics_csv, timing
 
     base = dict(samples=1000, trial_length=1.0, gamma_l2=0.5, gamma_rms=0.25, gamma_mean=0.2, gamma_max=0.4,

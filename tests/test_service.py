@@ -6,10 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from dilic.agents.bus import InMemoryBus
-from dilic.agents.coordinator import agent_slice
+from dilic.agents.transport.bus import InMemoryBus
+from dilic.agents.services.coordinator import agent_slice
 from dilic.agents.results import read
-from dilic.agents.simulate import simulate
+from dilic.agents.services.simulate import simulate
 from dilic.protocol.messages import AgentConfig, AgentState, LeaderSlice
 
 from .conftest import experiment
@@ -119,9 +119,9 @@ def test_results_folder_contents(tmp_path):
 def test_a_restarted_agent_resumes_its_profiles_from_its_checkpoint(tmp_path):
     exp = experiment("iterations=2", "dt=0.002", "T=2.0", 'trial_length={kind="fixed"}')
     simulate(experiment=exp, out=tmp_path)
-    from dilic.agents.service import AgentService
+    from dilic.agents.services.service import AgentService
     bus = InMemoryBus()
-    from dilic.agents.coordinator import config_run_id
+    from dilic.agents.services.coordinator import config_run_id
 
     a = AgentService(config=agent_slice(exp, 2, run=config_run_id(exp)), bus=bus,
                      checkpoint=tmp_path / "checkpoints" / "agent-2.npz")
@@ -184,7 +184,7 @@ def test_a_state_that_leaves_the_reals_counts_as_divergence():
 def test_a_checkpoint_of_another_run_is_not_resumed(tmp_path):
     exp = experiment("iterations=1", "dt=0.002", "T=2.0", 'trial_length={kind="fixed"}')
     simulate(experiment=exp, out=tmp_path)
-    from dilic.agents.service import AgentService
+    from dilic.agents.services.service import AgentService
     a = AgentService(config=agent_slice(exp, 2, run="another-run"), bus=InMemoryBus(),
                      checkpoint=tmp_path / "checkpoints" / "agent-2.npz")
     assert a.last_iteration == 0 and np.all(a.profiles.alpha == 1.0)
@@ -203,8 +203,8 @@ def test_a_results_folder_is_never_overwritten(tmp_path):
 def test_a_neighbours_first_state_of_a_trial_run_again_is_kept_when_it_comes_before_the_start(tmp_path):
     # A resumed coordinator runs an unrecorded trial again; a neighbour may start it (and send
     # its state 0) before this agent hears the start: that state must wait, not be refused.
-    from dilic.agents.coordinator import Coordinator, config_run_id
-    from dilic.agents.service import AgentService, fetch_config
+    from dilic.agents.services.coordinator import Coordinator, config_run_id
+    from dilic.agents.services.service import AgentService, fetch_config
     from dilic.protocol import keys
 
     exp = experiment("iterations=2", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
@@ -230,8 +230,8 @@ def test_a_neighbours_first_state_of_a_trial_run_again_is_kept_when_it_comes_bef
 def test_a_neighbours_late_state_of_the_trial_that_just_ended_is_not_a_refusal():
     # Over a network a neighbour's last states of a trial that ended early here can still
     # arrive: expected, counted apart, and not shown as refused (issue 11's "reads like an error")
-    from dilic.agents.coordinator import Coordinator
-    from dilic.agents.service import AgentService, fetch_config
+    from dilic.agents.services.coordinator import Coordinator
+    from dilic.agents.services.service import AgentService, fetch_config
     from dilic.protocol import keys
 
     exp = experiment("iterations=1", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
@@ -258,9 +258,9 @@ def test_an_agent_gone_after_the_trial_ended_but_before_its_report_leaves_a_tria
     # The team ran the trial through; agent 1's report never reached the coordinator
     # (its process ended, or its link dropped, in between). Its rows are empty: the
     # trial must say why, and must not count among the complete ones.
-    from dilic.agents.coordinator import Coordinator
+    from dilic.agents.services.coordinator import Coordinator
     from dilic.agents.results import early_ends
-    from dilic.agents.service import AgentService, fetch_config
+    from dilic.agents.services.service import AgentService, fetch_config
     from dilic.protocol import keys
 
     exp = experiment("iterations=1", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')

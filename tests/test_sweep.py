@@ -7,7 +7,7 @@ import sys
 import pytest
 from typer.testing import CliRunner
 
-from dilic.agents import sweep
+from dilic.agents.studies import sweep
 from dilic.agents.errors import ConfigError
 from dilic.cli.main import app
 
@@ -93,7 +93,7 @@ def test_the_cli_sweep_writes_its_summary_and_exits_non_zero_on_a_failing_point(
 
 
 def test_once_the_kernels_are_compiled_a_sweep_needs_no_warm_up_before_its_parallel_points():
-    from dilic.agents.sweep import cache_is_warm, warm_cache
+    from dilic.agents.studies.sweep import cache_is_warm, warm_cache
 
     warm_cache()  # what a sweep does when the cache is cold
     assert cache_is_warm()  # then every later sweep starts -j points at once

@@ -76,7 +76,7 @@ def test_dilic_run_over_the_low_latency_transport_writes_the_numbers_of_dilic_si
     # the low-latency transport does not fragment: the configuration slices and the
     # reports (hundreds of KB) reach the agents and the coordinator only as chunks,
     # and a recording made beside holds the reports whole
-    from dilic.agents import recording
+    from dilic.agents.results import recording
     from dilic.agents.results import metrics_csv
 
     args, out = TEAMS[team], tmp_path / "run"
@@ -92,7 +92,7 @@ def test_dilic_run_over_the_low_latency_transport_writes_the_numbers_of_dilic_si
 
 def test_a_stop_at_a_given_sample_gives_the_numbers_of_simulate(procs, tmp_path):
     from dilic.agents import config
-    from dilic.agents.simulate import simulate
+    from dilic.agents.services.simulate import simulate
 
     port = free_port()
     out = tmp_path / "run"
@@ -218,7 +218,7 @@ def test_dilic_run_of_an_example_writes_the_numbers_of_dilic_simulate(name, proc
     from pathlib import Path
 
     from dilic.agents import config
-    from dilic.agents.simulate import simulate
+    from dilic.agents.services.simulate import simulate
 
     path = Path(__file__).parent.parent / "examples" / f"{name}.toml"
     args = ["--iterations", "2", "--set", "T=1.0", "--set", 'trial_length={kind="uniform", low=0.5, high=1.0}']
@@ -230,7 +230,7 @@ def test_dilic_run_of_an_example_writes_the_numbers_of_dilic_simulate(name, proc
 
 
 def test_a_recorded_run_recomputes_its_metrics_from_the_recording(procs, tmp_path):
-    from dilic.agents import recording
+    from dilic.agents.results import recording
     from dilic.agents.results import metrics_csv
 
     args = ["--iterations", "2", "--dt", "0.002", *SHORT]
@@ -243,7 +243,8 @@ def test_a_recorded_run_recomputes_its_metrics_from_the_recording(procs, tmp_pat
 
 
 def test_dilic_record_records_a_team_from_a_subscriber_of_its_own(procs, tmp_path):
-    from dilic.agents import config, recording
+    from dilic.agents import config
+    from dilic.agents.results import recording
     from dilic.agents.results import metrics_csv
 
     from .conftest import cli_overrides
@@ -273,7 +274,8 @@ def test_dilic_record_reaches_the_agents_of_a_low_latency_run(procs, tmp_path):
     # the coordinator's socket finds every agent and records their states and reports
     import re
 
-    from dilic.agents import config, recording
+    from dilic.agents import config
+    from dilic.agents.results import recording
     from dilic.agents.results import metrics_csv
 
     from .conftest import cli_overrides
@@ -373,3 +375,35 @@ def test_a_websocket_client_receives_a_running_teams_states_from_dilic_run_foxgl
     assert "Foxglove: open a connection to ws://127.0.0.1:" in procs.log(p)
     p.send_signal(__import__("signal").SIGINT)
     procs.wait(p, 30)
+
+
+def test_run_team_is_dilic_run_as_a_function(tmp_path):
+    """The Python API of `dilic run` (README, "Python API"): launch.run_team writes
+    simulate's metrics and trials byte for byte, tells what it started through
+    ``say``, calls ``on_trial`` per trial, and leaves no agent process behind."""
+    from dilic.agents.services import launch
+    from dilic.agents.services.simulate import simulate
+
+    from .conftest import experiment
+
+    exp = experiment("iterations=2", "dt=0.002", "seed=5", "T=2.0", 'trial_length={kind="uniform", low=1.0, high=2.0}')
+    said, trials = [], []
+    launch.run_team(experiment=exp, out=tmp_path / "run", say=said.append,
+                    on_trial=lambda result, rows: trials.append(result.iteration))
+    simulate(experiment=exp, out=tmp_path / "sim")
+    assert (tmp_path / "run" / "metrics.csv").read_bytes() == (tmp_path / "sim" / "metrics.csv").read_bytes()
+    assert trial_files(tmp_path / "run") == trial_files(tmp_path / "sim")
+    assert trials == [1, 2]
+    assert said[0].startswith("experiment paper: coordinator on tcp/127.0.0.1:") and "2 agent processes" in said[0]
+    assert not (tmp_path / "run" / "plots").exists()  # figures are the caller's (plots.render)
+    from pathlib import Path
+
+    mine = [p for p in Path("/proc").glob("[0-9]*") if str(tmp_path).encode() in _cmdline(p)]
+    assert mine == [], "agent processes left running"
+
+
+def _cmdline(proc) -> bytes:
+    try:
+        return (proc / "cmdline").read_bytes()
+    except OSError:
+        return b""

@@ -14,7 +14,7 @@ serial arm, through Pinocchio). Plants: ``model`` (the model's own dynamics,
 RK4 over the step, as the paper) and ``mujoco`` (MuJoCo's physics, a plant that
 is not the controller's model). Pinocchio and MuJoCo are imported only when an
 arm needs them. No file is read here: the models come as text
-(``dilic.agents.model_files`` finds and reads the files of a configuration).
+(``dilic.agents.config.model_files`` finds and reads the files of a configuration).
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ from typing import Protocol
 
 import numpy as np
 
-from . import kernels
 from ..errors import ConfigError
+from . import kernels
 
 TWO_LINK_JOINTS = ("joint1", "joint2")
 

@@ -2,7 +2,7 @@
 
 One implementation of the per-sample arithmetic (ALGORITHM.md section 6), with
 two drivers: the agent service calls :func:`two_link_sample` once per sample of
-a distributed run, and the team engine (``dilic.agents.team``) calls the same
+a distributed run, and the team engine (``dilic.agents.services.team``) calls the same
 function in a compiled loop over samples and agents. Same code, same operation
 order, no fastmath: the two drivers give the same bits, and so do plain Python
 floats evaluating the same expressions (``tests/test_kernels.py``).

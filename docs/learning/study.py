@@ -19,7 +19,7 @@ from pathlib import Path
 
 from dilic.agents import config
 from dilic.agents.results import metrics_csv
-from dilic.agents.simulate import simulate
+from dilic.agents.services.simulate import simulate
 
 HERE = Path(__file__).parent
 DATA = HERE / "data"

@@ -19,7 +19,7 @@ import re
 from pathlib import Path
 
 from dilic.agents.results import early_ends, read
-from dilic.agents.sweep import ratio
+from dilic.agents.studies.sweep import ratio
 
 TARGETS = {"rms100": 1e-3, "max50": 1e-2, "rms10": 5e-2}
 

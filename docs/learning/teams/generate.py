@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from dilic.agents import config
-from dilic.agents.tomlout import dumps
+from dilic.agents.config.tomlout import dumps
 
 KINDS = ("line", "ring", "star", "tree", "complete", "random")
 SIZES = {"line": (2, 8), "ring": (3, 8), "star": (3, 8), "tree": (4, 8), "complete": (2, 6), "random": (4, 8)}

@@ -15,12 +15,12 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from ..core import trial_length as tl
+from ..core.graph import Graph, make_graph
+from ..core.impedance import ImpedanceGains, split
+from ..core.signals import JointSignal, Signal, Sinusoid
+from ..errors import ConfigError
 from . import tomlout
-from .core import trial_length as tl
-from .errors import ConfigError
-from .core.graph import Graph, make_graph
-from .core.impedance import ImpedanceGains, split
-from .core.signals import JointSignal, Signal, Sinusoid
 
 
 class Strict(BaseModel):
@@ -66,7 +66,7 @@ class Arm(Strict):
     @model_validator(mode="after")
     def _limits(self) -> Arm:
         from . import model_files
-        from .core import arms
+        from ..core import arms
 
         if self.model == "two_link":
             if self.urdf is not None or self.joints is not None:

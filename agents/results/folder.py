@@ -9,9 +9,9 @@
     trials/trial-KKKK.npz  per trial: t, and per agent q, qd, tau_l, gamma, delta,
                          tau (executed samples) and the learned profiles after it
     checkpoints/agent-I.npz  each agent's own learned profiles (written by the agent)
-    plots/               figures as PNG and PDF (dilic.agents.plots)
+    plots/               figures as PNG and PDF (dilic.agents.results.plots)
 
-Every other file is written atomically (dilic.agents.storage). A trial counts
+Every other file is written atomically (dilic.agents.results.storage). A trial counts
 as recorded once its manifest line is on disk (its trials/ file is written
 first, metrics.csv after).
 """
@@ -28,11 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .core import ends
-from .config import Experiment, parse
-from .errors import ConfigError
-from .core.metrics import TrialResult
-from .core.metrics import COLUMNS, TIMING_COLUMNS, columns, sample_times
+from ..config.experiment import Experiment, parse
+from ..core import ends
+from ..core.metrics import TrialResult
+from ..core.metrics import COLUMNS, TIMING_COLUMNS, columns, sample_times
+from ..errors import ConfigError
 from .storage import Manifest, atomic_write_text, save_npz
 
 

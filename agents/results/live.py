@@ -14,8 +14,8 @@ import time
 
 from dilic.protocol.messages import KINDS, Message
 
-from .bus import Bus
-from .errors import DilicError
+from ..errors import DilicError
+from ..transport.bus import Bus
 from .recording import schema_of, to_json
 
 

@@ -23,14 +23,14 @@ from pathlib import Path
 from dilic.protocol import access, keys
 from dilic.protocol.messages import ClockReading, End, Hello, Message, Pace, Status, StopRequest, TeamStatus, TrialLine
 
-from . import realtime
+from ..transport import realtime
 
-from .bus import Bus
-from .config import Experiment
+from ..config.experiment import Experiment
+from ..core.pacing import DEFAULT_HOLD
+from ..errors import DilicError
+from ..results.folder import ResultsWriter, early_ends
+from ..transport.bus import Bus
 from .coordinator import Coordinator, TrialResult
-from .core.pacing import DEFAULT_HOLD
-from .errors import DilicError
-from .results import ResultsWriter, early_ends
 from .service import AgentService, fetch_config
 
 log = logging.getLogger(__name__)

@@ -32,8 +32,8 @@ from dilic.protocol import keys
 from dilic.protocol.codec import CHUNK, Reassembler, chunks, decode, decode_part, encode
 from dilic.protocol.messages import Chunk, Message
 
+from ..errors import ConfigError, ProtocolError, TransportError
 from .bus import Bus, Handler
-from .errors import ConfigError, ProtocolError, TransportError
 
 log = logging.getLogger(__name__)
 

@@ -28,11 +28,11 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from . import config as config_mod
-from .core import ends
-from .errors import ConfigError, DilicError
-from .results import csv_text, early_ends, read
-from .storage import atomic_write_text
+from .. import config as config_mod
+from ..core import ends
+from ..errors import ConfigError, DilicError
+from ..results.folder import csv_text, early_ends, read
+from ..results.storage import atomic_write_text
 
 FAILING_EXIT = 3  # dilic simulate's exit status when too many trials ended on safety stops or divergence
 SWEEP_VERSION = 1
@@ -178,7 +178,7 @@ def cache_is_warm() -> bool:
     points can all load them at once, with no warm-up here first. Asked of numba's
     own cache index (it keys entries by a hash of the source, so a file's mtime says
     nothing); any doubt (another numba, no cache) means cold."""
-    from .core import kernels
+    from ..core import kernels
 
     try:
         return all(fn._cache._cache_file._load_index()
@@ -189,7 +189,7 @@ def cache_is_warm() -> bool:
 
 def warm_cache() -> None:
     """Compile the kernels once here, so that parallel points load them from the disk cache."""
-    from .simulate import simulate
+    from ..services.simulate import simulate
 
     simulate(experiment=config_mod.load(None, ["iterations=1", "T=0.01", 'trial_length={kind="fixed"}']))
 

@@ -16,12 +16,12 @@ from dilic.protocol.messages import (
     TrialEnd, TrialStart, TrialStop,
 )
 
-from . import model_files
-from .core import arms, ends
-from .bus import Bus
-from .config import Arm, Experiment
-from .core.metrics import TrialResult, agent_result, reference_table
-from .core.trial_length import draw_length, samples_of
+from ..config import model_files
+from ..config.experiment import Arm, Experiment
+from ..core import arms, ends
+from ..core.metrics import TrialResult, agent_result, reference_table
+from ..core.trial_length import draw_length, samples_of
+from ..transport.bus import Bus
 
 log = logging.getLogger(__name__)
 

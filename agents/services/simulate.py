@@ -6,11 +6,11 @@ import gc
 from collections.abc import Callable
 from pathlib import Path
 
-from .bus import InMemoryBus
-from .config import Experiment
+from ..config.experiment import Experiment
+from ..errors import DilicError
+from ..results.folder import ResultsWriter, checkpoint_file, early_ends
+from ..transport.bus import InMemoryBus
 from .coordinator import Coordinator, TrialResult, config_run_id
-from .errors import DilicError
-from .results import ResultsWriter, checkpoint_file, early_ends
 from .service import AgentService, fetch_config
 from .team import TeamEngine, uncompiled
 
@@ -28,7 +28,7 @@ def simulate(
     """Run every iteration of ``experiment``; returns the metrics rows.
 
     With ``out``, writes the results folder (without plots: see
-    :func:`dilic.agents.plots.render`). ``on_trial(result, rows)`` is called after
+    :func:`dilic.agents.results.plots.render`). ``on_trial(result, rows)`` is called after
     each trial. ``bus`` lets a caller watch the messages (``InMemoryBus(log=[])``).
     ``engine``: ``team``, every agent in one compiled loop, or ``services``, one
     agent service each on the in-memory bus (the code of a distributed run); both

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .core.law import Profiles
+from ..core.law import Profiles
 
 _EPOCH = (1980, 1, 1, 0, 0, 0)
 

@@ -27,10 +27,10 @@ import numpy as np
 from dilic.protocol import messages as wire
 from dilic.protocol.messages import KINDS, PROTOCOL_VERSION, AgentReport, Message, validate
 
-from .bus import Bus
-from .config import Experiment, parse
-from .core.metrics import TrialResult, agent_result, reference_table
-from .errors import DilicError
+from ..config.experiment import Experiment, parse
+from ..core.metrics import TrialResult, agent_result, reference_table
+from ..errors import DilicError
+from ..transport.bus import Bus
 
 EXPERIMENT_METADATA = "dilic.experiment"
 

@@ -3,7 +3,7 @@
 A service subscribes handlers to key expressions and publishes messages; the
 transport calls the handlers from :meth:`Bus.poll`, in the thread that polls, one
 message at a time. The in-memory bus here runs a whole team in one process; the
-Zenoh bus (``dilic.agents.zenoh_bus``) runs each service in its own.
+Zenoh bus (``dilic.agents.transport.zenoh_bus``) runs each service in its own.
 """
 
 from __future__ import annotations

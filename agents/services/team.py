@@ -19,15 +19,16 @@ import numpy as np
 from dilic.protocol import keys
 from dilic.protocol.messages import AgentConfig, Halted, Message, TrialEnd, TrialStart
 
-from .core import arms, ends, kernels, tables
-from .bus import InMemoryBus
-from .config import Experiment
+from ..config.experiment import Experiment
+from ..core import arms, ends, kernels, tables
+from ..core.impedance import split
+from ..core.law import Profiles, load_q_filter
+from ..errors import DilicError
+from ..results.storage import Checkpoint, load_checkpoint, save_checkpoint
+from ..transport.bus import InMemoryBus
+from .checkpointer import resumable
 from .coordinator import Coordinator
-from .errors import DilicError
-from .core.impedance import split
-from .core.law import Profiles, load_q_filter
-from .service import learned_profiles, resumable, trial_report
-from .storage import Checkpoint, load_checkpoint, save_checkpoint
+from .runner import learned_profiles, trial_report
 
 
 def uncompiled(exp: Experiment) -> list[int]:

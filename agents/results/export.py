@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .core.metrics import columns
-from .results import Results
+from ..core.metrics import columns
+from .folder import Results
 
 UNITS = {
     "t": "s", "q": "rad", "qd": "rad/s", "tau_l": "N m", "tau": "N m", "gamma": "rad/s", "delta": "rad/s",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sysconfig
 from pathlib import Path
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 # A URDF path that starts with this prefix names a file of the installed
 # example-robot-data package (its robots/ folder), e.g. the Franka Panda's

@@ -20,8 +20,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .core import ends  # noqa: E402
-from .results import Results, early_ends, read, trial_file  # noqa: E402
+from ..core import ends  # noqa: E402
+from .folder import Results, early_ends, read, trial_file  # noqa: E402
 from .storage import atomic_write_bytes  # noqa: E402
 
 # how an early end is drawn, by cause

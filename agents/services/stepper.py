@@ -1,0 +1,58 @@
+"""One sample of an agent's arm and law."""
+
+from __future__ import annotations
+
+import logging
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from dilic.protocol.messages import AgentConfig, Ending
+
+from ..core import arms, ends, kernels, tables
+
+if TYPE_CHECKING:
+    from .runner import Trial
+
+log = logging.getLogger(__name__)
+
+
+class Stepper:
+    """One sample of an agent's arm and law: the fused kernel of the paper's arm on its
+    own model, or the model's regressor, the compiled law and the plant's step."""
+
+    def __init__(self, c: AgentConfig, tb: tables.AgentTables) -> None:
+        self.agent, self.arm, self.tables = c.agent, c.arm, tb
+        self.model, self.plant = arms.build(c.arm, c.dt, tb.tab)
+        self.fused = c.arm.model == "two_link" and c.arm.plant == "model"
+        n, m = tb.n, len(tb.neighbours)
+        self.nbr = np.arange(1, 1 + m, dtype=np.int64)  # the neighbours' rows of X
+        self.out = np.zeros((4, n))  # the next q, q', tau_l and gamma_hat
+        self._work, self._Psi, self._dn = np.zeros((3, 3)), np.zeros((n, self.model.p)), np.zeros(n)
+
+    def step(self, t: Trial, s: int) -> Ending | None:
+        """Sample s of trial t: writes t.traj[s], the profiles at s and :attr:`out`;
+        returns None or why the trial cannot go on (a breach of the next state, or the
+        model or plant failing: an adapter's driver)."""
+        tb, X, prof, out = self.tables, t.X, t.prof, self.out
+        if self.fused:
+            kernels.two_link_sample(s, X, 0, self.nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains, t.rates,
+                                    tb.arm, tb.dt, prof.alpha, prof.theta, prof.sigma, prof.r, t.traj, out, self._work)
+        else:
+            q, qd = X[0, 0], X[0, 1]
+            try:
+                self.model.regressor(q, qd, self._Psi)
+                kernels.law_filter_sample(s, X, 0, self.nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains,
+                                          t.rates, tb.dt, self._Psi, prof.alpha, prof.theta, prof.sigma, prof.r,
+                                          t.traj, out, self._dn)
+                self.plant.step(s, q, qd, t.traj[s, 3], out[0], out[1])
+            except Exception as err:
+                # ends the trial for the team, saying why, as a breach would
+                log.exception("agent %d: sample %d of trial %d failed", self.agent, s, t.iteration)
+                return ends.status(ends.ERROR, f"agent {self.agent} at sample {s}: {type(err).__name__}: {err}",
+                                   agent=self.agent, sample=s)
+        code = kernels.breach(out[0], out[1], t.traj[s, 3], tb.q_min, tb.q_max, tb.qd_max)
+        # A diverged plant, or one beyond its joint limits (a safety stop): this agent
+        # completed s samples; the team's trial ends there or before (the coordinator
+        # stops the others), and learning takes it as a shorter T_k.
+        return ends.breach(self.agent, code, s, self.arm, out[0], out[1]) if code else None
