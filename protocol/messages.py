@@ -23,8 +23,9 @@ from dilic.agents.core.signals import Signal
 # 5: a trial's end is typed (Ending: kind, agent, sample, detail), not a status text;
 # 6: a status carries the running trial's rms gamma_hat, a team status the last trials' errors;
 # 7: paced trials (a trial start's Pace, a report's Timing, the deadline end) and the coordinator's clock;
-# 8: a message larger than a chunk travels as Chunks (the low-latency transport does not fragment)
-PROTOCOL_VERSION = 8
+# 8: a message larger than a chunk travels as Chunks (the low-latency transport does not fragment);
+# 9: an ArmSlice names the base and tip links of an arm cut out of a larger URDF
+PROTOCOL_VERSION = 9
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -112,6 +113,8 @@ class ArmSlice:
     g: float = 9.81
     urdf: str = ""  # urdf: the URDF file's text
     joints: list[str] | None = None  # urdf: the joints used, None for all
+    base: str = ""  # urdf: the link the arm is mounted on ("": the file's root link)
+    tip: str = ""  # urdf: the arm's last link ("": everything below base)
     columns: list[int] = field(default_factory=list)  # urdf: the regressor's base-parameter columns
     column_scale: FloatVec = field(default_factory=list)  # urdf:: the law's regressor is Psi[:, columns] / column_scale
     mjcf: str = ""  # mujoco: the MJCF file's text

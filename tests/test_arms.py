@@ -215,20 +215,32 @@ def write(tmp_path, urdf: str | None = THREE_LINK, **arm: str) -> Path:
 
 @pytest.mark.parametrize("case, words", [
     ("missing", ["arm.urdf", "no such file"]),
-    ("malformed", ["arm.urdf", "not a URDF"]),
-    ("joints", ["arm.joints", "['elbow']", "name no joint", "joint1"]),
-    ("order", ["arm.joints", "URDF's order"]),
+    ("malformed", ["arm.urdf", "not valid XML (line 1"]),
+    ("xacro", ["arm.urdf", "<xacro", "not <robot>", "xacro arm.urdf.xacro > arm.urdf"]),
+    ("joints", ["arm.joints", "['elbow']", "name no movable joint", "joint1"]),
+    ("order", ["arm.joints", "from the base outwards", "['joint1', 'joint2']"]),
+    ("base", ["arm.base", "'hand'", "is no link"]),
+    ("tip", ["arm.tip", "not below arm.base", "'link2'"]),
+    ("two-link-fields", ["m, lc", "parameters of the two-link arm", "remove them"]),
     ("offsets", ["agents.1.offset has 2 entries", "n = 3"]),
     ("limits", ["q_max has 2 entries", "give 3"]),
     ("mujoco-joints", ["arm.mjcf", "['joint1', 'joint2']", "['joint1', 'joint2', 'joint3']"]),
     ("mujoco-missing", ["needs mjcf"]),
-    ("two-link-urdf", ["urdf and joints are for model = \"urdf\""]),
+    ("two-link-urdf", ["urdf: for model = \"urdf\""]),
 ])
 def test_a_bad_arm_is_refused_naming_the_field_and_the_fix(case, words, tmp_path):
     if case == "missing":
         path = write(tmp_path, urdf=None)
     elif case == "malformed":
         path = write(tmp_path, urdf="<robot name='x'><link name='a'></robot")
+    elif case == "xacro":
+        path = write(tmp_path, urdf="<xacro:robot xmlns:xacro='http://ros.org/wiki/xacro'/>")
+    elif case == "base":
+        path = write(tmp_path, base='"hand"')
+    elif case == "tip":
+        path = write(tmp_path, base='"link2"', tip='"link1"')
+    elif case == "two-link-fields":
+        path = write(tmp_path, m="2.0", lc="0.3")
     elif case == "joints":
         path = write(tmp_path, joints='["elbow"]')
     elif case == "order":

@@ -31,22 +31,37 @@ def _sin(amplitude: float, freq_hz: float, fn: str = "sin") -> Sinusoid:
     return Sinusoid(amplitude=amplitude, freq_hz=freq_hz, fn=fn)
 
 
+TWO_LINK_DEFAULTS = {"m": 1.0, "l": 1.0, "lc": 0.5, "I": 0.5, "g": 9.81}  # the paper's arm (ALGORITHM.md 2)
+
+
 class Arm(Strict):
     """One arm: the controller's model of it and the plant that runs it (docs/plants.md)."""
 
     # The controller's model: "two_link", the paper's planar arm (the parameters
     # below), or "urdf", any serial arm of a URDF file, through Pinocchio.
     model: Literal["two_link", "urdf"] = "two_link"
-    m: float = Field(default=1.0, gt=0)  # two_link: link mass [kg]
-    l: float = Field(default=1.0, gt=0)  # two_link: link length [m]
-    lc: float = Field(default=0.5, gt=0)  # two_link: joint to centre of mass [m]
-    I: float = Field(default=0.5, gt=0)  # two_link: link inertia about its centre of mass [kg m^2]
-    g: float = 9.81  # two_link: gravity [m/s^2] (a URDF arm: Pinocchio's, 9.81 along -z)
+    # two_link only (omitted: the paper's values; a URDF arm takes its own from its file)
+    m: float | None = Field(default=None, gt=0)  # link mass [kg], 1.0
+    l: float | None = Field(default=None, gt=0)  # link length [m], 1.0
+    lc: float | None = Field(default=None, gt=0)  # joint to centre of mass [m], 0.5
+    I: float | None = Field(default=None, gt=0)  # link inertia about its centre of mass [kg m^2], 0.5
+    g: float | None = None  # gravity [m/s^2], 9.81 (a URDF arm: 9.81 along the world's -z)
     # urdf: the file (relative to the configuration file; "example-robot-data:<path>"
-    # names a file of that package), and the joints to use, in the URDF's order
-    # (omitted: every movable joint; the others are locked at their neutral position)
+    # names a file of that package), and the joints to use, from the base outwards
+    # (omitted: every movable joint, or those between base and tip; the others are
+    # locked at 0). base: the link the arm is mounted on (omitted: the file's root),
+    # for an arm of a larger robot (a TIAGo's: base = "torso_lift_link"); tip: its last
+    # link (omitted: everything below base).
     urdf: str | None = None
     joints: list[str] | None = None
+    base: str | None = None
+    tip: str | None = None
+    # urdf, plant "model": the URDF's joint damping (<dynamics damping>) acts in the
+    # plant as viscous friction, always. Its Coulomb friction (<dynamics friction>)
+    # cannot be integrated by RK4 at a sample time (too stiff at rest): omitted, a URDF
+    # that has some is refused; "ignore" runs the arm without it (plant = "mujoco"
+    # applies it, as MuJoCo's frictionloss).
+    friction: Literal["ignore"] | None = None
     # The plant: "model", the model's own dynamics integrated by RK4 (the paper's
     # simulation); "mujoco", MuJoCo's physics from an MJCF file (mjcf, relative to
     # the configuration file; omitted for a urdf arm: MuJoCo reads the same URDF),
@@ -69,14 +84,28 @@ class Arm(Strict):
         from ..core import arms
 
         if self.model == "two_link":
-            if self.urdf is not None or self.joints is not None:
-                raise ValueError("urdf and joints are for model = \"urdf\"; set model = \"urdf\" or remove them")
+            given = [f for f in ("urdf", "joints", "base", "tip", "friction") if getattr(self, f) is not None]
+            if given:
+                raise ValueError(f"{', '.join(given)}: for model = \"urdf\"; set model = \"urdf\" or remove them")
+            for f, v in TWO_LINK_DEFAULTS.items():
+                if getattr(self, f) is None:
+                    object.__setattr__(self, f, v)
             n, defaults = 2, ([-math.pi] * 2, [math.pi] * 2, [10.0] * 2)
         else:
+            given = [f for f in TWO_LINK_DEFAULTS if getattr(self, f) is not None]
+            if given:
+                raise ValueError(f"{', '.join(given)}: parameters of the two-link arm; a URDF arm's masses, lengths "
+                                 f"and inertias come from its file: remove them")
             if self.urdf is None:
                 raise ValueError("model = \"urdf\" needs urdf = \"<file>\" (relative to the configuration file)")
-            model = arms.UrdfModel(model_files.read(self.urdf, "urdf"), _tuple(self.joints))
+            model = arms.UrdfModel(model_files.read(self.urdf, "urdf"), _tuple(self.joints), base=self.base,
+                                   tip=self.tip)
             n, defaults = model.n, model.limits()
+            rubbing = [j for j, f in zip(model.joints, model.model.friction) if f > 0]
+            if rubbing and self.plant == "model" and self.friction is None:
+                raise ValueError(f"the URDF gives joints {rubbing} Coulomb friction (<dynamics friction>), which the "
+                                 f"model plant cannot integrate at a sample time; set arm.friction = \"ignore\" to "
+                                 f"run the arm without it, or arm.plant = \"mujoco\" (MuJoCo applies it)")
         if self.plant == "mujoco":
             if self.mjcf is None and self.model == "urdf":
                 object.__setattr__(self, "mjcf", self.urdf)  # MuJoCo reads the same URDF
@@ -351,8 +380,25 @@ class Experiment(Strict):
     def gains_at(self, k: int) -> ImpedanceGains:
         return split(*self.impedance.at(k))
 
-    def to_toml(self) -> str:
-        return tomlout.dumps(self.model_dump(mode="json", exclude_none=True))
+    def to_toml(self, files: dict[str, str] | None = None) -> str:
+        """The experiment as TOML (it loads back to the same experiment); ``files`` maps
+        model files' paths to the names to print instead (a results folder's copies)."""
+        data = self.model_dump(mode="json", exclude_none=True)
+        if files:
+            for t in _arm_tables(data):
+                for key in ("urdf", "mjcf"):
+                    if t.get(key) in files:
+                        t[key] = files[t[key]]
+        return tomlout.dumps(data)
+
+    def model_files(self) -> list[str]:
+        """The paths of the URDF and MJCF files the arms name, each once."""
+        seen: dict[str, None] = {}
+        for t in _arm_tables(self.model_dump(mode="json", exclude_none=True)):
+            for key in ("urdf", "mjcf"):
+                if isinstance(t.get(key), str):
+                    seen[t[key]] = None
+        return list(seen)
 
 
 def _check_experiment(e: Experiment) -> None:
@@ -516,12 +562,24 @@ def _resolve_files(data: dict[str, Any], base: Path) -> None:
     any working directory (and its saved config.toml too)."""
     from . import model_files
 
+    for t in _arm_tables(data):
+        for key in ("urdf", "mjcf"):
+            if isinstance(t.get(key), str):
+                t[key] = model_files.resolve(t[key], base)
+
+
+def _arm_tables(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """The arm tables of an experiment's data: the team's, then each agent's own."""
     tables = [data.get("arm")] + [a.get("arm") for a in data.get("agents", []) if isinstance(a, dict)]
-    for t in tables:
-        if isinstance(t, dict):
-            for key in ("urdf", "mjcf"):
-                if isinstance(t.get(key), str):
-                    t[key] = model_files.resolve(t[key], base)
+    return [t for t in tables if isinstance(t, dict)]
+
+
+def load_text(text: str, base: Path) -> Experiment:
+    """The experiment of a TOML text whose model files are relative to ``base`` (a
+    results folder's config.toml, its files copied beside it)."""
+    data = tomllib.loads(text)
+    _resolve_files(data, base)
+    return parse(data)
 
 
 _INDEX = re.compile(r"^\d+$")

@@ -25,7 +25,7 @@ from typing import Protocol
 import numpy as np
 
 from ..errors import ConfigError
-from . import kernels
+from . import kernels, urdf
 
 TWO_LINK_JOINTS = ("joint1", "joint2")
 
@@ -100,36 +100,36 @@ def _pinocchio():
 
 
 @functools.lru_cache(maxsize=32)
-def _urdf_model(text: str, joints: tuple[str, ...] | None):
-    """The Pinocchio model of a URDF's text, reduced to ``joints`` (the others locked at
-    their neutral position), its joint names and its base columns (:func:`base_columns`);
-    raises ConfigError naming what is wrong. Cached: a configuration is validated, and
+def _urdf_model(text: str, joints: tuple[str, ...] | None, base: str | None = None, tip: str | None = None):
+    """The Pinocchio model of the arm in a URDF's text (:func:`urdf.arm_urdf`: the
+    subtree of ``base``, its joints ``joints`` or those up to ``tip``, the others
+    locked at 0), its joint names and its base columns (:func:`base_columns`); raises
+    ConfigError naming what is wrong. Gravity is the world's -z seen from the base
+    link, at the file's other joints' 0. Cached: a configuration is validated, and
     each agent's slice made, from the same text."""
     pin = _pinocchio()
+    arm = urdf.arm_urdf(text, joints, base, tip)
+    model = _build(pin, arm.text)
+    names = tuple(model.names[i] for i in range(1, model.njoints))
+    if joints is not None and names != tuple(joints):
+        raise ConfigError(f"arm.joints: list them in the order of the URDF's tree, from the base outwards: "
+                          f"{list(names)}")
+    if base is not None:
+        full = _build(pin, text)
+        data = full.createData()
+        pin.framesForwardKinematics(full, data, pin.neutral(full))
+        rot = data.oMf[full.getFrameId(base, pin.BODY)].rotation
+        model.gravity.linear = rot.T @ full.gravity.linear
+    return model, names, base_columns(model, pin)
+
+
+def _build(pin, text: str):
     try:
-        model = pin.buildModelFromXML(text)
+        return pin.buildModelFromXML(text)
     except (RuntimeError, ValueError) as err:
-        raise ConfigError(f"arm.urdf: not a URDF Pinocchio can read ({str(err).strip() or type(err).__name__})") from None
-    names = [model.names[i] for i in range(1, model.njoints)]
-    if not names:
-        raise ConfigError("arm.urdf: the URDF has no movable joint")
-    if joints is not None:
-        unknown = [j for j in joints if j not in names]
-        if unknown:
-            raise ConfigError(f"arm.joints: {unknown} name no joint of the URDF; its movable joints are {names}")
-        if not joints:
-            raise ConfigError(f"arm.joints is empty; name joints of the URDF: {names}")
-        if list(joints) != [j for j in names if j in joints]:
-            raise ConfigError(f"arm.joints: list them in the URDF's order, {[j for j in names if j in joints]}")
-        lock = [model.getJointId(j) for j in names if j not in joints]
-        if lock:
-            model = pin.buildReducedModel(model, lock, pin.neutral(model))
-        names = list(joints)
-    if model.nq != model.nv:
-        raise ConfigError(f"arm.urdf: joints {names} include a continuous (unbounded) joint, whose position "
-                          f"Pinocchio keeps as (cos, sin); give it limits (type=\"revolute\") or leave it out "
-                          f"with arm.joints")
-    return model, tuple(names), base_columns(model, pin)
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ConfigError(f"arm.urdf: Pinocchio cannot build the arm from the URDF ({first}); check its links' "
+                          f"<inertial> and its joints' <axis> and <limit>") from None
 
 
 def base_columns(model, pin, samples: int = 64, seed: int = 0) -> tuple[list[int], np.ndarray]:
@@ -171,10 +171,10 @@ class UrdfModel:
     base parameters (:func:`base_columns`); ``theta`` is the URDF's own value of them."""
 
     def __init__(self, text: str, joints: tuple[str, ...] | None = None, columns: list[int] | None = None,
-                 column_scale: list[float] | None = None) -> None:
+                 column_scale: list[float] | None = None, base: str | None = None, tip: str | None = None) -> None:
         pin = _pinocchio()
         self._pin = pin
-        self.model, self.joints, (cols, beta) = _urdf_model(text, joints)
+        self.model, self.joints, (cols, beta) = _urdf_model(text, joints, base, tip)
         self.data = self.model.createData()
         self.n = self.model.nv
         self.columns = np.array(columns if columns is not None else cols, dtype=np.int64)
@@ -319,7 +319,7 @@ def _two_link(arm):
 def urdf_model(arm) -> UrdfModel:
     """The model of a ``urdf`` arm slice (``protocol.messages.ArmSlice``), its columns and scales."""
     return UrdfModel(arm.urdf, tuple(arm.joints) if arm.joints else None, columns=list(arm.columns),
-                     column_scale=list(arm.column_scale))
+                     column_scale=list(arm.column_scale), base=arm.base or None, tip=arm.tip or None)
 
 
 def inertia_diagonal(arm, q: list[float]) -> list[float]:

@@ -6,10 +6,16 @@ metrics of every trial and the units. In MATLAB::
 
     r = load('run.mat');
     plot(r.trials.k0003.t, r.trials.k0003.agent2.gamma)
+
+A URDF agent's ``models.agentI`` says what its theta means: theta(k) multiplies
+column ``columns(k)`` (from 1) of Pinocchio's joint-torque regressor divided by
+``column_scale(k)``, seen through the input scale D; ``theta_model`` is the URDF's
+own value.
 """
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -52,8 +58,19 @@ def mat_contents(res: Results) -> dict:
                     agent[m.group(1)] = v
             trial[f"agent{i}"] = agent
         trials[f"k{k:04d}"] = trial
+    models = {}  # what each URDF agent's theta means (results/arms/agent-I.json)
+    for path in sorted((res.out / "arms").glob("agent-*.json")):
+        info = json.loads(path.read_text())
+        models[f"agent{info['agent']}"] = {
+            "joints": np.array(info["joints"], dtype=object),
+            "columns": np.array(info["columns"], dtype=float) + 1.0,  # MATLAB's indices, from 1
+            "column_scale": np.array(info["column_scale"], dtype=float),
+            "input_scale": np.array(info["input_scale"], dtype=float),
+            "theta_model": np.array(info["theta_model"], dtype=float),
+        }
     return {
         "config": (res.out / "config.toml").read_text(),
+        "models": models,
         "units": UNITS, "meaning": MEANING,
         "metrics": metrics,
         "trials": trials,

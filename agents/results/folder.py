@@ -1,6 +1,13 @@
 """The results folder of a run, and reading it back.
 
-    config.toml          the resolved experiment (loads back to the same model)
+    config.toml          the resolved experiment (loads back to the same model), its
+                         model files named as their copies in arms/
+    arms/                the URDF and MJCF files of the arms, copied (the folder is
+                         the whole run: `dilic simulate DIR/config.toml` runs it again
+                         anywhere); agent-I.json for a URDF arm: its joints, the
+                         regressor's base-parameter columns and their scales, the
+                         input scale D and the URDF's own theta, so that the learned
+                         theta can be read (docs/plants.md)
     manifest.jsonl       the run's journal, append-only and fsynced line by line:
                          the run (its id), each recorded trial with its rows,
                          each resume; `dilic coordinator --resume` reads it
@@ -22,13 +29,12 @@ import csv
 import hashlib
 import io
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..config.experiment import Experiment, parse
+from ..config.experiment import Experiment, load_text
 from ..core import ends
 from ..core.metrics import TrialResult
 from ..core.metrics import COLUMNS, TIMING_COLUMNS, columns, sample_times
@@ -76,10 +82,31 @@ class ResultsWriter:
                 raise ConfigError(f"{self.out} already holds a run ({name}); choose another --out, "
                                   f"or continue it with `dilic coordinator --resume {self.out}`")
         self.out.mkdir(parents=True, exist_ok=True)
-        text = experiment.to_toml()
+        text = experiment.to_toml(self._copy_model_files(experiment))
         atomic_write_text(self.out / "config.toml", text)
         self.manifest.append({"record": "run", "version": MANIFEST_VERSION, "run": run, "experiment": experiment.name,
                               "iterations": experiment.iterations, "config_sha256": _sha256(text)})
+
+    def _copy_model_files(self, experiment: Experiment) -> dict[str, str]:
+        """Copy the arms' model files into arms/; their paths -> the copies' names, relative."""
+        names: dict[str, str] = {}
+        for path in experiment.model_files():
+            name = Path(path).name
+            if name in names.values():  # two files of one name: the second one's parent folder tells them apart
+                name = f"{Path(path).parent.name}-{name}"
+            (self.out / "arms").mkdir(exist_ok=True)
+            atomic_write_text(self.out / "arms" / name, Path(path).read_text())
+            names[path] = f"arms/{name}"
+        return names
+
+    def write_models(self, models: dict[int, dict]) -> None:
+        """arms/agent-I.json: what each URDF agent's theta means (``models``: agent -> its
+        joints, columns, column scales, input scale and the model's own theta)."""
+        import json
+
+        for i, info in models.items():
+            (self.out / "arms").mkdir(exist_ok=True)
+            atomic_write_text(self.out / "arms" / f"agent-{i}.json", json.dumps(info, indent=1) + "\n")
 
     def discard(self) -> bool:
         """Remove the folder of a run that recorded no trial (its coordinator gave up
@@ -89,7 +116,9 @@ class ResultsWriter:
             return False
         for name in ("manifest.jsonl", "config.toml"):
             (self.out / name).unlink(missing_ok=True)
-        for sub in ("trials", "checkpoints", "plots"):
+        for copy in (self.out / "arms").glob("*") if (self.out / "arms").is_dir() else ():
+            copy.unlink()
+        for sub in ("trials", "checkpoints", "plots", "arms"):
             try:
                 (self.out / sub).rmdir()
             except OSError:
@@ -120,7 +149,7 @@ class ResultsWriter:
         if head.get("config_sha256") != _sha256(text):
             raise ConfigError(f"{config} was changed after the run started; restore it, or start a new run "
                               "with this configuration")
-        exp = parse(tomllib.loads(text))
+        exp = load_text(text, out)
         rows: list[dict] = []
         done = 0
         for rec in records[1:]:
@@ -210,7 +239,7 @@ def read(out: str | Path) -> Results:
     for name in ("config.toml", "metrics.csv"):
         if not (out / name).exists():
             raise FileNotFoundError(f"{out / name}: not found; is {out} a dilic results folder?")
-    exp = parse(tomllib.loads((out / "config.toml").read_text()))
+    exp = load_text((out / "config.toml").read_text(), out)
     rows = []
     with open(out / "metrics.csv", newline="") as f:
         for rec in csv.DictReader(f):

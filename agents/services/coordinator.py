@@ -45,10 +45,12 @@ def arm_slice(arm: Arm) -> ArmSlice:
     urdf, columns = "", []
     if arm.model == "urdf":
         urdf = model_files.read(arm.urdf, "arm.urdf")
-        columns = [int(c) for c in arms.UrdfModel(urdf, tuple(arm.joints) if arm.joints else None).columns]
+        columns = [int(c) for c in arms.UrdfModel(urdf, tuple(arm.joints) if arm.joints else None, base=arm.base,
+                                                  tip=arm.tip).columns]
+    two_link = {f: getattr(arm, f) for f in ("m", "l", "lc", "I", "g")} if arm.model == "two_link" else {}
     return ArmSlice(
         model=arm.model, plant=arm.plant, q_min=arm.q_min, q_max=arm.q_max, qd_max=arm.qd_max,
-        m=arm.m, l=arm.l, lc=arm.lc, I=arm.I, g=arm.g, urdf=urdf, joints=arm.joints, columns=columns,
+        **two_link, urdf=urdf, joints=arm.joints, base=arm.base or "", tip=arm.tip or "", columns=columns,
         mjcf=model_files.read(arm.mjcf, "arm.mjcf") if arm.plant == "mujoco" else "", adapter=arm.adapter or "",
     )
 
@@ -117,6 +119,21 @@ class Coordinator:
         self.slices = {i: agent_slice(experiment, i, run=run) for i in self.ids}  # served by serve()
         bus.subscribe(keys.agents_halted(experiment.name), self._on_halted)
         bus.subscribe(keys.agent_reports(experiment.name), self._on_report)
+
+    def models(self) -> dict[int, dict]:
+        """What each URDF agent's theta means (results/arms/agent-I.json): its joints, the
+        base-parameter columns of Pinocchio's regressor and their scales (theta_k
+        multiplies column columns[k] / column_scale[k]), the input scale D and the
+        URDF's own value of theta in those units."""
+        out = {}
+        for i, c in self.slices.items():
+            if c.arm.model == "urdf":
+                model = arms.urdf_model(c.arm)
+                out[i] = {"agent": i, "joints": list(model.joints), "base": c.arm.base, "tip": c.arm.tip,
+                          "columns": [int(x) for x in c.arm.columns], "column_scale": list(c.arm.column_scale),
+                          "input_scale": list(c.input_scale) if c.input_scale is not None else [1.0] * model.n,
+                          "theta_model": [float(x) for x in model.theta]}
+        return out
 
     def serve(self, busy: Callable[[int], bool] = lambda i: False) -> None:
         """Answer every agent's request for its configuration slice; an id for which

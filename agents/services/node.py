@@ -201,6 +201,8 @@ class CoordinatorNode:
         # a resumed run goes on with the P its failed trials backed off
         failures = early_ends(self.writer.rows).failures if self.writer is not None else 0
         self.co = Coordinator(experiment=experiment, bus=bus, run=self.run_id, failures=failures)
+        if resume is None and self.writer is not None:
+            self.writer.write_models(self.co.models())
         self.alive: set[int] = set()  # agents whose token is up
         self.sessions: dict[str, set[str]] = {}  # identity: its sessions at the router (a locked-down team)
         self._stops: queue.SimpleQueue[tuple[str, int | None]] = queue.SimpleQueue()  # (reason, at_sample)

@@ -53,6 +53,8 @@ def simulate(
     # a resumed run goes on with the P its failed trials backed off, as a resumed coordinator does
     coordinator = Coordinator(experiment=experiment, bus=bus, run=run,
                               failures=early_ends(resume.rows).failures if resume is not None else 0)
+    if resume is None and writer is not None:
+        writer.write_models(coordinator.models())
     coordinator.serve()
     team = None
     if engine == "team":
