@@ -128,7 +128,7 @@ def service_call(repeat: int) -> float:
     X = np.array([[[0.37, 0.54], [0.4, -0.1], [0.1, 0.2], [0.0, 0.0]], [[0.3, 0.5], [0.2, 0.1], [0.0, 0.1], [0.01, 0.02]]])
     p = Profiles.initial(S, 2, 3)
     g = gains_array(split([1.0, 1.0], [15.5, 15.5], [7.5, 7.5]), [10.0, 10.0])
-    rates = np.array([0.1, 0.5, 1.0, 10.0, 0.1, 20.0, 20.0, 20.0, 50.0, 1.0, 1.0])
+    rates = np.array([0.1, 0.5, 1.0, 10.0, 0.1, 20.0, 20.0, 20.0, 50.0, 1.0, 1.0, 0.0])
     args = (7, X, 0, np.array([1]), np.array([1.0]), np.array([1.0]), np.array([[-0.1, -0.1]]), np.zeros(3), np.zeros((0, 3, 2)),
             np.zeros((2 * S + 1, 2, 2)), g, rates, np.array([0.75, 0.5, 1.0, 14.715, 4.905, 9.81]), 0.001,
             p.alpha, p.theta, p.sigma, p.r, np.zeros((S, 5, 2)), np.zeros((4, 2)), np.zeros((3, 3)))

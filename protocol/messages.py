@@ -172,6 +172,7 @@ class AgentConfig:
     hold_start: bool = False  # after a trial, the profiles at sample 0 take the values at sample 1
     extend: bool = False  # after a trial longer than any before, the samples beyond it take its last sample's profiles
     input_scale: FloatVec | None = None  # D (n,): the law's torque is D times the paper's; None: 1
+    input_matrix: list[FloatVec] | None = None  # a full D (n, n) (input_scale then holds its diagonal)
     bounds: Bounds
     q_filter: QFilter
 

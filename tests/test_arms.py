@@ -110,11 +110,11 @@ def test_the_paper_arm_through_the_seam_gives_the_fused_kernel_bits(rng):
             traj, out = [np.zeros((tb.samples, 5, 2)) for _ in range(2)], [np.zeros((4, 2)) for _ in range(2)]
             nbr, ref = np.arange(1, 1 + m, dtype=np.int64), tb.ref(split([1.0, 1.0], [15.5, 15.5], [7.5, 7.5]))
             kernels.two_link_sample(s, X, 0, nbr, tb.w, tb.wg, tb.eps, tb.lead, ref, tb.tab, g, tb.rates, tb.arm, tb.dt,
-                                    *prof[0].arrays().values(), traj[0], out[0], np.zeros((3, 3)))
+                                    *prof[0].arrays().values(), traj[0], out[0], np.zeros((5, 3)))
             Psi = np.zeros((2, 3))
             model.regressor(X[0, 0], X[0, 1], Psi)
             kernels.law_filter_sample(s, X, 0, nbr, tb.w, tb.wg, tb.eps, tb.lead, ref, tb.tab, g, tb.rates, tb.dt, Psi,
-                                      *prof[1].arrays().values(), traj[1], out[1], np.zeros(2))
+                                      *prof[1].arrays().values(), traj[1], out[1], np.zeros((3, 2)))
             plant.step(s, X[0, 0], X[0, 1], traj[1][s, 3], out[1][0], out[1][1])
             assert out[0].tobytes() == out[1].tobytes()
             assert traj[0].tobytes() == traj[1].tobytes()

@@ -62,8 +62,8 @@ def test_one_sample_of_the_compiled_kernel_is_the_plain_float_law_bit_for_bit(ca
         np.array([lk.eps for lk in links]).reshape(m, 2), np.array([1.0, *lead.eps]) if leader else np.zeros(3),
         np.ascontiguousarray(ref), tab, np.array([gains.lam, gains.gam, gains.kf, P, [1.0] * len(P)]),
         np.array([params.eta_alpha, params.eta_theta, params.eta_sigma, params.eta_r, params.alpha_min,
-                  params.alpha_max, params.theta_bound, params.sigma_bound, params.r_bound, 1.0, 0.0]),
-        armv, dt, prof.alpha, prof.theta, prof.sigma, prof.r, traj, out, np.zeros((3, 3)))
+                  params.alpha_max, params.theta_bound, params.sigma_bound, params.r_bound, 1.0, 0.0, 0.0]),
+        armv, dt, prof.alpha, prof.theta, prof.sigma, prof.r, traj, out, np.zeros((5, 3)))
 
     np.testing.assert_array_equal(bits(traj[s, 3:]), bits([tau, delta]))
     np.testing.assert_array_equal(bits(out[:3]), bits([qn, qdn, tln]))
@@ -88,11 +88,12 @@ def gamma_hat(X, links, wg, lead, s, lam):
     return sum(parts) / wg.sum()
 
 
-@pytest.mark.parametrize("case", range(40))
+@pytest.mark.parametrize("case", range(60))
 def test_learning_from_gamma_hat_is_the_law_with_gamma_hat_in_place_of_c_delta(case):
     """rates[10] = 1: steps 3-5 and 7 take gamma_hat where the paper's law takes
     c_i delta; the feedback P c_i delta of step 6 is unchanged. Every other case has
-    an input scale D: the torque is D times the law's, the regressor D^-1 Psi. The
+    an input scale D: the torque is D times the law's, the regressor D^-1 Psi; in the
+    cases from 40 on D is a full symmetric positive definite matrix (an inertia). The
     arms have n = 2, 3 or 7 joints and p = 3, 6 or 41 parameters (the paper's, the
     3-link and the Panda of examples/): the expected values below, in numpy, are the
     law's readable specification for any n and p."""
@@ -109,14 +110,21 @@ def test_learning_from_gamma_hat_is_the_law_with_gamma_hat_in_place_of_c_delta(c
     ref = rng.normal(size=(S, 3, n)) if leader else np.zeros((0, 3, n))
     lead = np.array([1.0, *(0.2 * rng.normal(size=n))]) if leader else np.zeros(1 + n)
     c = 1.0 / (w.sum() + lead[0])
-    rates = np.array([0.1, 0.1, 0.1, 10.0, 0.1, 20.0, 20.0, 20.0, 50.0, c, 1.0])
+    full = case >= 40
+    rates = np.array([0.1, 0.1, 0.1, 10.0, 0.1, 20.0, 20.0, 20.0, 50.0, c, 1.0, 1.0 if full else 0.0])
     Psi, te = rng.normal(size=(n, p)), rng.normal(size=n)
     D = rng.uniform(0.01, 3.0, n) if case % 2 else np.ones(n)
+    if full:
+        A = rng.normal(size=(n, n))
+        Dm = A @ A.T + 0.1 * np.eye(n)
+        gains = np.vstack([np.array([lam, gam, kf, P, np.diag(Dm)]), Dm, np.linalg.inv(Dm)])
+    else:
+        Dm, gains = np.diag(D), np.array([lam, gam, kf, P, D])
     prev = Profiles(alpha=rng.uniform(0.5, 2, S), theta=rng.normal(size=(S, p)), sigma=rng.normal(size=(S, n)),
                     r=rng.normal(size=(S, n)))
     s = int(rng.integers(0, S))
-    prof, tau, delta, dn, ghat = prev.copy(), np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
-    kernels.law_sample(s, X, 0, np.arange(1, 1 + m), w, wg, eps, lead, ref, Psi, te, np.array([lam, gam, kf, P, D]), rates,
+    prof, tau, delta, dn, ghat = prev.copy(), np.zeros(n), np.zeros(n), np.zeros((3, n)), np.zeros(n)
+    kernels.law_sample(s, X, 0, np.arange(1, 1 + m), w, wg, eps, lead, ref, Psi, te, gains, rates,
                        prof.alpha, prof.theta, prof.sigma, prof.r, tau, delta, dn, ghat)
 
     q, qd, tl = X[0, 0], X[0, 1], X[0, 2]
@@ -127,13 +135,13 @@ def test_learning_from_gamma_hat_is_the_law_with_gamma_hat_in_place_of_c_delta(c
         d, g = d + own, own
     else:
         g = sum(wk * (X[1 + k, 3] + z[k]) for k, wk in enumerate(wg)) / wg.sum()
-    Psi = Psi / D[:, None]  # the regressor the law sees
+    Psi = np.linalg.solve(Dm, Psi)  # the regressor the law sees
     th = np.clip(prev.theta[s] - 0.1 * Psi.T @ g, -20, 20)
     sg = np.clip(prev.sigma[s] - 0.1 * g, -20, 20)
     rr = ref[s, 2] if leader else np.clip(prev.r[s] - 10.0 * g, -50, 50)
     taubar = P * (c * d) + lam * qd + (kf * te - gam * tl) - Psi @ th - sg - rr
     al = np.clip(prev.alpha[s] + 0.1 * g @ taubar, 0.1, 20.0)
-    close = dict(rtol=1e-12, atol=1e-12)
+    close = dict(rtol=1e-10, atol=1e-10) if full else dict(rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(delta, d, **close)
     np.testing.assert_allclose(ghat, g, **close)
     np.testing.assert_allclose(prof.theta[s], th, **close)
@@ -141,4 +149,4 @@ def test_learning_from_gamma_hat_is_the_law_with_gamma_hat_in_place_of_c_delta(c
     if not leader:
         np.testing.assert_allclose(prof.r[s], rr, **close)
     np.testing.assert_allclose(prof.alpha[s], al, **close)
-    np.testing.assert_allclose(tau, te - al * D * taubar, **close)
+    np.testing.assert_allclose(tau, te - al * Dm @ taubar, **close)

@@ -20,8 +20,8 @@ def law_step(s, X, w, eps, prof, *, lead=None, ref=None, gains=None, rates=RATES
     gains = gains if gains is not None else gains_array(split([1.0, 1.0], [15.5, 15.5], [7.5, 7.5]), [10.0, 10.0])
     Psi = np.zeros((2, 3))
     kernels.two_link_regressor(9.81, X[0, 0], X[0, 1], Psi)
-    tau, delta, dn, ghat = np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2)
-    r = np.array([rates["eta_alpha"], rates["eta_theta"], rates["eta_sigma"], rates["eta_r"], *BOUNDS, 1.0, 0.0])
+    tau, delta, dn, ghat = np.zeros(2), np.zeros(2), np.zeros((3, 2)), np.zeros(2)
+    r = np.array([rates["eta_alpha"], rates["eta_theta"], rates["eta_sigma"], rates["eta_r"], *BOUNDS, 1.0, 0.0, 0.0])
     X = np.concatenate([X, np.zeros((len(X), 1, 2))], axis=1)
     kernels.law_sample(s, X, 0, np.arange(1, len(X), dtype=np.int64), np.asarray(w, dtype=float),
                        np.asarray(w, dtype=float), np.asarray(eps, dtype=float).reshape(-1, 2),

@@ -31,6 +31,7 @@ def _sin(amplitude: float, freq_hz: float, fn: str = "sin") -> Sinusoid:
     return Sinusoid(amplitude=amplitude, freq_hz=freq_hz, fn=fn)
 
 
+FILE_FIELDS = ("joints", "base", "tip", "friction", "mjcf", "q_min", "q_max", "qd_max")  # of one URDF file
 TWO_LINK_DEFAULTS = {"m": 1.0, "l": 1.0, "lc": 0.5, "I": 0.5, "g": 9.81}  # the paper's arm (ALGORITHM.md 2)
 
 
@@ -152,7 +153,9 @@ class AgentSpec(Strict):
     id: int = Field(ge=1)  # agent id, from 1
     offset: list[float]  # formation offset eps_i0 (n,) [rad]
     # Its arm; omitted: the experiment's [arm]. Fields given here override the
-    # experiment's one by one (e.g. other joint limits for one agent).
+    # experiment's one by one (e.g. other joint limits for one agent); an arm of
+    # another URDF file takes none of the fields that belong to the experiment's file
+    # (joints, base, tip, friction, mjcf and the limits).
     arm: Arm | None = None
     interaction_force: Signal | None = None  # tau_e,i(t) [N m]; omitted = the experiment's
     disturbance: Signal | None = None  # d_i(t) [N m]; omitted = the experiment's
@@ -238,9 +241,10 @@ class Gains(Strict):
     # paper's and its regressor D^-1 Psi), a change of torque units per joint. The law's
     # gains assume an inertia near 1 kg m^2 at every joint, as the paper's arm has; a
     # Panda's wrist has 0.007. "inertia": D = the diagonal of the model's M(q) at the
-    # agent's start pose; "unit": D = 1, the paper's law; or (n,) values [kg m^2].
+    # agent's start pose; "full": D = the whole M(q) there (the joints' coupling too);
+    # "unit": D = 1, the paper's law; or (n,) values [kg m^2].
     # Omitted: "inertia" for a urdf arm, "unit" for the two-link arm (docs/plants.md).
-    input_scale: Literal["unit", "inertia"] | list[float] | None = None
+    input_scale: Literal["unit", "inertia", "full"] | list[float] | None = None
 
     def P_at(self, k: int, n: int, dt: float | None = None) -> list[float]:
         """Diagonal of P at iteration k: P, moving linearly to P_final by k = 1 + P_ramp
@@ -333,6 +337,9 @@ class Experiment(Strict):
                 own = a["arm"]
                 if own.get("model", team.get("model", "two_link")) != team.get("model", "two_link"):
                     merged = own  # another model: nothing of the team's arm applies
+                elif own.get("urdf", team.get("urdf")) != team.get("urdf"):
+                    # another file: what names its joints and links, or bounds them, is its own
+                    merged = {**{k: v for k, v in team.items() if k not in FILE_FIELDS}, **own}
                 else:
                     merged = {**team, **own}
                 a = {**a, "arm": merged}

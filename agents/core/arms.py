@@ -191,22 +191,30 @@ class UrdfModel:
         kernels.take_columns(self._pin.computeJointTorqueRegressor(self.model, self.data, q, qd, self._zero),
                              self.columns, self._inv, Psi)
 
-    def column_scale(self, D: list[float], samples: int = 256, seed: int = 1) -> list[float]:
+    def column_scale(self, D, samples: int = 256, seed: int = 1) -> list[float]:
         """Scales for the regressor's columns such that each column of D^-1 Psi has an rms
         of 10 sqrt(n / p) over random states: each row of the law's regressor then has
         a norm of about 10, as the paper's (g cos q terms), whatever the arm's link
-        sizes, and the learning rate eta_theta means the same on every arm."""
+        sizes, and the learning rate eta_theta means the same on every arm. ``D``: the
+        input scale's diagonal (n,), or a full (n, n) one."""
         rng = np.random.default_rng(seed)
         lo, hi, _ = self.limits()
-        inv_d = 1.0 / np.asarray(D, dtype=np.float64)
+        D = np.asarray(D, dtype=np.float64)
         acc = np.zeros(self.p)
         for _ in range(samples):
             Y = self._pin.computeJointTorqueRegressor(self.model, self.data, rng.uniform(lo, hi),
-                                                      rng.uniform(-1, 1, self.n), self._zero)
-            acc += ((Y[:, self.columns] * inv_d[:, None]) ** 2).sum(axis=0)
+                                                      rng.uniform(-1, 1, self.n), self._zero)[:, self.columns]
+            seen = np.linalg.solve(D, Y) if D.ndim == 2 else Y * (1.0 / D)[:, None]
+            acc += (seen ** 2).sum(axis=0)
         rms = np.sqrt(acc / samples)
         target = 10.0 * np.sqrt(self.n / self.p)
         return [float(r / target) if r > 0 else 1.0 for r in rms]
+
+    def inertia_matrix(self, q: list[float]) -> list[list[float]]:
+        """M(q) [kg m^2] (n, n), symmetric (CRBA fills its upper triangle)."""
+        M = self._pin.crba(self.model, self.data, np.asarray(q, dtype=np.float64))
+        M = np.triu(M) + np.triu(M, 1).T
+        return [[float(x) for x in row] for row in M]
 
     def inertia(self, q: list[float]) -> list[float]:
         """The diagonal of M(q) [kg m^2]."""
@@ -320,6 +328,15 @@ def urdf_model(arm) -> UrdfModel:
     """The model of a ``urdf`` arm slice (``protocol.messages.ArmSlice``), its columns and scales."""
     return UrdfModel(arm.urdf, tuple(arm.joints) if arm.joints else None, columns=list(arm.columns),
                      column_scale=list(arm.column_scale), base=arm.base or None, tip=arm.tip or None)
+
+
+def inertia_matrix(arm, q: list[float]) -> list[list[float]]:
+    """M(q) [kg m^2] (n, n) of an arm slice's model at pose ``q`` (``gains.input_scale = "full"``)."""
+    if arm.model == "two_link":
+        from .plant import mass_matrix
+
+        return [list(map(float, row)) for row in mass_matrix(_two_link(arm), list(q))]
+    return urdf_model(arm).inertia_matrix(q)
 
 
 def inertia_diagonal(arm, q: list[float]) -> list[float]:

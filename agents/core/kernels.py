@@ -28,11 +28,13 @@ Array layouts (float64 unless said):
                       plant's net external torque d - tau_e
     gains  (5, n)     Lambda, Gamma, K_F, P (diagonals), and the input scale D: the law
                       sees the arm through D^-1 (its torque is D times the paper's,
-                      its regressor D^-1 Psi); D = 1 is the paper's law
-    rates  (11,)      eta_alpha, eta_theta, eta_sigma, eta_r, alpha_min, alpha_max,
+                      its regressor D^-1 Psi); D = 1 is the paper's law. (5 + 2n, n)
+                      with a full D: rows 5..5+n hold D, rows 5+n..5+2n its inverse
+    rates  (12,)      eta_alpha, eta_theta, eta_sigma, eta_r, alpha_min, alpha_max,
                       theta bound, sigma bound, r bound, the scale c_i of delta in
                       the law (1 for the paper's law; 1 / (d_i + l_i) normalised),
-                      and 1 to learn from gamma_hat instead of c_i delta (0: the paper's)
+                      1 to learn from gamma_hat instead of c_i delta (0: the paper's),
+                      and 1 when D is a full matrix (gains' rows 5.. hold D, then D^-1)
     arm    (6,)       two-link constants a, b, m l^2, (m lc + m l) g, m lc g, g
     alpha (S,), theta (S, p), sigma (S, n), r (S, n): this iteration's profiles,
                       holding the previous iteration's values where not yet written
@@ -65,9 +67,14 @@ def law_sample(s, X, me, nbr, w, wg, eps, lead, ref, Psi, te, gains, rates, alph
     delta (n,) rad/s, gamma_hat (n,) rad/s, and this iteration's profiles at s.
 
     ``Psi`` (n, p) is the regressor at the agent's own (q, q'); ``te`` (n,) the
-    measured tau_e(t_s). Steps 3-7 learn from ``dn`` (n,): c_i delta (``rates[9]``;
+    measured tau_e(t_s). Steps 3-7 learn from ``dn[0]`` (n,): c_i delta (``rates[9]``;
     c_i = 1 is the paper's law, and multiplying by 1 changes no bit), or gamma_hat
     when ``rates[10]`` is 1; the feedback of step 6 is P c_i delta either way.
+    ``dn`` (3, n) is scratch.
+
+    The input scale D: the diagonal ``gains[4]``, or with ``rates[11]`` = 1 the full
+    (n, n) matrix ``gains[5:5 + n]`` with its inverse ``gains[5 + n:5 + 2n]``: the
+    law's torque is D times the paper's, and it sees the regressor as D^-1 Psi.
 
     gamma_hat, the agent's estimate of its own gamma_i: a leader computes gamma_i
     itself (it knows q_0 and eps_i0). A follower knows gamma_i - gamma_j exactly for
@@ -83,6 +90,8 @@ def law_sample(s, X, me, nbr, w, wg, eps, lead, ref, Psi, te, gains, rates, alph
     q, qd, tl = X[me, 0], X[me, 1], X[me, 2]
     leader = lead[0] != 0.0
     use_ghat = rates[10] != 0.0
+    full = rates[11] != 0.0
+    g = dn[0]
     # delta_i, eq. 15, and gamma_hat_i
     for j in range(n):
         d = 0.0
@@ -101,36 +110,71 @@ def law_sample(s, X, me, nbr, w, wg, eps, lead, ref, Psi, te, gains, rates, alph
         else:
             ghat[j] = num / den if den > 0.0 else 0.0
         delta[j] = d
-        dn[j] = ghat[j] if use_ghat else c * d
+        g[j] = ghat[j] if use_ghat else c * d
     # 3. theta = sat(theta_prev - eta_theta Psi^T delta), Psi seen through D^-1 (a
     #    division by D = 1 changes no bit)
-    for k in range(p):
-        acc = Psi[0, k] / D[0] * dn[0]
-        for i in range(1, n):
-            acc += Psi[i, k] / D[i] * dn[i]
-        theta[s, k] = _clip(theta[s, k] - e_th * acc, -b_th, b_th)
+    if full:
+        u = dn[1]  # D^-T g: (D^-1 Psi)^T g = Psi^T (D^-T g)
+        for i in range(n):
+            acc = gains[5 + n, i] * g[0]
+            for m in range(1, n):
+                acc += gains[5 + n + m, i] * g[m]
+            u[i] = acc
+        for k in range(p):
+            acc = Psi[0, k] * u[0]
+            for i in range(1, n):
+                acc += Psi[i, k] * u[i]
+            theta[s, k] = _clip(theta[s, k] - e_th * acc, -b_th, b_th)
+    else:
+        for k in range(p):
+            acc = Psi[0, k] / D[0] * g[0]
+            for i in range(1, n):
+                acc += Psi[i, k] / D[i] * g[i]
+            theta[s, k] = _clip(theta[s, k] - e_th * acc, -b_th, b_th)
     # 4.-5. sigma = sat(sigma_prev - eta_sigma delta); rho = r_i(t) or the learned r
     for j in range(n):
-        sigma[s, j] = _clip(sigma[s, j] - e_sg * dn[j], -b_sg, b_sg)
+        sigma[s, j] = _clip(sigma[s, j] - e_sg * g[j], -b_sg, b_sg)
         if not leader:
-            r[s, j] = _clip(r[s, j] - e_r * dn[j], -b_r, b_r)
+            r[s, j] = _clip(r[s, j] - e_r * g[j], -b_r, b_r)
     # 6. taubar = P delta + Lambda q' + tau_l' - Psi theta - sigma - rho, with
     #    tau_l' = K_F tau_e - Gamma tau_l (tau holds taubar until step 9)
+    if full:
+        pth = dn[1]  # Psi theta, then seen through D^-1
+        for j in range(n):
+            acc = Psi[j, 0] * theta[s, 0]
+            for k in range(1, p):
+                acc += Psi[j, k] * theta[s, k]
+            pth[j] = acc
     dtb = 0.0
     for j in range(n):
-        pt = Psi[j, 0] / D[j] * theta[s, 0]
-        for k in range(1, p):
-            pt += Psi[j, k] / D[j] * theta[s, k]
+        if full:
+            pt = gains[5 + n + j, 0] * pth[0]
+            for m in range(1, n):
+                pt += gains[5 + n + j, m] * pth[m]
+        else:
+            pt = Psi[j, 0] / D[j] * theta[s, 0]
+            for k in range(1, p):
+                pt += Psi[j, k] / D[j] * theta[s, k]
         rho = ref[s, 2, j] if leader else r[s, j]
         b = P[j] * (c * delta[j]) + lam[j] * qd[j] + (kf[j] * te[j] - gam[j] * tl[j]) - pt - sigma[s, j] - rho
         tau[j] = b
-        dtb = dn[j] * b if j == 0 else dtb + dn[j] * b
+        dtb = g[j] * b if j == 0 else dtb + g[j] * b
     # 7.-8. alpha = clip(alpha_prev + eta_alpha delta^T taubar)
     a = _clip(alpha[s] + e_a * dtb, a_lo, a_hi)
     alpha[s] = a
     # 9. tau = tau_e - alpha D taubar
-    for j in range(n):
-        tau[j] = te[j] - a * tau[j] * D[j]
+    if full:
+        tb = dn[2]
+        for j in range(n):
+            tb[j] = tau[j]
+        for j in range(n):
+            acc = gains[5 + j, 0] * tb[0]
+            for m in range(1, n):
+                acc += gains[5 + j, m] * tb[m]
+            tau[j] = te[j] - a * acc
+    else:
+        for j in range(n):
+            tau[j] = te[j] - a * tau[j] * D[j]
 
 
 @njit(**_JIT)
@@ -222,7 +266,7 @@ def two_link_sample(s, X, me, nbr, w, wg, eps, lead, ref, tab, gains, rates, arm
     """One whole sample of one agent with the paper's arm: the law (steps 2-9), the
     plant's RK4 step and the filter's (step 10). Writes traj[s] (5, n) = q, q',
     tau_l at t_s, tau, delta, and the next q, q', tau_l and gamma_hat into ``out`` (4, n);
-    ``work`` (3, 3) is scratch (Psi, then what the updates learn from)."""
+    ``work`` (5, 3) is scratch (Psi, then the law's)."""
     q, qd, row = X[me, 0], X[me, 1], traj[s]
     for j in range(q.shape[0]):
         row[0, j], row[1, j], row[2, j] = q[j], qd[j], X[me, 2, j]
@@ -231,7 +275,7 @@ def two_link_sample(s, X, me, nbr, w, wg, eps, lead, ref, tab, gains, rates, arm
     s2, c12, c1 = math.sin(q[1]), math.cos(q[0] + q[1]), math.cos(q[0])
     _regressor_trig(arm[5], s2, c12, c1, qd, Psi)
     law_sample(s, X, me, nbr, w, wg, eps, lead, ref, Psi, tab[2 * s, 0], gains, rates,
-               alpha, theta, sigma, r, row[3], row[4], work[2, :2], out[3])
+               alpha, theta, sigma, r, row[3], row[4], work[2:, :2], out[3])
     _rk4_trig(arm, dt, s, q, qd, row[3], tab, out[0], out[1], math.cos(q[1]), s2, c12, c1)
     filter_rk4(gains, dt, s, X[me, 2], tab, out[2])
 
@@ -243,7 +287,7 @@ def law_filter_sample(s, X, me, nbr, w, wg, eps, lead, ref, tab, gains, rates, d
     arm: ``Psi`` (n, p) is its regressor at its own (q, q'), computed by its model; the
     plant's step is the caller's (``dilic.agents.core.arms``). Writes traj[s] as
     :func:`two_link_sample`, the next tau_l and gamma_hat into out[2] and out[3];
-    ``dn`` (n,) is scratch."""
+    ``dn`` (3, n) is scratch."""
     q, qd, row = X[me, 0], X[me, 1], traj[s]
     for j in range(q.shape[0]):
         row[0, j], row[1, j], row[2, j] = q[j], qd[j], X[me, 2, j]
@@ -333,7 +377,7 @@ def team_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains, rate
     returns the samples every agent completed.
     """
     N = X.shape[0]
-    work = np.empty((3, 3))
+    work = np.empty((5, 3))
     for s in range(samples):
         for i in range(N):
             a, b = ptr[i], ptr[i + 1]

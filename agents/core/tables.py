@@ -30,7 +30,8 @@ class AgentTables:
     reference: tuple[np.ndarray, np.ndarray, np.ndarray] | None  # a leader's q_0, q_0', q_0'' at t_s, each (S, n)
     tab: np.ndarray  # (2S + 1, 2, n) tau_e and d - tau_e at t_h = h dt / 2 [N m]
     arm: np.ndarray  # (6,) two-link constants (zeros for another arm)
-    rates: np.ndarray  # (11,) learning rates, bounds, the scale of delta, and 1 to learn from gamma_hat
+    rates: np.ndarray  # (12,) learning rates, bounds, the scale of delta, 1 to learn from gamma_hat, 1: a full D
+    input_matrix: np.ndarray | None  # (2n, n) a full input scale D and its inverse, or None
     q_min: np.ndarray  # (n,) joint limits [rad]
     q_max: np.ndarray
     qd_max: np.ndarray  # (n,) [rad/s]
@@ -49,10 +50,13 @@ class AgentTables:
         return np.ascontiguousarray(np.stack([q0, q0d, q0dd + np.asarray(gains.lam) * q0d], axis=1))
 
 
-def gains_array(gains: ImpedanceGains, P: list[float], scale: list[float] | None = None) -> np.ndarray:
-    """(5, n) Lambda, Gamma, K_F, P of one iteration and the input scale D (1: the paper's law)."""
-    return np.array([gains.lam, gains.gam, gains.kf, P, scale if scale is not None else [1.0] * len(P)],
+def gains_array(gains: ImpedanceGains, P: list[float], scale: list[float] | None = None,
+                matrix: np.ndarray | None = None) -> np.ndarray:
+    """(5, n) Lambda, Gamma, K_F, P of one iteration and the input scale D (1: the paper's
+    law); (5 + 2n, n) with a full D: ``matrix`` (2n, n), D and its inverse, below."""
+    rows = np.array([gains.lam, gains.gam, gains.kf, P, scale if scale is not None else [1.0] * len(P)],
                     dtype=np.float64)
+    return rows if matrix is None else np.ascontiguousarray(np.vstack([rows, matrix]))
 
 
 def trial_rates(c: AgentConfig, tb: AgentTables, gains: ImpedanceGains, P: list[float]) -> np.ndarray:
@@ -65,6 +69,13 @@ def trial_rates(c: AgentConfig, tb: AgentTables, gains: ImpedanceGains, P: list[
     out = rates.copy()
     out[5] = max(out[4], min(out[5], c.loop_gain / (k * c.dt)))
     return out
+
+
+def _input_matrix(D: list[list[float]] | None) -> np.ndarray | None:
+    if D is None:
+        return None
+    D = np.array(D, dtype=np.float64)
+    return np.ascontiguousarray(np.vstack([D, np.linalg.inv(D)]))
 
 
 def build(c: AgentConfig) -> AgentTables:
@@ -91,7 +102,9 @@ def build(c: AgentConfig) -> AgentTables:
         eps=np.array([nb.eps for nb in c.neighbours], dtype=np.float64).reshape(len(c.neighbours), n),
         lead=lead, reference=reference, tab=tab, arm=arm,
         rates=np.array([c.eta_alpha, c.eta_theta, c.eta_sigma, c.eta_r, b.alpha_min, b.alpha_max, b.theta, b.sigma, b.r,
-                        1.0 / degree if c.normalise else 1.0, 1.0 if c.estimate else 0.0], dtype=np.float64),
+                        1.0 / degree if c.normalise else 1.0, 1.0 if c.estimate else 0.0,
+                        1.0 if c.input_matrix is not None else 0.0], dtype=np.float64),
+        input_matrix=_input_matrix(c.input_matrix),
         q_min=np.array(a.q_min, dtype=np.float64), q_max=np.array(a.q_max, dtype=np.float64),
         qd_max=np.array(a.qd_max, dtype=np.float64),
         x0=np.array([c.initial_q, c.initial_qd, [0.0] * n, [0.0] * n], dtype=np.float64),

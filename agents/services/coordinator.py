@@ -72,10 +72,15 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
     scale = exp.gains.input_scale
     if scale is None:
         scale = "inertia" if arm.model == "urdf" else "unit"
-    if scale == "inertia":
+    matrix = None
+    if scale == "full":
+        matrix = arms.inertia_matrix(arm, start)
+        scale = [row[j] for j, row in enumerate(matrix)]
+    elif scale == "inertia":
         scale = arms.inertia_diagonal(arm, start)
     if arm.model == "urdf":  # the columns' scales depend on D (the slice has none yet)
-        arm.column_scale = arms.urdf_model(arm).column_scale([1.0] * len(start) if scale == "unit" else scale)
+        arm.column_scale = arms.urdf_model(arm).column_scale(
+            matrix if matrix is not None else [1.0] * len(start) if scale == "unit" else scale)
     return AgentConfig(
         experiment=exp.name, run=run, agent=i, dt=exp.dt, samples=exp.samples, arm=arm,
         # The plant starts aligned (A3): the robot is placed at q_0(0) + eps_i0. This is
@@ -91,7 +96,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         **exp.gains.rates_at(exp.dt), normalise=exp.gains.normalise,
         loop_gain=exp.gains.loop_gain, revert=exp.gains.revert, estimate=exp.gains.estimate,
         hold_start=exp.gains.hold_start, extend=exp.gains.extend,
-        input_scale=None if scale == "unit" else scale,
+        input_scale=None if scale == "unit" else scale, input_matrix=matrix,
         bounds=Bounds(**exp.bounds.model_dump()), q_filter=QFilter(f_q=exp.q_filter.f_q),
     )
 

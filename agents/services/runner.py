@@ -64,7 +64,7 @@ class Trial:
     iteration: int
     samples: int  # S_k requested
     gains: np.ndarray  # (5, n) Lambda, Gamma, K_F, P, input scale
-    rates: np.ndarray  # (11,) this trial's rates and bounds
+    rates: np.ndarray  # (12,) this trial's rates and bounds
     ref: np.ndarray  # (S, 3, n) a leader's reference table of this iteration
     prev: Profiles  # the profiles it starts from
     prof: Profiles  # this iteration's, written sample by sample
@@ -140,7 +140,7 @@ class TrialRunner:
         X[0] = tb.x0  # every trial starts from the aligned initial state (A3), tau_l(0) = 0
         self.trial = Trial(
             iteration=msg.iteration, samples=S_k, base=self.last_iteration,
-            gains=tables.gains_array(gains, msg.P, c.input_scale), rates=tables.trial_rates(c, tb, gains, msg.P), ref=tb.ref(gains),
+            gains=tables.gains_array(gains, msg.P, c.input_scale, tb.input_matrix), rates=tables.trial_rates(c, tb, gains, msg.P), ref=tb.ref(gains),
             prev=self.profiles, prof=self.profiles.copy(), X=X, traj=np.zeros((S_k, 5, tb.n)), stop_at=S_k,
         )
         if msg.pace is not None:

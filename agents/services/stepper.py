@@ -28,7 +28,7 @@ class Stepper:
         n, m = tb.n, len(tb.neighbours)
         self.nbr = np.arange(1, 1 + m, dtype=np.int64)  # the neighbours' rows of X
         self.out = np.zeros((4, n))  # the next q, q', tau_l and gamma_hat
-        self._work, self._Psi, self._dn = np.zeros((3, 3)), np.zeros((n, self.model.p)), np.zeros(n)
+        self._work, self._Psi, self._dn = np.zeros((5, 3)), np.zeros((n, self.model.p)), np.zeros((3, n))
 
     def step(self, t: Trial, s: int) -> Ending | None:
         """Sample s of trial t: writes t.traj[s], the profiles at s and :attr:`out`;

@@ -103,7 +103,7 @@ class TeamEngine:
         for m in ms:
             m.before = m.profiles
         gains = split(start.M_d, start.C_d, start.K_d)
-        g = np.ascontiguousarray(np.stack([tables.gains_array(gains, start.P, m.config.input_scale) for m in ms]))
+        g = np.ascontiguousarray(np.stack([tables.gains_array(gains, start.P, m.config.input_scale, m.tables.input_matrix) for m in ms]))
         ref = np.zeros((N, S, 3, n))
         for i, tb in enumerate(tbs):
             if tb.leader:
