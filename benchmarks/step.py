@@ -17,7 +17,8 @@ Prints:
   * the compiled per-sample call the agent service makes (law, plant, filter);
   * the paper's experiment (--paper-iterations, dt = 1 ms, its random trial
     lengths, no results folder) wall time with each engine;
-  * the arms of examples/ (services engine, full trials, as the paper's above):
+  * the arms of examples/ (services engine, full trials, as the paper's above), and the URDF
+    pairs in the team engine too (the compiled chain kernels):
     us per agent-step of the paper's pair (built-in plant, fused kernel), the same
     pair with MuJoCo as the plant, the 3-link URDF pair and the Panda pair; and the
     plant's step alone, built-in against MuJoCo.
@@ -55,15 +56,15 @@ def engine_figures(engine: str, iterations: int) -> tuple[float, float]:
     return float(trials.min() / steps * 1e6), float(np.median(trials) / steps * 1e6)
 
 
-def arm_figures(name: str | None, iterations: int, *overrides: str) -> float:
-    """us per agent-step (best of trials 2-K) of an example's pair in the services engine, full trials."""
+def arm_figures(name: str | None, iterations: int, *overrides: str, engine: str = "services") -> float:
+    """us per agent-step (best of trials 2-K) of an example's pair in an engine, full trials."""
     from dilic.agents import config
     from dilic.agents.services.simulate import simulate
 
     path = ROOT / "examples" / f"{name}.toml" if name else None
     exp = config.load(path, [f"iterations={iterations}", 'trial_length={kind="fixed"}', *overrides])
     marks = [time.perf_counter()]
-    simulate(experiment=exp, engine="services", on_trial=lambda r, rows: marks.append(time.perf_counter()))
+    simulate(experiment=exp, engine=engine, on_trial=lambda r, rows: marks.append(time.perf_counter()))
     return float(np.diff(marks[1:]).min() / (exp.samples * len(exp.agents)) * 1e6)
 
 
@@ -239,6 +240,10 @@ def arms_section(args) -> None:
             'integrator="implicitfast"', 'integrator="RK4"'))
         figures["rk4"] = arm_figures("paper_mujoco", args.iterations, f'arm.mjcf="{rk4}"')
     print(f"  {'paper, MuJoCo plant, RK4':30s} {figures['rk4']:6.2f}")
+    print(f"the URDF pairs in the team engine (compiled chain kernels), us per agent-step:")
+    for label, name in (("3-link URDF pair", "three_link"), ("Panda pair (7 joints)", "panda")):
+        team = arm_figures(name, args.iterations, engine="team")
+        print(f"  {label:30s} {team:6.2f}   ({figures[name] / team:.1f}x the services engine's)")
     print(f"  MuJoCo / built-in: {figures['paper_mujoco'] / figures[None]:.2f}x (implicitfast, the example's), "
           f"{figures['rk4'] / figures[None]:.2f}x (RK4)")
     own, mj = plant_step(args.repeat)

@@ -183,9 +183,16 @@ def test_an_example_reads_its_arm_files_from_any_working_directory(tmp_path, mon
     assert e.n == 3 and Path(e.arm.urdf) == EXAMPLES / "arms" / "three_link.urdf"
 
 
-def test_the_team_engine_says_why_it_cannot_run_a_urdf_arm():
+def test_the_team_engine_says_why_it_cannot_run_a_mujoco_plant():
     with pytest.raises(DilicError, match="--engine services"):
-        simulate(experiment=example("three_link", "iterations=1"), engine="team")
+        simulate(experiment=example("paper_mujoco", "iterations=1"), engine="team")
+
+
+def test_a_urdf_arm_on_its_model_runs_in_the_team_engine_by_default():
+    from dilic.agents.services.team import uncompiled
+
+    assert uncompiled(example("three_link")) == [] and uncompiled(example("panda")) == []
+    assert uncompiled(example("paper_mujoco")) == [1, 2]
 
 
 def test_the_slice_carries_the_urdf_text_and_its_columns():

@@ -31,6 +31,42 @@ TEAMS = {
 }
 
 
+EXAMPLES = __import__("pathlib").Path(__file__).parent.parent / "examples"
+ARMS = __import__("pathlib").Path(__file__).parent.parent / "docs" / "learning" / "arms"
+SHORT = ["iterations=3", "T=1.0", 'trial_length={kind="uniform", low=0.5, high=1.0}']
+# URDF teams: the 3-link example; a mixed team of arms with different p (URs and a Z1 32,
+# a Kinova 33 parameters); a Panda star that ends its trials on safety stops with the diagonal scale
+URDF_TEAMS = {
+    "three-link": (EXAMPLES / "three_link.toml", SHORT),
+    "mixed-six": (ARMS / "05-six6-mixed-random-N5.toml", SHORT),
+    "panda-breaching": (ARMS / "10-seven3-panda-star-N4.toml", [*SHORT, 'gains.input_scale="inertia"']),
+}
+
+
+@pytest.mark.parametrize("team", URDF_TEAMS)
+def test_urdf_arms_run_in_the_team_engine_to_the_services_bytes(team, tmp_path):
+    from dilic.agents import config
+
+    path, over = URDF_TEAMS[team]
+    exp = config.load(path, over)
+    simulate(experiment=exp, out=tmp_path / "team", engine="team")
+    simulate(experiment=exp, out=tmp_path / "services", engine="services")
+    a, b = files(tmp_path / "team"), files(tmp_path / "services")
+    assert a.keys() == b.keys()
+    for name in a:
+        assert a[name] == b[name], name
+    rows = read(tmp_path / "team").rows
+    if team == "panda-breaching":  # the breach path of the compiled loop, taken
+        assert any(r["status"].startswith("safety stop") for r in rows), [r["status"] for r in rows]
+    else:
+        assert all(r["status"] == "complete" for r in rows)
+    if team == "mixed-six":
+        import json
+
+        ps = {len(json.loads(f.read_text())["columns"]) for f in (tmp_path / "team" / "arms").glob("agent-*.json")}
+        assert len(ps) > 1, ps  # arms of different p in one compiled loop
+
+
 def files(folder):
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 

@@ -167,8 +167,7 @@ def test_the_mat_export_says_what_theta_means(tmp_path):
 
 
 def test_coulomb_friction_is_refused_with_the_fix_or_ignored_when_asked(tmp_path):
-    """The xArm7's URDF gives every joint friction = 1 N m (and damping 2-10 N m s/rad,
-    which the plant applies)."""
+    """The xArm7's URDF gives every joint friction = 1 N m and damping 2-10 N m s/rad."""
     xarm = f'"{model_files.ROBOTS_PREFIX}{STOCK["xarm7"][0]}"'
     zero = "{ offset = 0.0, terms = [] }"
     sig = "{joints=[" + ", ".join([zero] * 7) + "]}"
@@ -179,7 +178,8 @@ def test_coulomb_friction_is_refused_with_the_fix_or_ignored_when_asked(tmp_path
             "impedance.K_d={value=[6.0, 6.0, 6.0, 6.0, 6.0, 6.0, 6.0], per_k=[1.5, 1.5, 1.5, 1.5, 1.5, 1.5, 1.5]}"]
     with pytest.raises(ConfigError) as err:
         config.load(None, base)
-    for words in ("Coulomb friction", "'joint1'", 'arm.friction = "ignore"', 'arm.plant = "mujoco"'):
+    for words in ("Coulomb friction (<dynamics friction>)", "'joint1'", 'arm.friction = "ignore"',
+                  'arm.plant = "mujoco"'):
         assert words in str(err.value), str(err.value)
     exp = config.load(None, [*base[:1], 'arm.friction="ignore"', *base[1:]])
     assert exp.arm.friction == "ignore" and exp.n == 7

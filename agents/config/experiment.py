@@ -57,11 +57,12 @@ class Arm(Strict):
     joints: list[str] | None = None
     base: str | None = None
     tip: str | None = None
-    # urdf, plant "model": the URDF's joint damping (<dynamics damping>) acts in the
-    # plant as viscous friction, always. Its Coulomb friction (<dynamics friction>)
-    # cannot be integrated by RK4 at a sample time (too stiff at rest): omitted, a URDF
-    # that has some is refused; "ignore" runs the arm without it (plant = "mujoco"
-    # applies it, as MuJoCo's frictionloss).
+    # urdf, plant "model": the URDF's joint friction. Its damping (<dynamics damping>)
+    # acts in the plant as viscous friction where RK4 can integrate it at this dt, and
+    # is refused where it cannot (the xArm7's damping on its wrist's inertia is 14 times
+    # past RK4's stability at dt = 1 ms, a TIAGo's 250 times). Its Coulomb friction
+    # (<dynamics friction>) is too stiff at rest for RK4: refused. "ignore": the plant
+    # runs without either. plant = "mujoco" applies both (damping, frictionloss).
     friction: Literal["ignore"] | None = None
     # The plant: "model", the model's own dynamics integrated by RK4 (the paper's
     # simulation); "mujoco", MuJoCo's physics from an MJCF file (mjcf, relative to
@@ -102,11 +103,13 @@ class Arm(Strict):
             model = arms.UrdfModel(model_files.read(self.urdf, "urdf"), _tuple(self.joints), base=self.base,
                                    tip=self.tip)
             n, defaults = model.n, model.limits()
-            rubbing = [j for j, f in zip(model.joints, model.model.friction) if f > 0]
+            m = model.model
+            rubbing = [j for j, f in zip(model.joints, m.friction) if f > 0]
             if rubbing and self.plant == "model" and self.friction is None:
                 raise ValueError(f"the URDF gives joints {rubbing} Coulomb friction (<dynamics friction>), which the "
-                                 f"model plant cannot integrate at a sample time; set arm.friction = \"ignore\" to "
-                                 f"run the arm without it, or arm.plant = \"mujoco\" (MuJoCo applies it)")
+                                 f"model plant cannot integrate (too stiff at rest for RK4 at a sample time); set "
+                                 f"arm.friction = \"ignore\" to run the arm without it, or arm.plant = \"mujoco\" "
+                                 f"(MuJoCo applies it)")
         if self.plant == "mujoco":
             if self.mjcf is None and self.model == "urdf":
                 object.__setattr__(self, "mjcf", self.urdf)  # MuJoCo reads the same URDF

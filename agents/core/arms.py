@@ -25,7 +25,7 @@ from typing import Protocol
 import numpy as np
 
 from ..errors import ConfigError
-from . import kernels, urdf
+from . import chain, kernels, urdf
 
 TWO_LINK_JOINTS = ("joint1", "joint2")
 
@@ -186,10 +186,12 @@ class UrdfModel:
         theta = beta @ pi if columns is None or list(columns) == cols else np.full(self.p, np.nan)
         self.theta = theta * self.scale
         self._zero = np.zeros(self.n)
+        # the compiled chain (agents/core/chain.py): the regressor and the plant's ABA
+        self.chain = chain.chain_arrays(self.model).packed
+        self.work = chain.chain_work(self.chain)
 
     def regressor(self, q, qd, Psi) -> None:
-        kernels.take_columns(self._pin.computeJointTorqueRegressor(self.model, self.data, q, qd, self._zero),
-                             self.columns, self._inv, Psi)
+        chain.regressor_columns(self.chain, q, qd, self.columns, self._inv, Psi, self.work)
 
     def column_scale(self, D, samples: int = 256, seed: int = 1) -> list[float]:
         """Scales for the regressor's columns such that each column of D^-1 Psi has an rms
@@ -233,27 +235,16 @@ class UrdfModel:
 
 class UrdfPlant:
     """A URDF arm's own dynamics, RK4 over the step with tau held, its accelerations
-    from Pinocchio's ABA, and the net external torque at t, t + dt/2 and t + dt (the
-    same scheme as the paper's arm)."""
+    from the articulated-body algorithm, and the net external torque at t, t + dt/2
+    and t + dt (the same scheme as the paper's arm); compiled (``chain.chain_rk4``),
+    the team engine's step too."""
 
     def __init__(self, model: UrdfModel, dt: float, tab: np.ndarray) -> None:
         self.n, self.dt, self.tab = model.n, dt, tab
-        self._aba, self._m, self._d = model._pin.aba, model.model, model.model.createData()
-        self._qs, self._vs, self._us = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)
+        self.chain, self.work = model.chain, chain.chain_work(model.chain)
 
     def step(self, s, q, qd, tau, qn, qdn) -> None:
-        # the stage arithmetic compiled (kernels.rk4_stage), the accelerations from ABA
-        dt, aba, m, d, tab = self.dt, self._aba, self._m, self._d, self.tab
-        qs, vs, us, stage = self._qs, self._vs, self._us, kernels.rk4_stage
-        stage(-1, dt, q, qd, qd, tau, tab[2 * s, 1], qs, vs, us)
-        a1 = aba(m, d, qs, vs, us)
-        stage(0, dt, q, qd, a1, tau, tab[2 * s + 1, 1], qs, vs, us)
-        a2 = aba(m, d, qs, vs, us)
-        stage(1, dt, q, qd, a2, tau, tab[2 * s + 1, 1], qs, vs, us)
-        a3 = aba(m, d, qs, vs, us)
-        stage(2, dt, q, qd, a3, tau, tab[2 * s + 2, 1], qs, vs, us)
-        a4 = aba(m, d, qs, vs, us)
-        kernels.rk4_combine(dt, q, qd, a1, a2, a3, a4, qn, qdn)
+        chain.chain_rk4(self.chain, self.dt, s, q, qd, tau, self.tab, qn, qdn, self.work)
 
 
 # MuJoCo as the plant

@@ -5,8 +5,11 @@ It drives the same compiled per-sample kernel as the agent service
 tables, and speaks to the same :class:`Coordinator` with the same messages
 (Halted, then AgentReport), so the results folder is byte for byte the one the
 agent services write, while a sample of the whole team costs one compiled call
-instead of a message per agent. Only for the arms whose model is compiled (the
-paper's 2-link arm on its own model); any other arm runs in the services engine.
+instead of a message per agent. For the arms whose model and plant are compiled:
+the paper's 2-link arm on its own model (``kernels.team_trial``) and any URDF arm on
+its own model (``chain_team.team_chain_trial``, the chain kernels of
+``dilic.agents.core.chain``), a team of one kind or the other; a MuJoCo or adapter
+plant runs in the services engine.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from dilic.protocol import keys
 from dilic.protocol.messages import AgentConfig, Halted, Message, TrialEnd, TrialStart
 
 from ..config.experiment import Experiment
-from ..core import arms, ends, kernels, tables
+from ..core import arms, chain_team, ends, kernels, tables
 from ..core.impedance import split
 from ..core.law import Profiles, load_q_filter
 from ..errors import DilicError
@@ -32,9 +35,13 @@ from .runner import learned_profiles, trial_report
 
 
 def uncompiled(exp: Experiment) -> list[int]:
-    """Agents whose arm the team engine cannot run: any but the paper's two-link arm
-    simulated by its own model (the one whose plant is compiled)."""
-    return [a.id for a in exp.agents if (exp.arm_of(a.id).model, exp.arm_of(a.id).plant) != ("two_link", "model")]
+    """Agents whose arm the team engine cannot run: a plant other than the model's own
+    (MuJoCo, an adapter), and in a team of two-link arms, any URDF arm (one compiled
+    loop is for one kind of arm)."""
+    kinds = {exp.arm_of(a.id).model for a in exp.agents}
+    mixed = len(kinds) > 1
+    return [a.id for a in exp.agents
+            if exp.arm_of(a.id).plant != "model" or (mixed and exp.arm_of(a.id).model == "urdf")]
 
 
 @dataclass
@@ -57,15 +64,15 @@ class TeamEngine:
         if others:
             arm = exp.arm_of(others[0])
             raise DilicError(
-                f"the team engine runs only the paper's two-link arm on its own model; agents {others} have "
-                f"model = {arm.model!r}, plant = {arm.plant!r} (a model or plant called from Python each sample): "
-                f"run them with --engine services (the default for such arms)")
+                f"the team engine runs arms on their own model, a team of two-link or of URDF arms; agents {others} "
+                f"have model = {arm.model!r}, plant = {arm.plant!r} (a plant called from Python each sample, or a "
+                f"team of both kinds): run them with --engine services (the default for such teams)")
         self.members: list[_Member] = []
         for a in exp.agents:
             c = bus.request(keys.agent_config(exp.name, a.id))
             tb = tables.build(c)
             cp = (checkpoints or {}).get(a.id)
-            m = _Member(config=c, tables=tb, checkpoint=cp, profiles=Profiles.initial(c.samples, tb.n, arms.TwoLinkModel.p))
+            m = _Member(config=c, tables=tb, checkpoint=cp, profiles=Profiles.initial(c.samples, tb.n, arms.params(c.arm)))
             saved = load_checkpoint(cp) if cp is not None else None
             if saved is not None and resumable(saved, c):
                 m.profiles, m.before, m.last_iteration = saved.profiles, saved.before, saved.iteration
@@ -83,6 +90,18 @@ class TeamEngine:
         stack = lambda name: np.ascontiguousarray(np.stack([getattr(tb, name) for tb in tbs]))  # noqa: E731
         self._lead, self._tab, self._arm = stack("lead"), stack("tab"), stack("arm")
         self._q_min, self._q_max, self._qd_max, self._x0 = stack("q_min"), stack("q_max"), stack("qd_max"), stack("x0")
+        self._chains = None  # a team of URDF arms: their compiled chains, regressor columns and scales
+        if self.members[0].config.arm.model == "urdf":
+            models = [arms.urdf_model(m.config.arm) for m in self.members]
+            self._p = np.array([md.p for md in models], dtype=np.int64)
+            pmax = int(self._p.max())
+            self._chains = np.ascontiguousarray(np.stack([md.chain for md in models]))
+            # scratch of each agent's regressor and of its plant, apart as in the agent service
+            self._works = np.ascontiguousarray(np.stack([np.stack([md.work, md.work]) for md in models]))
+            self._cols = np.zeros((N := len(models), pmax), dtype=np.int64)
+            self._inv = np.zeros((N, pmax))
+            for i, md in enumerate(models):
+                self._cols[i, :md.p], self._inv[i, :md.p] = md.columns, md._inv
         self._end: TrialEnd | None = None
         bus.subscribe(keys.trial_end(exp.name), self._on_end)
 
@@ -109,14 +128,24 @@ class TeamEngine:
             if tb.leader:
                 ref[i] = tb.ref(gains)
         prof = {name: np.ascontiguousarray(np.stack([getattr(p, name) for p in prev]))
-                for name in ("alpha", "theta", "sigma", "r")}
+                for name in ("alpha", "sigma", "r")}
+        p = [pr.theta.shape[1] for pr in prev]
+        prof["theta"] = np.zeros((N, S, max(p)))  # padded past each agent's p (never read there)
+        for i, pr in enumerate(prev):
+            prof["theta"][i, :, :p[i]] = pr.theta
         traj = np.zeros((N, S_k, 5, n))
         codes = np.zeros(N, dtype=np.int64)
         X, Xn = self._x0.copy(), np.zeros_like(self._x0)
         rates = np.ascontiguousarray(np.stack([tables.trial_rates(m.config, m.tables, gains, start.P) for m in ms]))
-        done = kernels.team_trial(S_k, X, Xn, self._ptr, self._nbr, self._w, self._wg, self._eps, self._lead, ref, self._tab, g,
-                                  rates, self._arm, tbs[0].dt, prof["alpha"], prof["theta"], prof["sigma"],
-                                  prof["r"], traj, self._q_min, self._q_max, self._qd_max, codes)
+        args = (S_k, X, Xn, self._ptr, self._nbr, self._w, self._wg, self._eps, self._lead, ref, self._tab, g, rates)
+        if self._chains is None:
+            done = kernels.team_trial(*args, self._arm, tbs[0].dt, prof["alpha"], prof["theta"], prof["sigma"],
+                                      prof["r"], traj, self._q_min, self._q_max, self._qd_max, codes)
+        else:
+            done = chain_team.team_chain_trial(
+                *args, tbs[0].dt, prof["alpha"], prof["theta"], prof["sigma"], prof["r"], traj, self._q_min,
+                self._q_max, self._qd_max, codes, self._chains, self._works, self._cols, self._inv, self._p,
+                np.zeros((N, n, prof["theta"].shape[2])), np.zeros((N, 3, n)))
         written = done + 1 if done < S_k else S_k
         name = self.co.exp.name
         for i, m in enumerate(ms):
@@ -130,8 +159,10 @@ class TeamEngine:
         end = self._end
         for i, m in enumerate(ms):
             c = m.config
-            p = learned_profiles(c, Profiles(**{k: v[i].copy() for k, v in prof.items()}), prev[i],
-                                 samples=end.samples, written=written, status=end.status)
+            mine = {k: v[i].copy() for k, v in prof.items()}
+            mine["theta"] = np.ascontiguousarray(prof["theta"][i, :, :prev[i].theta.shape[1]])
+            p = learned_profiles(c, Profiles(**mine), prev[i], samples=end.samples, written=written,
+                                 status=end.status)
             m.profiles, m.last_iteration = p, start.iteration
             if m.checkpoint is not None:
                 save_checkpoint(m.checkpoint, Checkpoint(iteration=start.iteration, run=c.run, profiles=p,
