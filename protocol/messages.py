@@ -115,6 +115,7 @@ class ArmSlice:
     joints: list[str] | None = None  # urdf: the joints used, None for all
     base: str = ""  # urdf: the link the arm is mounted on ("": the file's root link)
     tip: str = ""  # urdf: the arm's last link ("": everything below base)
+    friction: str = ""  # urdf: "ignore": the plant runs without the URDF's joint friction and damping
     columns: list[int] = field(default_factory=list)  # urdf: the regressor's base-parameter columns
     column_scale: FloatVec = field(default_factory=list)  # urdf:: the law's regressor is Psi[:, columns] / column_scale
     mjcf: str = ""  # mujoco: the MJCF file's text
@@ -171,6 +172,7 @@ class AgentConfig:
     estimate: bool = False  # learn from gamma_hat (the agent's estimate of its gamma_i) instead of c_i delta_i
     hold_start: bool = False  # after a trial, the profiles at sample 0 take the values at sample 1
     extend: bool = False  # after a trial longer than any before, the samples beyond it take its last sample's profiles
+    theta0: FloatVec | None = None  # theta_hat before the first trial at every sample (None: zeros)
     input_scale: FloatVec | None = None  # D (n,): the law's torque is D times the paper's; None: 1
     input_matrix: list[FloatVec] | None = None  # a full D (n, n) (input_scale then holds its diagonal)
     bounds: Bounds

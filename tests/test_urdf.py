@@ -183,3 +183,71 @@ def test_coulomb_friction_is_refused_with_the_fix_or_ignored_when_asked(tmp_path
         assert words in str(err.value), str(err.value)
     exp = config.load(None, [*base[:1], 'arm.friction="ignore"', *base[1:]])
     assert exp.arm.friction == "ignore" and exp.n == 7
+
+
+def _damped_three_link(damping: float) -> str:
+    text = (EXAMPLES / "arms" / "three_link.urdf").read_text()
+    return text.replace('<limit lower="-3.14159"', f'<dynamics damping="{damping}"/><limit lower="-3.14159"')
+
+
+def test_the_plant_applies_the_urdfs_joint_damping(rng):
+    """RK4 of M q'' = tau + net - B q' - C q' - G, the damping at each stage's speed;
+    arm.friction = "ignore" runs the arm without it."""
+    text = _damped_three_link(2.0)
+    model = arms.UrdfModel(text)
+    np.testing.assert_array_equal(model.model.damping, [2.0, 2.0, 2.0])
+    dt, S = 0.001, 3
+    tab = rng.uniform(-1, 1, (2 * S + 1, 2, 3))
+    plant = arms.UrdfPlant(model, dt, tab)
+    q, qd, tau = rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3), rng.uniform(-5, 5, 3)
+    qn, qdn = np.zeros(3), np.zeros(3)
+    plant.step(1, q, qd, tau, qn, qdn)
+    data, B = model.model.createData(), np.full(3, 2.0)
+
+    def acc(x, v, net):
+        return pin.aba(model.model, data, x, v, tau + net - B * v)
+
+    h = dt / 2
+    k1v = acc(q, qd, tab[2, 1])
+    k2v = acc(q + h * qd, qd + h * k1v, tab[3, 1])
+    k3v = acc(q + h * (qd + h * k1v), qd + h * k2v, tab[3, 1])
+    k4v = acc(q + dt * (qd + h * k2v), qd + dt * k3v, tab[4, 1])
+    want_v = qd + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+    np.testing.assert_allclose(qdn, want_v, rtol=1e-12, atol=1e-13)
+    free = arms.UrdfPlant(arms.UrdfModel(text, damping=False), dt, tab)
+    qn2, qdn2 = np.zeros(3), np.zeros(3)
+    free.step(1, q, qd, tau, qn2, qdn2)
+    assert np.abs(qdn2 - qdn).max() > 1e-6  # the damping acted
+
+
+def test_damping_too_stiff_for_rk4_at_this_dt_is_refused_with_the_fixes(tmp_path):
+    (tmp_path / "arm.urdf").write_text(_damped_three_link(5000.0))
+    src = (EXAMPLES / "three_link.toml").read_text().replace('urdf = "arms/three_link.urdf"', 'urdf = "arm.urdf"')
+    (tmp_path / "e.toml").write_text(src)
+    with pytest.raises(ConfigError) as err:
+        config.load(tmp_path / "e.toml")
+    for words in ("agents.1.arm", "joint damping", "per sample at dt = 0.001", "use dt <=",
+                  'arm.friction = \\"ignore\\"'.replace("\\", ""), 'arm.plant = "mujoco"'):
+        assert words in str(err.value), str(err.value)
+    assert config.load(tmp_path / "e.toml", ['arm.friction="ignore"']).arm.friction == "ignore"
+    (tmp_path / "arm.urdf").write_text(_damped_three_link(2.0))  # integrable: accepted, applied
+    assert config.load(tmp_path / "e.toml").n == 3
+
+
+def test_theta0_model_starts_the_first_trial_from_the_urdfs_parameters(tmp_path):
+    from dilic.agents.services.coordinator import agent_slice
+
+    over = ["iterations=1", "T=0.5", 'trial_length={kind="fixed"}']
+    exp = config.load(EXAMPLES / "three_link.toml", [*over, 'gains.theta0="model"'])
+    c = agent_slice(exp, 2)
+    model = arms.urdf_model(c.arm)
+    assert c.theta0 == [float(x) for x in model.theta] and any(c.theta0)
+    assert agent_slice(config.load(EXAMPLES / "three_link.toml", over), 2).theta0 is None
+    assert config.load(EXAMPLES / "three_link.toml", [*over, 'gains.theta0="model"'], exact=True).gains.theta0 == "zero"
+    for engine in ("team", "services"):
+        simulate(experiment=exp, out=tmp_path / engine, engine=engine)
+    assert (tmp_path / "team" / "metrics.csv").read_bytes() == (tmp_path / "services" / "metrics.csv").read_bytes()
+    plain = config.load(EXAMPLES / "three_link.toml", over)
+    simulate(experiment=plain, out=tmp_path / "zero")
+    first = lambda d: results.read(d).rows[0]["gamma_rms"]  # noqa: E731
+    assert first(tmp_path / "team") < first(tmp_path / "zero")  # the model's prior helps the first trial

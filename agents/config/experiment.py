@@ -239,6 +239,11 @@ class Gains(Strict):
     # its error jump back near the first trial's at its end. false: the paper's law
     # (profiles of samples never reached stay as they started).
     extend: bool = True
+    # theta_hat before the first trial: "zero", the paper's; "model", a URDF arm's own
+    # parameters (the URDF's inertias, its base parameters in the law's units) at every
+    # sample, a prior the law then corrects: the first trial starts gravity-compensated
+    # by the model. The two-link arm always starts from zero.
+    theta0: Literal["zero", "model"] = "zero"
 
     # The input scale D: the law drives the arm through D^-1 (its torque is D times the
     # paper's and its regressor D^-1 Psi), a change of torque units per joint. The law's
@@ -480,6 +485,38 @@ def _check_experiment(e: Experiment) -> None:
     why = tl.check(e.trial_length, e.T)
     if why:
         raise ValueError(f"trial_length: {why}")
+    for a in e.agents:
+        _check_damping(e, a)
+
+
+# RK4 integrates x' = -lambda x stably for lambda dt below 2.785; the plant's damping must
+# stay well inside it, the arm moving away from its start pose and its law's own loop beside it
+DAMPING_BOUND = 1.0
+
+
+def _check_damping(e: Experiment, a: AgentSpec) -> None:
+    """Refuse a URDF arm whose joint damping the model plant's RK4 cannot integrate at dt."""
+    arm = e.arm_of(a.id)
+    if arm.model != "urdf" or arm.plant != "model" or arm.friction == "ignore":
+        return
+    from . import model_files
+    from ..core import arms
+
+    model = arms.UrdfModel(model_files.read(arm.urdf, "urdf"), _tuple(arm.joints), base=arm.base, tip=arm.tip)
+    B = [float(b) for b in model.model.damping]
+    if not any(B):
+        return
+    import numpy as np
+
+    start = [x + y for x, y in zip(e.reference.value(0.0, 0), a.offset)]
+    M = np.array(model.inertia_matrix(start))
+    rate = float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, np.diag(B))))))  # [1/s]
+    if rate * e.dt > DAMPING_BOUND:
+        raise ValueError(
+            f"agents.{a.id}.arm: the URDF's joint damping {B} N m s/rad, on this arm's inertia at its start pose, "
+            f"decays a speed at {rate:.4g} /s: {rate * e.dt:.3g} per sample at dt = {e.dt:g} s, past what the model "
+            f"plant's RK4 integrates (1); use dt <= {DAMPING_BOUND / rate:.3g} s, arm.friction = \"ignore\" "
+            f"(the plant without the URDF's friction and damping), or arm.plant = \"mujoco\"")
 
 
 # loading, with errors a person can act on
@@ -559,6 +596,7 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["hold_start"] = False
         gains["extend"] = False
         gains["input_scale"] = "unit"
+        gains["theta0"] = "zero"
         for name, paper in PAPER_RATES.items():  # the paper's rates, unless the user chose others
             if gains.get(name, getattr(Gains(), name)) == getattr(Gains(), name):
                 gains[name] = paper

@@ -171,7 +171,8 @@ class UrdfModel:
     base parameters (:func:`base_columns`); ``theta`` is the URDF's own value of them."""
 
     def __init__(self, text: str, joints: tuple[str, ...] | None = None, columns: list[int] | None = None,
-                 column_scale: list[float] | None = None, base: str | None = None, tip: str | None = None) -> None:
+                 column_scale: list[float] | None = None, base: str | None = None, tip: str | None = None,
+                 damping: bool = True) -> None:
         pin = _pinocchio()
         self._pin = pin
         self.model, self.joints, (cols, beta) = _urdf_model(text, joints, base, tip)
@@ -187,7 +188,10 @@ class UrdfModel:
         self.theta = theta * self.scale
         self._zero = np.zeros(self.n)
         # the compiled chain (agents/core/chain.py): the regressor and the plant's ABA
+        # (``damping``: the plant applies the URDF's joint damping; arm.friction = "ignore" turns it off)
         self.chain = chain.chain_arrays(self.model).packed
+        if not damping:
+            self.chain[0, chain._DAMPED] = 0.0
         self.work = chain.chain_work(self.chain)
 
     def regressor(self, q, qd, Psi) -> None:
@@ -318,7 +322,8 @@ def _two_link(arm):
 def urdf_model(arm) -> UrdfModel:
     """The model of a ``urdf`` arm slice (``protocol.messages.ArmSlice``), its columns and scales."""
     return UrdfModel(arm.urdf, tuple(arm.joints) if arm.joints else None, columns=list(arm.columns),
-                     column_scale=list(arm.column_scale), base=arm.base or None, tip=arm.tip or None)
+                     column_scale=list(arm.column_scale), base=arm.base or None, tip=arm.tip or None,
+                     damping=arm.friction != "ignore")
 
 
 def inertia_matrix(arm, q: list[float]) -> list[list[float]]:

@@ -14,7 +14,8 @@ allocating nothing:
 
 Nothing here imports Pinocchio or reads a file: :func:`chain_arrays` reads a
 Pinocchio ``Model`` (duck-typed) into numpy arrays, :func:`pack` lays them out
-for the kernels, :func:`chain_work` makes the kernels' scratch.
+for the kernels (:func:`is_planar` says which kernels it chose), :func:`chain_work`
+makes the kernels' scratch.
 
 Conventions (Pinocchio's, so that the numbers compare entry by entry)
 ---------------------------------------------------------------------
@@ -44,6 +45,8 @@ Pinocchio and the URDF's joint parameters (Pinocchio 3 / 4, checked in
 tests/test_chain.py): ``model.armature`` adds to M's diagonal, in ``rnea``
 (+ armature q''), ``crba`` and ``aba`` alike, and is reproduced here; the
 regressor has no column for it (Y pi = rnea only where armature q'' = 0).
+The URDF's ``damping`` is the plant's own (:func:`chain_rk4` applies it, -damping q'
+in each stage's torque; the dynamics algorithms leave it out, as Pinocchio's do).
 ``damping``, ``friction``, ``rotorInertia`` and ``rotorGearRatio`` change none
 of those results; :func:`chain_arrays` exposes them and nothing here uses them.
 
@@ -63,8 +66,9 @@ f_i = Yb(v_i, a_i) pi_i, and tau_j = sum over the bodies i that joint j carries
 of S_j . jX_i^* f_i, so Y[j, body i] = (iX_j S_j)^T Yb_i for j an ancestor of i
 or i itself (0 otherwise). Rather than move the 6 x 10 Yb_i up the tree, the
 forward pass carries each ancestor's S_j into body i's frame (one motion
-transform per pair; n (n + 1) / 2 pairs for a serial arm), and the ten entries
-s . Yb_i come in closed form: with s = (s_l; s_w), v_i = (v; w), a_i = (a; x)
+transform per pair; n (n + 1) / 2 pairs for a serial arm; :func:`regressor_columns`
+uses each as it reaches the body, in registers), and the ten entries s . Yb_i
+come in closed form: with s = (s_l; s_w), v_i = (v; w), a_i = (a; x)
 and a' = a + w x v (the classical acceleration of the origin),
 
     m: s_l . a'     m c: s_l x x + (s_l x w) x w + a' x s_w
@@ -79,9 +83,9 @@ universe frame, p_i = v_i x* I_i v_i, I^A_i = I_i); pass 2 backwards
 I^A - U U^T / D and p_i + I^a c_i + U u / D); pass 3 (a' = a_lambda + c_i,
 q''_i = (u - U . a') / D, a_i = a' + S_i q''_i). Chosen by measurement over the
 same algorithm in local frames (the articulated inertia moved to each parent as
-three rotated and shifted 3x3 blocks: ~15 % slower for the Panda) and over CRBA
-+ RNEA bias + Featherstone's LTDL factorisation (~12 % slower for the Panda, even
-for 3 joints).
+three rotated and shifted 3x3 blocks: ~15-20 % slower for the Panda) and over
+CRBA + RNEA bias + Featherstone's LTDL factorisation (~12 % slower for the
+Panda, ~6 % faster for 3 joints, where the planar kernels serve anyway).
 
 *Planar chains* (all joints revolute, all axes parallel: the 3-link example,
 any planar arm): the bodies move in planes normal to the axes, and the same
@@ -142,7 +146,10 @@ _PAR, _TYP, _ROT, _POS, _AX, _PI, _ARM = 0, 1, 2, 11, 14, 17, 27
 # (nx^2, 2 nx ny, ny^2, 2 nx nz, 2 ny nz, nz^2) of the normal n in the body frame
 _PLANAR, _PG, _PX0 = 8, 9, 11
 _QSIG, _QD, _QG, _QJ, _QP, _QNN = 28, 29, 31, 33, 34, 40
-CHAIN_COLS = 46
+# the plant's viscous joint friction (the URDF's <dynamics damping>) [N m s/rad]: row i, and
+# row 0's flag that some joint has it (chain_rk4 only: the dynamics algorithms leave it out)
+_DAMP, _DAMPED = 46, 15
+CHAIN_COLS = 47
 
 # columns of the work array, row i (joint i; row 0 the universe), spatial chains
 _R, _P = 0, 9  # liMi (local algorithms) or oMi (ABA): rotation (9, row-major), translation (3)
@@ -249,11 +256,12 @@ def chain_arrays(model) -> ChainArrays:
                        _vector(model.effortLimit, n, "effortLimit"), _vector(model.velocityLimit, n, "velocityLimit"),
                        _vector(model.lowerPositionLimit, n, "lowerPositionLimit"),
                        _vector(model.upperPositionLimit, n, "upperPositionLimit"),
-                       pack(parents, types, axes, rotations, translations, inertias, gravity, armature))
+                       pack(parents, types, axes, rotations, translations, inertias, gravity, armature,
+                            damping=_vector(model.damping, n, "damping")))
 
 
 def pack(parents, types, axes, rotations, translations, inertias, gravity, armature,
-         planar: bool = True) -> np.ndarray:
+         planar: bool = True, damping=None) -> np.ndarray:
     """The kernels' chain (n + 1, CHAIN_COLS) from the arrays of :class:`ChainArrays`
     (layout: module docstring). A joint "unaligned" about +-x, y or z gets that axis'
     code (its sign kept in ``axes``); a planar chain is flagged for the planar
@@ -285,6 +293,9 @@ def pack(parents, types, axes, rotations, translations, inertias, gravity, armat
         C[i, _AX:_AX + 3] = axes[k]
         C[i, _PI:_PI + 10] = inertias[k]
         C[i, _ARM] = armature[k]
+    if damping is not None and np.any(np.asarray(damping) != 0.0):
+        C[0, _DAMPED] = 1.0
+        C[1:, _DAMP] = damping
     if planar:
         _pack_planar(C, parents, types, axes, translations, inertias, gravity, R0)
     return C
@@ -336,10 +347,11 @@ def chain_work(chain: ChainArrays | np.ndarray) -> np.ndarray:
     return np.zeros((n + 9, work_cols(n)))
 
 
-# spatial algebra on scalars (inlined: the tuples stay in registers)
+# spatial algebra on scalars: the helpers taking the arrays are inlined by numba, the scalar ones
+# by LLVM (their tuples stay in registers)
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _cross(a0, a1, a2, b0, b1, b2):
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
@@ -400,18 +412,21 @@ def _sincos(C, q, W):
             W[i, _SC + 1] = math.cos(x)
 
 
-@njit(inline="always", **_JIT)
-def _to_child(W, i, x0, x1, x2, y0, y1, y2):
-    # a motion (x linear; y angular) of joint i's parent, seen in frame i: R^T (x - p x y), R^T y
-    p0, p1, p2 = W[i, _P], W[i, _P + 1], W[i, _P + 2]
+@njit(**_JIT)
+def _motion_in(r00, r01, r02, r10, r11, r12, r20, r21, r22, p0, p1, p2, x0, x1, x2, y0, y1, y2):
+    # a motion (x linear; y angular) of a parent, seen in the child placed at (R, p): R^T (x - p x y), R^T y
     t0 = x0 - (p1 * y2 - p2 * y1)
     t1 = x1 - (p2 * y0 - p0 * y2)
     t2 = x2 - (p0 * y1 - p1 * y0)
-    r00, r01, r02 = W[i, 0], W[i, 1], W[i, 2]
-    r10, r11, r12 = W[i, 3], W[i, 4], W[i, 5]
-    r20, r21, r22 = W[i, 6], W[i, 7], W[i, 8]
     return (r00 * t0 + r10 * t1 + r20 * t2, r01 * t0 + r11 * t1 + r21 * t2, r02 * t0 + r12 * t1 + r22 * t2,
             r00 * y0 + r10 * y1 + r20 * y2, r01 * y0 + r11 * y1 + r21 * y2, r02 * y0 + r12 * y1 + r22 * y2)
+
+
+@njit(inline="always", **_JIT)
+def _to_child(W, i, x0, x1, x2, y0, y1, y2):
+    # a motion of joint i's parent, seen in frame i (liMi in W[i])
+    return _motion_in(W[i, 0], W[i, 1], W[i, 2], W[i, 3], W[i, 4], W[i, 5], W[i, 6], W[i, 7], W[i, 8], W[i, _P],
+                      W[i, _P + 1], W[i, _P + 2], x0, x1, x2, y0, y1, y2)
 
 
 @njit(inline="always", **_JIT)
@@ -493,11 +508,17 @@ def _forward(C, q, qd, qdd, use_qdd, ancestors, W):
 @njit(inline="always", **_JIT)
 def _body_coefficients(W, i, o):
     # s . Yb_i (10,) for s = W[i, o:o + 6] (an ancestor's subspace in frame i), with v_i, a_i
-    sl0, sl1, sl2, sw0, sw1, sw2 = W[i, o], W[i, o + 1], W[i, o + 2], W[i, o + 3], W[i, o + 4], W[i, o + 5]
     v0, v1, v2, w0, w1, w2 = W[i, _V], W[i, _V + 1], W[i, _V + 2], W[i, _V + 3], W[i, _V + 4], W[i, _V + 5]
-    al0, al1, al2, x0, x1, x2 = W[i, _A], W[i, _A + 1], W[i, _A + 2], W[i, _A + 3], W[i, _A + 4], W[i, _A + 5]
     c0, c1, c2 = _cross(w0, w1, w2, v0, v1, v2)
-    ap0, ap1, ap2 = al0 + c0, al1 + c1, al2 + c2  # a' = a_l + w x v_l
+    return _coefficients(W[i, o], W[i, o + 1], W[i, o + 2], W[i, o + 3], W[i, o + 4], W[i, o + 5], w0, w1, w2,
+                         W[i, _A] + c0, W[i, _A + 1] + c1, W[i, _A + 2] + c2, W[i, _A + 3], W[i, _A + 4],
+                         W[i, _A + 5])
+
+
+@njit(**_JIT)
+def _coefficients(sl0, sl1, sl2, sw0, sw1, sw2, w0, w1, w2, ap0, ap1, ap2, x0, x1, x2):
+    # s . Yb (10,) for s = (s_l; s_w) and a body turning at w, its origin's classical acceleration
+    # a' = a_l + w x v_l, its angular acceleration x
     cm = sl0 * ap0 + sl1 * ap1 + sl2 * ap2
     h0, h1, h2 = _cross(sl0, sl1, sl2, x0, x1, x2)
     t0, t1, t2 = _cross(sl0, sl1, sl2, w0, w1, w2)
@@ -529,7 +550,7 @@ def _inertia_times(C, i, v0, v1, v2, w0, w1, w2):
             (ixy * w0 + iyy * w1 + iyz * w2) + b1, (ixz * w0 + iyz * w1 + izz * w2) + b2)
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _cross_force(v0, v1, v2, w0, w1, w2, f0, f1, f2, t0, t1, t2):
     # (v; w) x* (f; t) = (w x f; w x t + v x f)
     a0, a1, a2 = _cross(w0, w1, w2, f0, f1, f2)
@@ -574,7 +595,7 @@ def rnea(chain, q, qd, qdd, tau, work):
 # forward dynamics: ABA in the universe frame
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _rot_sym(r00, r01, r02, r10, r11, r12, r20, r21, r22, s00, s01, s02, s11, s12, s22):
     # R S R^T of a symmetric S (00 01 02 11 12 22)
     t00 = s00 * r00 + s01 * r01 + s02 * r02  # T = S R^T
@@ -850,7 +871,7 @@ def _planar_inertia(C, W, i):
     return m, m * x0 + r0, m * x1 + r1, C[i, _QJ] + 2.0 * (x0 * r0 + x1 * r1) + m * (x0 * x0 + x1 * x1)
 
 
-@njit(inline="always", **_JIT)
+@njit(**_JIT)
 def _planar_bias_force(m, hx, hy, J, v0, v1, w, a0, a1, aw):
     # I a + v x* I v
     g0, g1, g2 = m * v0 - hy * w, m * v1 + hx * w, (hx * v1 - hy * v0) + J * w
@@ -993,18 +1014,57 @@ def regressor_columns(chain, q, qd, cols, inv, Psi, work):
     for r in range(n):
         for k in range(p):
             Psi[r, k] = 0.0
-    planar = chain[0, _PLANAR] != 0.0
-    if planar:
+    if chain[0, _PLANAR] != 0.0:
         _planar_kinematics(chain, q, qd, qd, True, False, work)
-    else:
-        _forward(chain, q, qd, qd, False, True, work)
+        for i in range(1, n + 1):
+            j = i
+            while j > 0:
+                cs = _planar_coefficients(chain, work, i, j)
+                r = j - 1
+                for t in range(10):
+                    k = int(work[i, _MAP + t]) - 1
+                    if k >= 0:
+                        Psi[r, k] = cs[t] * inv[k]
+                j = int(chain[j, _PAR])
+        return
+    # the forward pass of _forward (q'' = 0) with each pair's entries computed as its
+    # ancestor's subspace reaches the body, in registers
+    _set_root(chain, work)
+    _sincos(chain, q, work)
     for i in range(1, n + 1):
+        lam = int(chain[i, _PAR])
+        r00, r01, r02, r10, r11, r12, r20, r21, r22, p0, p1, p2 = _placement(chain, i, q[i - 1], work[i, _SC],
+                                                                              work[i, _SC + 1])
+        v0, v1, v2, w0, w1, w2 = _motion_in(r00, r01, r02, r10, r11, r12, r20, r21, r22, p0, p1, p2, work[lam, _V],
+                                            work[lam, _V + 1], work[lam, _V + 2], work[lam, _V + 3],
+                                            work[lam, _V + 4], work[lam, _V + 5])
+        b0, b1, b2, e0, e1, e2 = _motion_in(r00, r01, r02, r10, r11, r12, r20, r21, r22, p0, p1, p2, work[lam, _A],
+                                            work[lam, _A + 1], work[lam, _A + 2], work[lam, _A + 3],
+                                            work[lam, _A + 4], work[lam, _A + 5])
+        s0, s1, s2, s3, s4, s5 = _subspace(chain, i)
+        qdi = qd[i - 1]
+        u0, u1, u2, u3, u4, u5 = s0 * qdi, s1 * qdi, s2 * qdi, s3 * qdi, s4 * qdi, s5 * qdi
+        v0, v1, v2, w0, w1, w2 = v0 + u0, v1 + u1, v2 + u2, w0 + u3, w1 + u4, w2 + u5
+        c0, c1, c2 = _cross(w0, w1, w2, u0, u1, u2)
+        d0, d1, d2 = _cross(v0, v1, v2, u3, u4, u5)
+        k0, k1, k2 = _cross(w0, w1, w2, u3, u4, u5)
+        b0, b1, b2, e0, e1, e2 = b0 + (c0 + d0), b1 + (c1 + d1), b2 + (c2 + d2), e0 + k0, e1 + k1, e2 + k2
+        work[i, _V], work[i, _V + 1], work[i, _V + 2] = v0, v1, v2
+        work[i, _V + 3], work[i, _V + 4], work[i, _V + 5] = w0, w1, w2
+        work[i, _A], work[i, _A + 1], work[i, _A + 2], work[i, _A + 3], work[i, _A + 4], work[i, _A + 5] = (
+            b0, b1, b2, e0, e1, e2)
+        c0, c1, c2 = _cross(w0, w1, w2, v0, v1, v2)
+        ap0, ap1, ap2 = b0 + c0, b1 + c1, b2 + c2
         j = i
         while j > 0:
-            if planar:
-                cs = _planar_coefficients(chain, work, i, j)
-            else:
-                cs = _body_coefficients(work, i, _AN + 6 * j)
+            o = _AN + 6 * j
+            if j != i:  # S_j in frame i, from the parent's frame
+                s0, s1, s2, s3, s4, s5 = _motion_in(r00, r01, r02, r10, r11, r12, r20, r21, r22, p0, p1, p2,
+                                                    work[lam, o], work[lam, o + 1], work[lam, o + 2],
+                                                    work[lam, o + 3], work[lam, o + 4], work[lam, o + 5])
+            work[i, o], work[i, o + 1], work[i, o + 2], work[i, o + 3], work[i, o + 4], work[i, o + 5] = (
+                s0, s1, s2, s3, s4, s5)
+            cs = _coefficients(s0, s1, s2, s3, s4, s5, w0, w1, w2, ap0, ap1, ap2, e0, e1, e2)
             r = j - 1
             for t in range(10):
                 k = int(work[i, _MAP + t]) - 1
@@ -1013,21 +1073,15 @@ def regressor_columns(chain, q, qd, cols, inv, Psi, work):
             j = int(chain[j, _PAR])
 
 
-@njit(inline="always", **_JIT)
-def _fd(C, q, qd, tau, qdd, W):
-    # forward dynamics, the planar or the spatial ABA
-    if C[0, _PLANAR] != 0.0:
-        _planar_aba(C, q, qd, tau, qdd, W)
-    else:
-        _aba(C, q, qd, tau, qdd, W)
-
-
 @njit(**_JIT)
 def aba(chain, q, qd, tau, qdd, work):
     """Pinocchio's ``aba`` (n,) into ``qdd``: the accelerations under the joint torques
     ``tau``, (M(q) + diag(armature)) q'' = tau - C(q, q') q' - G(q), by the
     articulated-body algorithm."""
-    _fd(chain, q, qd, tau, qdd, work)
+    if chain[0, _PLANAR] != 0.0:
+        _planar_aba(chain, q, qd, tau, qdd, work)
+    else:
+        _aba(chain, q, qd, tau, qdd, work)
 
 
 @njit(**_JIT)
@@ -1057,7 +1111,13 @@ def chain_rk4(chain, dt, s, q, qd, tau, tab, qn, qdn, work):
             for j in range(n):
                 qs[j], vs[j] = q[j] + hh * vs[j], qd[j] + hh * acc[j]
                 us[j] = tau[j] + net[j]
-        _fd(chain, qs, vs, us, work[o + 3 + stage], work)
+        if chain[0, _DAMPED] != 0.0:  # the joints' viscous friction at the stage's speeds
+            for j in range(n):
+                us[j] -= chain[j + 1, _DAMP] * vs[j]
+        if chain[0, _PLANAR] != 0.0:
+            _planar_aba(chain, qs, vs, us, work[o + 3 + stage], work)
+        else:
+            _aba(chain, qs, vs, us, work[o + 3 + stage], work)
     a1, a2, a3, a4 = work[o + 3], work[o + 4], work[o + 5], work[o + 6]
     k = dt / 6.0
     for j in range(n):  # rk4_combine

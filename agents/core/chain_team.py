@@ -9,7 +9,7 @@ in the same order on the same numbers: the two engines give the same bits.
 Array layouts: as :func:`kernels.team_trial`, and per agent i
 
     chains (N, n + 1, chain.CHAIN_COLS)  the packed chains (chain.ChainArrays.packed)
-    works  (N, 2, n + 9, cols)           scratch of the regressor (0) and the plant (1)
+    works  (N, 2, n + 9, chain.work_cols(n))  scratch of the regressor (0) and the plant (1)
     cols   (N, pmax) int64, inv (N, pmax) the regressor's columns and their 1 / scale;
     p      (N,) int64                    agent i's parameters: its first p[i] columns
     theta  (N, S, pmax)                  profiles, padded past p[i] (never read there)

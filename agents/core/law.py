@@ -26,10 +26,12 @@ class Profiles:
     reach: int = 0  # samples executed by the longest trial these profiles learned from
 
     @classmethod
-    def initial(cls, samples: int, n: int, p: int) -> Profiles:
+    def initial(cls, samples: int, n: int, p: int, theta0: list[float] | None = None) -> Profiles:
+        """Before the first trial: alpha 1, theta ``theta0`` at every sample (default 0), sigma and r 0."""
         return cls(
             alpha=np.ones(samples),
-            theta=np.zeros((samples, p)),
+            theta=np.zeros((samples, p)) if theta0 is None else np.tile(np.asarray(theta0, dtype=np.float64),
+                                                                         (samples, 1)),
             sigma=np.zeros((samples, n)),
             r=np.zeros((samples, n)),
         )

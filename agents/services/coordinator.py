@@ -50,7 +50,8 @@ def arm_slice(arm: Arm) -> ArmSlice:
     two_link = {f: getattr(arm, f) for f in ("m", "l", "lc", "I", "g")} if arm.model == "two_link" else {}
     return ArmSlice(
         model=arm.model, plant=arm.plant, q_min=arm.q_min, q_max=arm.q_max, qd_max=arm.qd_max,
-        **two_link, urdf=urdf, joints=arm.joints, base=arm.base or "", tip=arm.tip or "", columns=columns,
+        **two_link, urdf=urdf, joints=arm.joints, base=arm.base or "", tip=arm.tip or "",
+        friction=arm.friction or "", columns=columns,
         mjcf=model_files.read(arm.mjcf, "arm.mjcf") if arm.plant == "mujoco" else "", adapter=arm.adapter or "",
     )
 
@@ -97,6 +98,8 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         loop_gain=exp.gains.loop_gain, revert=exp.gains.revert, estimate=exp.gains.estimate,
         hold_start=exp.gains.hold_start, extend=exp.gains.extend,
         input_scale=None if scale == "unit" else scale, input_matrix=matrix,
+        theta0=[float(x) for x in arms.urdf_model(arm).theta] if (
+            exp.gains.theta0 == "model" and arm.model == "urdf") else None,
         bounds=Bounds(**exp.bounds.model_dump()), q_filter=QFilter(f_q=exp.q_filter.f_q),
     )
 

@@ -109,7 +109,7 @@ class TrialRunner:
         self._row = {j: 1 + k for k, j in enumerate(tb.neighbours)}  # the neighbours' rows of X
         self._state_key = keys.agent_state(self.experiment, self.id)
         saved = checkpointer.resume(c)
-        self.profiles = saved.profiles if saved else Profiles.initial(c.samples, tb.n, stepper.model.p)
+        self.profiles = saved.profiles if saved else Profiles.initial(c.samples, tb.n, stepper.model.p, c.theta0)
         self.last_iteration = saved.iteration if saved else 0  # the last trial this agent finished
         self._before = saved.before if saved else None  # the profiles that trial started from
         # The coordinator may not have recorded the last trial: it was lost since, or

@@ -72,7 +72,7 @@ class TeamEngine:
             c = bus.request(keys.agent_config(exp.name, a.id))
             tb = tables.build(c)
             cp = (checkpoints or {}).get(a.id)
-            m = _Member(config=c, tables=tb, checkpoint=cp, profiles=Profiles.initial(c.samples, tb.n, arms.params(c.arm)))
+            m = _Member(config=c, tables=tb, checkpoint=cp, profiles=Profiles.initial(c.samples, tb.n, arms.params(c.arm), c.theta0))
             saved = load_checkpoint(cp) if cp is not None else None
             if saved is not None and resumable(saved, c):
                 m.profiles, m.before, m.last_iteration = saved.profiles, saved.before, saved.iteration
