@@ -104,7 +104,8 @@ def arm_figures(name: str, urdf: Path, joints, number: int, repeat: int) -> dict
     tab = np.ascontiguousarray(rng.normal(0.0, 0.1, (2 * S + 1, 2, n)))
     m, d = model.model, model.model.createData()
     ca = chain.chain_arrays(m)
-    C, W = ca.packed, chain.chain_work(ca)
+    C, W = ca.packed.copy(), chain.chain_work(ca)
+    C[0, chain._DAMPED] = 0.0  # today's path (Pinocchio's ABA) leaves the URDF's damping out; so does this check
     lo, hi, _ = model.limits()
     q, qd = rng.uniform(lo, hi), rng.uniform(-1.0, 1.0, n)
     tau = pin.rnea(m, d, q, qd, np.zeros(n)) + rng.normal(0.0, 1.0, n)

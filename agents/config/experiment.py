@@ -251,7 +251,7 @@ class Gains(Strict):
     # Panda's wrist has 0.007. "inertia": D = the diagonal of the model's M(q) at the
     # agent's start pose; "full": D = the whole M(q) there (the joints' coupling too);
     # "unit": D = 1, the paper's law; or (n,) values [kg m^2].
-    # Omitted: "inertia" for a urdf arm, "unit" for the two-link arm (docs/plants.md).
+    # Omitted: "full" for a urdf arm, "unit" for the two-link arm (docs/plants.md).
     input_scale: Literal["unit", "inertia", "full"] | list[float] | None = None
 
     def P_at(self, k: int, n: int, dt: float | None = None) -> list[float]:

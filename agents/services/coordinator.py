@@ -72,7 +72,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
     start = [a + b for a, b in zip(q0, spec.offset)]
     scale = exp.gains.input_scale
     if scale is None:
-        scale = "inertia" if arm.model == "urdf" else "unit"
+        scale = "full" if arm.model == "urdf" else "unit"
     matrix = None
     if scale == "full":
         matrix = arms.inertia_matrix(arm, start)

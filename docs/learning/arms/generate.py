@@ -63,22 +63,17 @@ TEAMS = {"six": 8, "seven": 8, "five": 4, "three": 4}
 K_D = 6.0  # the impedance's stiffness (the default's K_d at large k)
 
 
-def edges_of(kind: str, N: int, rng: np.random.Generator) -> list[tuple[int, int]]:
-    ids = list(range(1, N + 1))
-    if kind == "line" or (kind == "ring" and N < 3):
-        return [(i, i + 1) for i in ids[:-1]]
-    if kind == "ring":
-        return [(i, i + 1) for i in ids[:-1]] + [(1, N)]
-    if kind == "star":
-        c = int(rng.integers(1, N + 1))
-        return [(min(c, j), max(c, j)) for j in ids if j != c]
-    if kind == "tree":
-        return [(int(rng.integers(1, j)), j) for j in ids[1:]]
-    if kind == "complete":
-        return [(i, j) for i in ids for j in ids if i < j]
-    tree = {(int(rng.integers(1, j)), j) for j in ids[1:]}
-    extra = {(i, j) for i in ids for j in ids if i < j and (i, j) not in tree and rng.random() < 0.3}
-    return sorted(tree | extra)
+def _two_link_suite():
+    """docs/learning/teams/generate.py, the two-link suite's generator: its graph kinds."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("two_link_suite", Path(__file__).parent.parent / "teams" / "generate.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+edges_of = _two_link_suite().edges_of
 
 
 def arm_table(name: str) -> dict:

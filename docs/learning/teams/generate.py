@@ -27,7 +27,7 @@ SIZES = {"line": (2, 8), "ring": (3, 8), "star": (3, 8), "tree": (4, 8), "comple
 
 def edges_of(kind: str, N: int, rng: np.random.Generator) -> list[tuple[int, int]]:
     ids = list(range(1, N + 1))
-    if kind == "line":
+    if kind == "line" or (kind == "ring" and N < 3):  # a ring of two is a line
         return [(i, i + 1) for i in ids[:-1]]
     if kind == "ring":
         return [(i, i + 1) for i in ids[:-1]] + [(1, N)]
