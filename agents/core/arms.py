@@ -222,11 +222,6 @@ class UrdfModel:
         M = np.triu(M) + np.triu(M, 1).T
         return [[float(x) for x in row] for row in M]
 
-    def inertia(self, q: list[float]) -> list[float]:
-        """The diagonal of M(q) [kg m^2]."""
-        M = self._pin.crba(self.model, self.data, np.asarray(q, dtype=np.float64))
-        return [float(x) for x in np.diag(M)]
-
     def limits(self) -> tuple[list[float], list[float], list[float]]:
         """q_min, q_max [rad] and speed limits [rad/s] of the URDF (its own where finite
         and given, else -pi, pi and 10 rad/s)."""
@@ -327,23 +322,13 @@ def urdf_model(arm) -> UrdfModel:
 
 
 def inertia_matrix(arm, q: list[float]) -> list[list[float]]:
-    """M(q) [kg m^2] (n, n) of an arm slice's model at pose ``q`` (``gains.input_scale = "full"``)."""
+    """M(q) [kg m^2] (n, n) of an arm slice's model at pose ``q`` (``gains.input_scale``
+    "full", and its diagonal for "inertia")."""
     if arm.model == "two_link":
         from .plant import mass_matrix
 
         return [list(map(float, row)) for row in mass_matrix(_two_link(arm), list(q))]
     return urdf_model(arm).inertia_matrix(q)
-
-
-def inertia_diagonal(arm, q: list[float]) -> list[float]:
-    """The diagonal of M(q) [kg m^2] of an arm slice's model at pose ``q`` (``gains.input_scale
-    = "inertia"``)."""
-    if arm.model == "two_link":
-        from .plant import mass_matrix
-
-        M = mass_matrix(_two_link(arm), list(q))
-        return [M[0][0], M[1][1]]
-    return urdf_model(arm).inertia(q)
 
 
 def build(arm, dt: float, tab: np.ndarray) -> tuple[ArmModel, Plant]:

@@ -73,15 +73,19 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
     scale = exp.gains.input_scale
     if scale is None:
         scale = "full" if arm.model == "urdf" else "unit"
+    # a URDF arm's model, built once: the slice has no column scales yet (they depend on D)
+    model = arms.urdf_model(arm) if arm.model == "urdf" else None
     matrix = None
-    if scale == "full":
-        matrix = arms.inertia_matrix(arm, start)
-        scale = [row[j] for j, row in enumerate(matrix)]
-    elif scale == "inertia":
-        scale = arms.inertia_diagonal(arm, start)
-    if arm.model == "urdf":  # the columns' scales depend on D (the slice has none yet)
-        arm.column_scale = arms.urdf_model(arm).column_scale(
+    if scale in ("full", "inertia"):
+        M = model.inertia_matrix(start) if model is not None else arms.inertia_matrix(arm, start)
+        matrix = M if scale == "full" else None
+        scale = [row[j] for j, row in enumerate(M)]
+    theta0 = None
+    if model is not None:
+        arm.column_scale = model.column_scale(
             matrix if matrix is not None else [1.0] * len(start) if scale == "unit" else scale)
+        if exp.gains.theta0 == "model":  # the model's theta in the law's units: times the column scales
+            theta0 = [float(x) for x in model.theta * np.array(arm.column_scale, dtype=np.float64)]
     return AgentConfig(
         experiment=exp.name, run=run, agent=i, dt=exp.dt, samples=exp.samples, arm=arm,
         # The plant starts aligned (A3): the robot is placed at q_0(0) + eps_i0. This is
@@ -98,8 +102,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         loop_gain=exp.gains.loop_gain, revert=exp.gains.revert, estimate=exp.gains.estimate,
         hold_start=exp.gains.hold_start, extend=exp.gains.extend,
         input_scale=None if scale == "unit" else scale, input_matrix=matrix,
-        theta0=[float(x) for x in arms.urdf_model(arm).theta] if (
-            exp.gains.theta0 == "model" and arm.model == "urdf") else None,
+        theta0=theta0,
         bounds=Bounds(**exp.bounds.model_dump()), q_filter=QFilter(f_q=exp.q_filter.f_q),
     )
 
