@@ -439,6 +439,10 @@ def record(
         deadline = None if duration is None else time.monotonic() + duration
         while not stop.is_set() and not ended and (deadline is None or time.monotonic() < deadline):
             bus.idle(0.05)
+        if ended and not stop.is_set():
+            # the end comes on the coordinator's link, the agents' last reports on their
+            # own: they were sent before it, but may arrive after it. Record until quiet.
+            rec.until_quiet(bus, stop=stop)
         with bus.lock:
             rec.close()
     console.print(f"recorded {rec.messages} messages to {out}")

@@ -117,3 +117,40 @@ def test_a_websocket_client_receives_the_teams_states_from_the_foxglove_server()
     finally:
         server.close()
     assert [m["sample"] for m in got] == [1, 2, 3] and got[0]["q"] == [0.1, 0.2]
+
+
+def test_a_recorder_waits_for_the_reports_that_arrive_after_the_end(tmp_path):
+    # `dilic record` stops at the coordinator's end; over a team's own links the agents'
+    # last reports (sent before the end) can arrive after it. They are recorded, and the
+    # wait ends once the bus is quiet, not at its limit.
+    import time
+
+    exp, _ = recorded_run(tmp_path)
+    _, msgs = recording.read(tmp_path / "run.mcap")
+    reports = [(r.key, r.message) for r in msgs if r.key.endswith("/report")]
+    assert len(reports) == 2
+
+    class LateLinks(InMemoryBus):
+        """Delivers one late report per 0.2 s of idling."""
+
+        def __init__(self, late):
+            super().__init__()
+            self.late, self.next = list(late), time.monotonic() + 0.2
+
+        def idle(self, timeout):
+            time.sleep(timeout)
+            if self.late and time.monotonic() >= self.next:
+                self.publish(*self.late.pop(0))
+                self.next = time.monotonic() + 0.2
+            self.poll(0.0)
+
+    bus = LateLinks(reports)
+    rec = recording.Recorder(tmp_path / "late.mcap", exp.name, bus, experiment=exp)
+    start = time.monotonic()
+    rec.until_quiet(bus, quiet=0.5, limit=5.0)
+    waited = time.monotonic() - start
+    rec.close()
+    assert rec.messages == 2 and not bus.late
+    assert 0.4 + 0.5 <= waited < 2.5  # the last came at about 0.4 s, then 0.5 s of quiet
+    rows = recording.recorded_metrics(tmp_path / "late.mcap")
+    assert sorted((r["iteration"], r["agent"]) for r in rows) == [(1, 1), (1, 2)]

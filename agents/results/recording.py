@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import threading
 import time
 import typing
 from collections.abc import Callable, Iterator
@@ -122,6 +123,19 @@ class Recorder:
         self._writer.add_message(channel_id=self._channels[key], log_time=now, publish_time=now,
                                  data=json.dumps(to_json(msg)).encode(), sequence=self.messages)
         self.messages += 1
+
+    def until_quiet(self, bus: Bus, quiet: float = 1.0, limit: float = 10.0,
+                    stop: threading.Event | None = None) -> None:
+        """Let ``bus`` deliver until no message came for ``quiet`` s (or ``limit`` s
+        passed, or ``stop`` is set). A recorder linked to each agent gets the
+        coordinator's end on one link and the agents' last reports on theirs: sent
+        before the end, they may arrive after it."""
+        deadline, seen, last = time.monotonic() + limit, self.messages, time.monotonic()
+        while not (stop is not None and stop.is_set()) and time.monotonic() < deadline \
+                and time.monotonic() - last < quiet:
+            bus.idle(min(0.05, quiet))
+            if self.messages != seen:
+                seen, last = self.messages, time.monotonic()
 
     def close(self) -> None:
         if not self._closed:
