@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 
+from typing import Annotated
+
 import typer
 
-from .common import ConfigArg, DtOpt, ExactOpt, IterationsOpt, SeedOpt, SetOpt, load_experiment
+from .common import FAILING_EXIT, err_console, ConfigArg, DtOpt, ExactOpt, IterationsOpt, SeedOpt, SetOpt, load_experiment
 
 app = typer.Typer(help="See and check experiment configurations.", no_args_is_help=True)
 
@@ -24,7 +26,26 @@ def show(
 def check(
     config: ConfigArg = None, iterations: IterationsOpt = None, dt: DtOpt = None, seed: SeedOpt = None,
     set_: SetOpt = None, exact_law: ExactOpt = False,
+    dry_run: Annotated[bool, typer.Option(
+        help="Run trial 1 on the arms' models too (in memory, at its full length) and say whether it would end "
+             "on a safety stop or a divergence: exit status 3 if it would.")] = True,
 ) -> None:
-    """Validate an experiment without running it."""
+    """Validate an experiment without running it; dry-run its first trial on the arms' models."""
+    from dilic.agents.services import preflight
+
     exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     typer.echo(f"ok: {exp.name}, {len(exp.agents)} agents, {exp.iterations} iterations, {exp.samples} samples per trial")
+    if not dry_run:
+        return
+    if not preflight.dry_runnable(exp):
+        typer.echo("trial 1 not dry-run: an adapter plant is another program's")
+        return
+    first = preflight.first_trial(exp)
+    if not first.failed:
+        typer.echo(f"trial 1, dry-run on the arms' models: {first.samples} of {first.samples} samples, {first.status}")
+        return
+    err_console.print(f"[bold red]warning:[/] trial 1, dry-run on the arms' models, ends at sample {first.samples} "
+                      f"of {first.of}: {first.status}. {first.why}. The law learns on from what each trial "
+                      "ran; whether it recovers, only a run shows (docs/learning.md, Real arms)",
+                      highlight=False)
+    raise typer.Exit(FAILING_EXIT)

@@ -24,8 +24,9 @@ from dilic.agents.core.signals import Signal
 # 6: a status carries the running trial's rms gamma_hat, a team status the last trials' errors;
 # 7: paced trials (a trial start's Pace, a report's Timing, the deadline end) and the coordinator's clock;
 # 8: a message larger than a chunk travels as Chunks (the low-latency transport does not fragment);
-# 9: an ArmSlice names the base and tip links of an arm cut out of a larger URDF
-PROTOCOL_VERSION = 9
+# 9: an ArmSlice names the base and tip links of an arm cut out of a larger URDF;
+# 10: an ArmSlice carries the joints' armature (reflected motor inertia)
+PROTOCOL_VERSION = 10
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -116,6 +117,7 @@ class ArmSlice:
     base: str = ""  # urdf: the link the arm is mounted on ("": the file's root link)
     tip: str = ""  # urdf: the arm's last link ("": everything below base)
     friction: str = ""  # urdf: "ignore": the plant runs without the URDF's joint friction and damping
+    armature: FloatVec = field(default_factory=list)  # urdf: each joint's reflected motor inertia (n,) [kg m^2]; []: none
     columns: list[int] = field(default_factory=list)  # urdf: the regressor's base-parameter columns
     column_scale: FloatVec = field(default_factory=list)  # urdf:: the law's regressor is Psi[:, columns] / column_scale
     mjcf: str = ""  # mujoco: the MJCF file's text

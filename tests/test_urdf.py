@@ -251,3 +251,62 @@ def test_theta0_model_starts_the_first_trial_from_the_urdfs_parameters(tmp_path)
     simulate(experiment=plain, out=tmp_path / "zero")
     first = lambda d: results.read(d).rows[0]["gamma_rms"]  # noqa: E731
     assert first(tmp_path / "team") < first(tmp_path / "zero")  # the model's prior helps the first trial
+
+
+def test_armature_is_on_the_diagonal_of_the_model_and_the_plant_in_both_engines(tmp_path, rng):
+    """arm.armature, each joint's reflected motor inertia, is M's diagonal's in the
+    model (the input scale D = M(q0)) and in the plant (Pinocchio's aba with it), not in
+    the regressor; both engines write the same bytes with it."""
+    from dilic.agents.services.coordinator import agent_slice
+
+    over = ["iterations=2", "T=0.5", 'trial_length={kind="fixed"}']
+    plain = config.load(EXAMPLES / "three_link.toml", over)
+    exp = config.load(EXAMPLES / "three_link.toml", [*over, "arm.armature=[0.1, 0.2, 0.3]"])
+    assert exp.arm.armature == [0.1, 0.2, 0.3]
+    assert config.load(EXAMPLES / "three_link.toml", [*over, "arm.armature=0.05"]).arm.armature == [0.05] * 3
+    c, c0 = agent_slice(exp, 2), agent_slice(plain, 2)
+    assert c.arm.armature == [0.1, 0.2, 0.3] and c0.arm.armature == []
+    model, model0 = arms.urdf_model(c.arm), arms.urdf_model(c0.arm)
+    q = list(rng.uniform(-1, 1, 3))
+    np.testing.assert_allclose(np.array(model.inertia_matrix(q)) - np.array(model0.inertia_matrix(q)),
+                               np.diag([0.1, 0.2, 0.3]), atol=1e-12)
+    np.testing.assert_allclose(np.diag(c.input_matrix) - np.diag(c0.input_matrix), [0.1, 0.2, 0.3], atol=1e-12)
+    assert c.arm.columns == c0.arm.columns  # the regressor has no column for it
+    assert not np.any(arms.urdf_model(c0.arm).model.armature)  # the cached file's model is untouched
+    # the plant: one RK4 step with Pinocchio's aba on the model with the armature
+    dt, tab = 0.001, rng.uniform(-1, 1, (7, 2, 3))
+    plant = arms.UrdfPlant(model, dt, tab)
+    x, v, tau = rng.uniform(-1, 1, 3), rng.uniform(-1, 1, 3), rng.uniform(-5, 5, 3)
+    qn, qdn = np.zeros(3), np.zeros(3)
+    plant.step(1, x, v, tau, qn, qdn)
+    data = model.model.createData()
+    acc = lambda a, b, net: pin.aba(model.model, data, a, b, tau + net)  # noqa: E731
+    h = dt / 2
+    k1 = acc(x, v, tab[2, 1])
+    k2 = acc(x + h * v, v + h * k1, tab[3, 1])
+    k3 = acc(x + h * (v + h * k1), v + h * k2, tab[3, 1])
+    k4 = acc(x + dt * (v + h * k2), v + dt * k3, tab[4, 1])
+    np.testing.assert_allclose(qdn, v + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), rtol=1e-12, atol=1e-13)
+    for engine in ("team", "services"):
+        simulate(experiment=exp, out=tmp_path / engine, engine=engine)
+    assert (tmp_path / "team" / "metrics.csv").read_bytes() == (tmp_path / "services" / "metrics.csv").read_bytes()
+    simulate(experiment=plain, out=tmp_path / "plain")
+    assert (tmp_path / "plain" / "metrics.csv").read_bytes() != (tmp_path / "team" / "metrics.csv").read_bytes()
+
+
+@pytest.mark.parametrize("setting, words", [
+    ("arm.armature=[0.1, 0.2]", "give one value >= 0 [kg m^2] for every joint, or one per joint (3:"),
+    ("arm.armature=[0.1, -0.2, 0.3]", "give one value >= 0"),
+    ('arm.plant="mujoco"', "MuJoCo takes it from its model"),
+])
+def test_an_armature_that_does_not_fit_is_refused_with_the_fix(setting, words):
+    over = ["arm.armature=0.1"] if "plant" in setting else []
+    with pytest.raises(ConfigError) as err:
+        config.load(EXAMPLES / "three_link.toml", [*over, setting])
+    assert words in str(err.value), str(err.value)
+
+
+def test_armature_is_refused_on_the_two_link_arm():
+    with pytest.raises(ConfigError) as err:
+        config.load(None, ["arm.armature=0.1"])
+    assert 'armature: for model = "urdf"' in str(err.value), str(err.value)

@@ -31,7 +31,7 @@ def _sin(amplitude: float, freq_hz: float, fn: str = "sin") -> Sinusoid:
     return Sinusoid(amplitude=amplitude, freq_hz=freq_hz, fn=fn)
 
 
-FILE_FIELDS = ("joints", "base", "tip", "friction", "mjcf", "q_min", "q_max", "qd_max")  # of one URDF file
+FILE_FIELDS = ("joints", "base", "tip", "friction", "armature", "mjcf", "q_min", "q_max", "qd_max")  # of one URDF file
 TWO_LINK_DEFAULTS = {"m": 1.0, "l": 1.0, "lc": 0.5, "I": 0.5, "g": 9.81}  # the paper's arm (ALGORITHM.md 2)
 
 
@@ -64,6 +64,12 @@ class Arm(Strict):
     # (<dynamics friction>) is too stiff at rest for RK4: refused. "ignore": the plant
     # runs without either. plant = "mujoco" applies both (damping, frictionloss).
     friction: Literal["ignore"] | None = None
+    # urdf: each joint's reflected motor inertia [kg m^2] (the rotor's inertia times the
+    # gear ratio squared), one value for every joint or one per joint, on M's diagonal in
+    # the model and the model plant alike (Pinocchio's armature). A URDF holds none, and
+    # on a wrist it can be the larger part: a TIAGo's last link has 4e-6 kg m^2 of its own.
+    # plant = "mujoco": give it in the MJCF (<joint armature>).
+    armature: float | list[float] | None = None
     # The plant: "model", the model's own dynamics integrated by RK4 (the paper's
     # simulation); "mujoco", MuJoCo's physics from an MJCF file (mjcf, relative to
     # the configuration file; omitted for a urdf arm: MuJoCo reads the same URDF),
@@ -86,7 +92,7 @@ class Arm(Strict):
         from ..core import arms
 
         if self.model == "two_link":
-            given = [f for f in ("urdf", "joints", "base", "tip", "friction") if getattr(self, f) is not None]
+            given = [f for f in ("urdf", "joints", "base", "tip", "friction", "armature") if getattr(self, f) is not None]
             if given:
                 raise ValueError(f"{', '.join(given)}: for model = \"urdf\"; set model = \"urdf\" or remove them")
             for f, v in TWO_LINK_DEFAULTS.items():
@@ -103,6 +109,15 @@ class Arm(Strict):
             model = arms.UrdfModel(model_files.read(self.urdf, "urdf"), _tuple(self.joints), base=self.base,
                                    tip=self.tip)
             n, defaults = model.n, model.limits()
+            if self.armature is not None:
+                arm = [float(self.armature)] * n if isinstance(self.armature, (int, float)) else self.armature
+                if len(arm) != n or not all(math.isfinite(a) and a >= 0 for a in arm):
+                    raise ValueError(f"armature = {self.armature}: give one value >= 0 [kg m^2] for every joint, "
+                                     f"or one per joint ({n}: {list(model.joints)})")
+                if self.plant == "mujoco":
+                    raise ValueError("armature with plant = \"mujoco\": MuJoCo takes it from its model; give it "
+                                     "there (<joint armature=...>) and remove it here")
+                object.__setattr__(self, "armature", [float(a) for a in arm])
             m = model.model
             rubbing = [j for j, f in zip(model.joints, m.friction) if f > 0]
             if rubbing and self.plant == "model" and self.friction is None:
@@ -502,7 +517,8 @@ def _check_damping(e: Experiment, a: AgentSpec) -> None:
     from . import model_files
     from ..core import arms
 
-    model = arms.UrdfModel(model_files.read(arm.urdf, "urdf"), _tuple(arm.joints), base=arm.base, tip=arm.tip)
+    model = arms.UrdfModel(model_files.read(arm.urdf, "urdf"), _tuple(arm.joints), base=arm.base, tip=arm.tip,
+                           armature=arm.armature)
     B = [float(b) for b in model.model.damping]
     if not any(B):
         return

@@ -172,10 +172,13 @@ class UrdfModel:
 
     def __init__(self, text: str, joints: tuple[str, ...] | None = None, columns: list[int] | None = None,
                  column_scale: list[float] | None = None, base: str | None = None, tip: str | None = None,
-                 damping: bool = True) -> None:
+                 damping: bool = True, armature: list[float] | None = None) -> None:
         pin = _pinocchio()
         self._pin = pin
         self.model, self.joints, (cols, beta) = _urdf_model(text, joints, base, tip)
+        if armature:  # the reflected motor inertia: on M's diagonal (crba, aba, rnea; not in the regressor)
+            self.model = pin.Model(self.model)  # a copy: the cached model stays the file's
+            self.model.armature[:] = np.asarray(armature, dtype=np.float64)
         self.data = self.model.createData()
         self.n = self.model.nv
         self.columns = np.array(columns if columns is not None else cols, dtype=np.int64)
@@ -318,7 +321,7 @@ def urdf_model(arm) -> UrdfModel:
     """The model of a ``urdf`` arm slice (``protocol.messages.ArmSlice``), its columns and scales."""
     return UrdfModel(arm.urdf, tuple(arm.joints) if arm.joints else None, columns=list(arm.columns),
                      column_scale=list(arm.column_scale), base=arm.base or None, tip=arm.tip or None,
-                     damping=arm.friction != "ignore")
+                     damping=arm.friction != "ignore", armature=list(arm.armature) or None)
 
 
 def inertia_matrix(arm, q: list[float]) -> list[list[float]]:
@@ -329,6 +332,17 @@ def inertia_matrix(arm, q: list[float]) -> list[list[float]]:
 
         return [list(map(float, row)) for row in mass_matrix(_two_link(arm), list(q))]
     return urdf_model(arm).inertia_matrix(q)
+
+
+def gravity(arm, q: list[float]) -> list[float]:
+    """G(q) [N m] (n,) of an arm slice's model at pose ``q``."""
+    if arm.model == "two_link":
+        from .plant import gravity as two_link_gravity
+
+        return [float(x) for x in two_link_gravity(_two_link(arm), list(q))]
+    model = urdf_model(arm)
+    G = model._pin.computeGeneralizedGravity(model.model, model.data, np.asarray(q, dtype=np.float64))
+    return [float(x) for x in G]
 
 
 def build(arm, dt: float, tab: np.ndarray) -> tuple[ArmModel, Plant]:

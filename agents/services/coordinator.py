@@ -51,7 +51,7 @@ def arm_slice(arm: Arm) -> ArmSlice:
     return ArmSlice(
         model=arm.model, plant=arm.plant, q_min=arm.q_min, q_max=arm.q_max, qd_max=arm.qd_max,
         **two_link, urdf=urdf, joints=arm.joints, base=arm.base or "", tip=arm.tip or "",
-        friction=arm.friction or "", columns=columns,
+        friction=arm.friction or "", armature=arm.armature or [], columns=columns,
         mjcf=model_files.read(arm.mjcf, "arm.mjcf") if arm.plant == "mujoco" else "", adapter=arm.adapter or "",
     )
 

@@ -1,0 +1,98 @@
+"""`dilic config check` dry-runs trial 1 on the arms' models: a first trial that would
+end on a safety stop is named before anything moves, with what drives the joint."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from dilic.agents import config
+from dilic.agents.config import model_files
+from dilic.agents.services import preflight
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "dilic.cli.main", *args], capture_output=True, text=True,
+                          timeout=120, env={**os.environ, "COLUMNS": "400"})
+
+pytest.importorskip("pinocchio")
+
+TIAGO = f'"{model_files.ROBOTS_PREFIX}tiago_description/robots/tiago_no_hand.urdf"'
+
+
+def tiago_pair(tmp_path, armature: str = "") -> str:
+    """Two TIAGo arms, a leader and a follower, with the real-arm suite's kind of
+    disturbance: 0.01 N m at 1.9 Hz on every joint, the wrist's link 4e-6 kg m^2."""
+    d = ", ".join(['{ offset = 0.0, terms = [{ amplitude = 0.01, freq_hz = 1.9, fn = "sin" }] }'] * 7)
+    z = ", ".join(["{ offset = 0.0, terms = [] }"] * 7)
+    ref = ", ".join(['{ offset = 0.0, terms = [{ amplitude = 0.1, freq_hz = 0.2, fn = "sin" }] }'] * 7)
+    seven = lambda v: "[" + ", ".join([v] * 7) + "]"  # noqa: E731
+    text = f"""
+name = "tiago-pair"
+edges = [[1, 2]]
+leaders = [1]
+T = 2.0
+iterations = 3
+trial_length = {{ kind = "fixed" }}
+[arm]
+model = "urdf"
+urdf = {TIAGO}
+base = "torso_lift_link"
+tip = "arm_7_link"
+friction = "ignore"
+{armature}
+[[agents]]
+id = 1
+offset = [1.2, -0.581, 0.351, 1.119, -0.174, 0.234, 0.422]
+[[agents]]
+id = 2
+offset = [1.2, 0.205, -1.2, 1.2, -0.42, -0.313, -0.086]
+[reference]
+joints = [{ref}]
+[interaction_force]
+joints = [{z}]
+[disturbance]
+joints = [{d}]
+[impedance.M_d]
+value = {seven("1.0")}
+per_k = {seven("0.0")}
+[impedance.C_d]
+value = {seven("15.4")}
+per_k = {seven("0.1")}
+[impedance.K_d]
+value = {seven("6.0")}
+per_k = {seven("1.5")}
+"""
+    path = tmp_path / f"tiago{'-armature' if armature else ''}.toml"
+    path.write_text(text)
+    return str(path)
+
+
+def test_a_first_trial_that_would_leave_the_limits_is_named_with_its_cause(tmp_path):
+    first = preflight.first_trial(config.load(tiago_pair(tmp_path)))
+    assert first.failed and first.samples < 50 and first.of == 2000, first
+    assert first.status.startswith("safety stop: agent ") and "|q7'|" in first.status, first.status
+    for words in ("joint 7 (arm_7_joint)", "inertia at the start pose is 4.01e-06 kg m^2",
+                  "up to 0.01 N m on it", "rad/s^2", "speed limit of 1.76 rad/s", "P = 10 /s", "arm.armature"):
+        assert words in first.why, first.why
+
+
+def test_the_check_exits_3_on_it_and_an_armature_lets_the_first_trial_run(tmp_path):
+    bad = run_cli("config", "check", tiago_pair(tmp_path))
+    assert bad.returncode == 3, bad.stdout + bad.stderr
+    assert "warning: trial 1, dry-run on the arms' models, ends at sample" in bad.stderr.replace("\n", " ")
+    # a reflected motor inertia of 1e-3 kg m^2 per joint (a URDF holds none)
+    good = run_cli("config", "check", tiago_pair(tmp_path, "armature = 0.001"))
+    assert good.returncode == 0, good.stdout + good.stderr
+    assert "trial 1, dry-run on the arms' models: 2000 of 2000 samples, complete" in good.stdout
+    skipped = run_cli("config", "check", "--no-dry-run", tiago_pair(tmp_path))
+    assert skipped.returncode == 0 and "dry-run" not in skipped.stdout, skipped.stdout
+
+
+def test_the_paper_s_first_trial_runs_whole():
+    first = preflight.first_trial(config.load(None))
+    assert not first.failed and first.status == "complete" and first.samples == first.of == 12000
+    assert first.why == ""
