@@ -26,6 +26,23 @@ def test_toml_round_trip():
     assert again.to_toml() == e.to_toml()
 
 
+def test_the_toml_prints_the_ramp_in_force_only():
+    # the default has no P_final: P = 10 throughout, and a printed P_ramp = 20 would act on nothing
+    gains = tomllib.loads(config.Experiment().to_toml())["gains"]
+    assert gains["P"] == 10.0 and "P_final" not in gains and "P_ramp" not in gains
+    assert config.parse(tomllib.loads(config.Experiment().to_toml())) == config.Experiment()
+    # a ramp is printed whole, and the exact law's constant P as what it is
+    ramp = config.load(None, ["gains.P_final=30", "gains.P_ramp=5"])
+    assert {k: tomllib.loads(ramp.to_toml())["gains"][k] for k in ("P", "P_final", "P_ramp")} == \
+        {"P": 10.0, "P_final": 30.0, "P_ramp": 5}
+    assert config.parse(tomllib.loads(ramp.to_toml())) == ramp
+    exact = tomllib.loads(config.load(None, exact=True).to_toml())["gains"]
+    assert (exact["P_final"], exact["P_ramp"]) == (10.0, 0)
+    # a P_ramp changed without a P_final stays, so that the text loads back to the same experiment
+    odd = config.load(None, ["gains.P_ramp=7"])
+    assert config.parse(tomllib.loads(odd.to_toml())) == odd
+
+
 def test_overrides_of_any_field():
     e = config.load(None, ["gains.P=20", "iterations=7", "agents.2.offset=[0.3, 0.4]", "name=mine"])
     assert e.gains.P == 20 and e.iterations == 7 and e.agent(2).offset == [0.3, 0.4] and e.name == "mine"

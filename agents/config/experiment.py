@@ -414,6 +414,11 @@ class Experiment(Strict):
         """The experiment as TOML (it loads back to the same experiment); ``files`` maps
         model files' paths to the names to print instead (a results folder's copies)."""
         data = self.model_dump(mode="json", exclude_none=True)
+        gains = data["gains"]
+        if "P_final" not in gains and gains.get("P_ramp") == Gains.model_fields["P_ramp"].default:
+            # no P_final: P is constant and P_ramp acts on nothing; its default is not printed
+            # (it loads back the same). A P_ramp the user changed stays, so that it loads back too.
+            del gains["P_ramp"]
         if files:
             for t in _arm_tables(data):
                 for key in ("urdf", "mjcf"):
