@@ -1,16 +1,20 @@
-"""`dilic sweep`: a grid of experiments run in parallel, with one summary."""
+"""`dilic sweep`: a grid of experiments run in parallel, here or on a Dask cluster, with one summary."""
 
 from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.markup import escape
 from rich.table import Table
 
+from dilic.agents.studies import cluster as cluster_mod
 from dilic.agents.studies import sweep as sweep_mod
 from dilic.agents.errors import DilicError
 from dilic.agents.results.storage import atomic_write_text
@@ -22,6 +26,43 @@ app = typer.Typer()
 
 def _pc(x) -> str:
     return "-" if x == "" or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.3g} %"
+
+
+@contextmanager
+def _progress(points: int) -> Iterator[Callable[[int, int, list], None]]:
+    """A progress bar over the trials of the sweep, with the points finished (and not done) beside it."""
+    with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.fields[note]}"), TimeElapsedColumn(), console=console) as progress:
+        task = progress.add_task("trials", total=None, note="")
+
+        def on_progress(done: int, total: int, outcomes: list) -> None:
+            bad = sum(1 for o in outcomes if o.status != "done")
+            note = f"points {len(outcomes)}/{points}" + (f", [red]{bad} not done[/]" if bad else "")
+            progress.update(task, completed=done, total=total, note=note)
+
+        yield on_progress
+
+
+def _on_cluster(scheduler: str, points: list, out: Path, keep_trials: int, shared: bool,
+                wait_workers: float) -> list:
+    """The sweep's points run on the Dask cluster of ``scheduler``; a clear line, and a
+    non-zero exit, when it cannot be reached, has no worker, or the run is interrupted."""
+    try:
+        cluster_mod.quiet_dask_logs()
+        with cluster_mod.connect(scheduler, wait_workers=wait_workers) as cluster:
+            threads = cluster.workers()
+            console.print(f"sweep of {len(points)} points on the Dask cluster at {scheduler} ({len(threads)} workers, "
+                          f"{sum(threads.values())} points at a time) -> {out}", highlight=False)
+            console.print(f"Dask dashboard: {cluster.dashboard}", highlight=False)
+            with _progress(len(points)) as on_progress:
+                return cluster.run_sweep(points=points, out=out, keep_trials=keep_trials, shared=shared,
+                                         on_progress=on_progress)
+    except DilicError as err:
+        fail(escape(str(err)))  # e.g. 'dilic[cluster]': no markup
+    except KeyboardInterrupt:
+        fail(f"interrupted; the points done are kept: run the others with "
+             f"dilic sweep --resume {out} --scheduler {scheduler}", 130)
+    raise AssertionError("unreachable")
 
 
 @app.command()
@@ -38,8 +79,21 @@ def sweep(
     resume: Annotated[Optional[Path], typer.Option(help="Continue the sweep of this folder: run only the points not yet done.")] = None,
     keep_trials: Annotated[int, typer.Option(
         min=0, help="Per point, keep the time series of every N-th trial (0: none; metrics are always kept).")] = 0,
+    scheduler: Annotated[Optional[str], typer.Option(
+        help="Run the points on the Dask cluster of this scheduler, e.g. tcp://10.0.0.5:8786 (docs/cluster.md).")] = None,
+    shared: Annotated[bool, typer.Option(
+        "--shared", help="With --scheduler: --out is at the same path on every worker (a shared filesystem); "
+                         "the workers write the points there instead of streaming them back.")] = False,
+    wait_workers: Annotated[float, typer.Option(
+        min=0, help="With --scheduler: seconds to wait for a worker (before the sweep, and whenever none is left).")]
+        = cluster_mod.WAIT_WORKERS,
 ) -> None:
-    """Run a grid of experiments, each in a process of its own, and compare them."""
+    """Run a grid of experiments, each in a process of its own (here, or on a Dask cluster), and compare them."""
+    if scheduler is None and shared:
+        fail("--shared applies to a sweep on a cluster; give --scheduler tcp://HOST:PORT too, or drop --shared")
+    if scheduler is not None and jobs:
+        fail("-j applies to a local sweep; on a cluster each worker runs as many points at once as it has "
+             "threads (dask worker --nthreads N): drop -j")
     try:
         if resume is not None:
             if configs or set_ or seeds or fixed:
@@ -65,19 +119,14 @@ def sweep(
                 fail(f"{out} already holds a sweep; choose another --out, or continue it with --resume {out}")
     except DilicError as err:
         fail(str(err))
-    jobs = jobs or os.cpu_count() or 1
-    console.print(f"sweep of {len(points)} points, {jobs} at a time -> {out}")
-    with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TextColumn("{task.fields[note]}"), TimeElapsedColumn(), console=console) as progress:
-        task = progress.add_task("trials", total=None, note="")
-
-        def on_progress(done: int, total: int, outcomes: list) -> None:
-            bad = sum(1 for o in outcomes if o.status != "done")
-            note = f"points {len(outcomes)}/{len(points)}" + (f", [red]{bad} not done[/]" if bad else "")
-            progress.update(task, completed=done, total=total, note=note)
-
-        outcomes = sweep_mod.run_sweep(points=points, out=out, jobs=jobs, keep_trials=keep_trials,
-                                       on_progress=on_progress)
+    if scheduler is not None:
+        outcomes = _on_cluster(scheduler, points, out, keep_trials, shared, wait_workers)
+    else:
+        jobs = jobs or os.cpu_count() or 1
+        console.print(f"sweep of {len(points)} points, {jobs} at a time -> {out}")
+        with _progress(len(points)) as on_progress:
+            outcomes = sweep_mod.run_sweep(points=points, out=out, jobs=jobs, keep_trials=keep_trials,
+                                           on_progress=on_progress)
     rows = sweep_mod.summarise(out, outcomes)
     atomic_write_text(out / "summary.csv", sweep_mod.summary_csv(rows))
     sweep_mod.comparison_plot(out, outcomes, out / "comparison.png")

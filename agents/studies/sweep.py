@@ -9,7 +9,10 @@ own, one results folder per point under one sweep folder.
     <sweep>/comparison.png      the worst agent's rms gamma per iteration, per point
 
 A point that fails or is killed is recorded with its reason and the others go
-on; resuming runs only the points not yet done.
+on; resuming runs only the points not yet done. The points run here (run_sweep)
+or on a Dask cluster (cluster.py); both start with open_sweep and record each
+point's end with record, so that a sweep's folder and its resume are the same
+whichever ran it.
 """
 
 from __future__ import annotations
@@ -194,10 +197,12 @@ def warm_cache() -> None:
     simulate(experiment=config_mod.load(None, ["iterations=1", "T=0.01", 'trial_length={kind="fixed"}']))
 
 
-def run_sweep(*, points: list[Point], out: Path, jobs: int, keep_trials: int = 0,
-              on_progress: Callable[[int, int, list[Outcome]], None] | None = None) -> list[Outcome]:
-    """Run every point not yet done (``jobs`` at a time); returns every point's outcome.
-    ``on_progress(trials done, trials in all, outcomes so far)`` is called ten times a second."""
+def open_sweep(points: list[Point], out: Path) -> tuple[dict[str, Outcome], list[Point]]:
+    """Start or continue the sweep of folder ``out``: writes its sweep.json (or refuses
+    one of another grid), and returns the outcomes of the points already done (or
+    failing) and the points to run, whose folders (a point cut short) are cleared:
+    they run again from the start. Every backend (local processes, a Dask cluster)
+    starts here, so that they resume alike."""
     out = Path(out)
     index = out / "sweep.json"
     if index.exists():
@@ -209,7 +214,6 @@ def run_sweep(*, points: list[Point], out: Path, jobs: int, keep_trials: int = 0
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(index, json.dumps({"version": SWEEP_VERSION, "points": [
             {"name": p.name, "config": p.config, "overrides": list(p.overrides)} for p in points]}, indent=1))
-    totals = {p.name: config_mod.load(p.config, list(p.overrides)).iterations for p in points}
     outcomes: dict[str, Outcome] = {}
     todo: list[Point] = []
     for p in points:
@@ -219,6 +223,36 @@ def run_sweep(*, points: list[Point], out: Path, jobs: int, keep_trials: int = 0
         else:
             shutil.rmtree(out / p.name, ignore_errors=True)  # a point cut short runs again from the start
             todo.append(p)
+    return outcomes, todo
+
+
+def trial_totals(points: list[Point]) -> dict[str, int]:
+    """Each point's number of trials (the progress bar's total)."""
+    return {p.name: config_mod.load(p.config, list(p.overrides)).iterations for p in points}
+
+
+def trials_progress(totals: dict[str, int], outcomes: dict[str, Outcome], running: Callable[[str], int]) -> int:
+    """Trials done over the sweep: all of a finished point's, ``running(name)`` of the others'."""
+    return sum(totals[n] if n in outcomes else min(running(n), totals[n]) for n in totals)
+
+
+def record(out: Path, name: str, folder: Path, code: int, seconds: float) -> Outcome:
+    """The outcome of point ``name`` whose process ended with exit status ``code``, its
+    results in ``folder``; a point done or failing gets its sweep-status.json, written
+    last (atomically): a folder without one is a point cut short, run again on resume."""
+    o = _finish(out, name, folder, code, seconds)
+    if o.status in ("done", "failing"):
+        atomic_write_text(_status_file(folder), json.dumps(asdict(o)))
+    return o
+
+
+def run_sweep(*, points: list[Point], out: Path, jobs: int, keep_trials: int = 0,
+              on_progress: Callable[[int, int, list[Outcome]], None] | None = None) -> list[Outcome]:
+    """Run every point not yet done (``jobs`` at a time); returns every point's outcome.
+    ``on_progress(trials done, trials in all, outcomes so far)`` is called ten times a second."""
+    out = Path(out)
+    outcomes, todo = open_sweep(points, out)
+    totals = trial_totals(points)
     running: dict[str, tuple[subprocess.Popen, float, Path]] = {}
     warm = not todo or cache_is_warm()
     try:
@@ -243,11 +277,9 @@ def run_sweep(*, points: list[Point], out: Path, jobs: int, keep_trials: int = 0
                 if code is None:
                     continue
                 del running[name]
-                outcomes[name] = o = _finish(out, name, folder, code, time.monotonic() - t0)
-                if o.status in ("done", "failing"):
-                    atomic_write_text(_status_file(folder), json.dumps(asdict(o)))
+                outcomes[name] = record(out, name, folder, code, time.monotonic() - t0)
             if on_progress is not None:
-                done = sum(totals[n] if n in outcomes else _trials_done(out / n) for n in totals)
+                done = trials_progress(totals, outcomes, lambda n: _trials_done(out / n))
                 on_progress(done, sum(totals.values()), [outcomes[p.name] for p in points if p.name in outcomes])
     finally:
         for proc, _, _ in running.values():  # Ctrl-C: end the points still running
