@@ -21,7 +21,7 @@ run: install
 	$(BIN)/dilic simulate $(ARGS)
 
 test: install
-	$(BIN)/python -m pytest $(PYTEST_ARGS)
+	DILIC_NO_SKIP=$${DILIC_NO_SKIP:-1} $(BIN)/python -m pytest $(PYTEST_ARGS)
 
 bench: install
 	$(BIN)/python benchmarks/step.py

@@ -1,7 +1,76 @@
+import os
+
 import numpy as np
 import pytest
 
 from dilic.agents import config
+
+
+# Silent skips. Under DILIC_NO_SKIP=1 (set by `make test`, so CI runs with it) a test that skips
+# fails instead, with its reason: every skip in this suite guards a promised feature (the arms
+# extra's Pinocchio and MuJoCo, recordings, the live view, the cluster extra, openssl for the
+# lockdown, network namespaces for the test across hosts), and `make install` or CI provides
+# what each needs. ALLOWED_SKIPS names, by a piece of its reason, a skip that may stay one: none
+# here. The network-namespace test needs root, and CI runs as root (uid 0), so it is not
+# optional there. A machine that lacks something on purpose runs `make test DILIC_NO_SKIP=0`, or
+# allows a reason for one run with DILIC_ALLOW_SKIP="reason, reason".
+ALLOWED_SKIPS: dict[str, str] = {}
+
+
+def _skip_reason(report) -> str:
+    longrepr = report.longrepr
+    if isinstance(longrepr, tuple) and len(longrepr) == 3:
+        return str(longrepr[2])
+    return str(longrepr)
+
+
+def _refused_skip(report) -> str | None:
+    """The reason of a skip that DILIC_NO_SKIP=1 turns into a failure, or None."""
+    if os.environ.get("DILIC_NO_SKIP", "") in ("", "0") or not report.skipped or hasattr(report, "wasxfail"):
+        return None
+    reason = _skip_reason(report)
+    allowed = [*ALLOWED_SKIPS, *(r.strip() for r in os.environ.get("DILIC_ALLOW_SKIP", "").split(",") if r.strip())]
+    if any(a in reason for a in allowed):
+        return None
+    return reason
+
+
+def _fail_instead(report, reason: str) -> None:
+    report.outcome = "failed"
+    report.longrepr = (f"skipped under DILIC_NO_SKIP=1, which fails the skip of a promised feature: {reason}\n"
+                       "(give the test what it needs, or see ALLOWED_SKIPS in tests/conftest.py)")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    report = outcome.get_result()
+    reason = _refused_skip(report)
+    if reason is not None:
+        _fail_instead(report, reason)
+
+
+_SKIPPED_MODULES: list[tuple[str, str]] = []  # (module, reason) refused under DILIC_NO_SKIP=1
+
+
+def pytest_collectreport(report):
+    # a module that skips as a whole (pytest.importorskip at its top): a failed collection would
+    # stop the whole run before any test, so the skip is kept and the run fails at its end
+    reason = _refused_skip(report)
+    if reason is not None:
+        _SKIPPED_MODULES.append((report.nodeid, reason))
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _SKIPPED_MODULES:
+        terminalreporter.section("skipped under DILIC_NO_SKIP=1: the run fails", sep="=", red=True)
+        for nodeid, reason in _SKIPPED_MODULES:
+            terminalreporter.line(f"{nodeid}: {reason}", red=True)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if _SKIPPED_MODULES and exitstatus in (pytest.ExitCode.OK, pytest.ExitCode.NO_TESTS_COLLECTED):
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
 @pytest.fixture

@@ -55,8 +55,11 @@ def Psi(q, qd, g=9.81):
 def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=10.0,
         eta_a=0.1, eta_th=0.1, eta_s=0.1, eta_r=10.0, normalise=False, loop_gain=None, qd_max=np.inf,
         q_max=np.inf, revert=False, backoff=1.0, estimate=False, hold_start=False, extend=False):
-    """Metrics per iteration (a list of per-agent dicts, and the team's S_k) for the
-    drawn S_k list; P(k) is the gain. ``edges``: (i, j) or (i, j, a_ij).
+    """Per iteration (the metrics, a list of per-agent dicts; the team's S_k; the series,
+    a list of per-agent dicts) for the drawn S_k list; P(k) is the gain. ``edges``:
+    (i, j) or (i, j, a_ij). The series of an agent: per executed sample its ``q``,
+    ``gamma`` and ``tau`` ((S_k, 2)), and the profiles learned in the trial, over
+    the whole T: ``alpha`` (S,), ``theta`` (S, 3), ``sigma`` and ``r`` (S, 2).
 
     ``normalise``: the law uses delta_i / (d_i + l_i). ``loop_gain``: alpha is bounded
     by loop_gain / ((P c_i (d_i + l_i) + Lambda) dt) in each trial. ``qd_max``, ``q_max``
@@ -110,6 +113,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
         new = [alpha.copy(), theta.copy(), sigma.copy(), rr.copy()]
         gam_hist = [[] for _ in range(N)]
         tau_hist = [[] for _ in range(N)]
+        q_hist = [[] for _ in range(N)]
         a_max = np.full(N, 20.0)
         if loop_gain:
             a_max = np.clip(loop_gain / ((Pk * c * degree + lam) * dt), 0.1, 20.0)
@@ -137,6 +141,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
                 learn = ghat[i] if estimate else delta
                 e = q[i] - q0_fn(t) - eps[i]
                 gam_hist[i].append((qd[i] - q0d_fn(t)) + lam * e + tl[i])
+                q_hist[i].append(q[i].copy())
                 Y = Psi(q[i], qd[i], arms[i][4])
                 th = np.clip(theta[i, s] - eta_th * Y.T @ learn, -20, 20)
                 sg = np.clip(sigma[i, s] - eta_s * learn, -20, 20)
@@ -173,6 +178,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
                     arr[:, s:S_k] = old[:, s:S_k]
                 gam_hist = [h[:s] for h in gam_hist]
                 tau_hist = [h[:s] for h in tau_hist]
+                q_hist = [h[:s] for h in q_hist]
                 break
         failed = ran < S_k
         S_k = ran
@@ -195,6 +201,9 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
             reach = max(reach, S_k)
         alpha, theta, sigma, rr = new
         rows = []
+        series = [dict(q=np.array(q_hist[i]), gamma=np.array(gam_hist[i]), tau=np.array(tau_hist[i]),
+                       alpha=alpha[i].copy(), theta=theta[i].copy(), sigma=sigma[i].copy(), r=rr[i].copy())
+                  for i in range(N)]
         for i in range(N):
             g = np.array(gam_hist[i])
             tau = np.array(tau_hist[i])
@@ -204,5 +213,5 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
                 gamma_mean=gn.mean(), gamma_max=gn.max(),
                 tau_l2=np.sqrt(dt * np.sum(np.linalg.norm(tau, axis=1) ** 2)),
             ))
-        out.append((rows, S_k))
+        out.append((rows, S_k, series))
     return out

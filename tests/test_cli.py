@@ -154,27 +154,82 @@ def test_version_and_help_text_that_reads_right():
     assert "Log every join" in res.output, res.output
 
 
-def test_ctrl_c_on_dilic_simulate_says_what_is_recorded_and_resume_finishes_the_run(tmp_path):
-    import signal
+@pytest.mark.parametrize("every, kept", [(1, [1, 2, 3, 4, 5, 6, 7]), (3, [1, 4, 7]), (4, [1, 5, 7]), (0, [])])
+def test_keep_trials_keeps_every_nth_trials_series_and_every_trials_metrics(every, kept, tmp_path):
+    """`--keep-trials N`: trials/ holds trials 1, 1 + N, ... and the last; 0: none. metrics.csv,
+    the checkpoints and the trials kept are those of a run that keeps every trial."""
+    args = ["simulate", "--iterations", "7", *SHORT[2:], "--no-plots"]
+    assert runner.invoke(app, [*args, "--out", str(tmp_path / "all")]).exit_code == 0
+    res = runner.invoke(app, [*args, "--keep-trials", str(every), "--out", str(tmp_path / "some")])
+    assert res.exit_code == 0, res.output
+    some, everything = tmp_path / "some", tmp_path / "all"
+    names = sorted(p.name for p in (some / "trials").glob("*")) if (some / "trials").exists() else []
+    assert names == [f"trial-{k:04d}.npz" for k in kept]
+    for name in names:
+        assert (some / "trials" / name).read_bytes() == (everything / "trials" / name).read_bytes(), name
+    assert (some / "metrics.csv").read_bytes() == (everything / "metrics.csv").read_bytes()
+    assert files_of(some, "checkpoints") == files_of(everything, "checkpoints")
+    if every == 0:  # the summary and the figures of metrics still come without any trial kept
+        res = runner.invoke(app, ["report", str(some)])
+        assert res.exit_code == 0, res.output
+        assert (some / "plots" / "error_per_iteration.png").is_file()
 
+
+def files_of(folder, *subfolders):
+    return {str(p.relative_to(folder)): p.read_bytes()
+            for sub in subfolders for p in sorted((folder / sub).glob("*")) if p.is_file()}
+
+
+def test_ctrl_c_on_dilic_simulate_says_what_is_recorded_and_resume_finishes_the_run(tmp_path):
+    """A real SIGINT in the middle of trial 3, then `simulate --resume`: the folder ends as an
+    uninterrupted run's, byte for byte (metrics.csv, the trials, the agents' checkpoints)."""
+    import signal
+    import time
+
+    import numpy as np
+
+    from dilic.agents.results.folder import checkpoint_file, trial_file
+    from dilic.agents.services.simulate import simulate
+
+    from .conftest import cli_overrides, experiment
     from .procs import Procs, wait_until
 
+    # long fixed trials (40000 samples, about 1.5 s each in the services engine): Ctrl-C half a
+    # trial after trial 2 was recorded lands well inside trial 3
+    args = ["--iterations", "5", "--set", "T=40.0", "--set", 'trial_length={kind="fixed"}']
     procs = Procs(tmp_path)
     try:
         out = tmp_path / "run"
-        p = procs.start("simulate", "--iterations", "30", "--engine", "services", "--no-plots", "--out", str(out),
-                        name="sim")
-        wait_until(lambda: (out / "metrics.csv").exists(), 120, "the first trial to be recorded")
+        p = procs.start("simulate", *args, "--engine", "services", "--no-plots", "--out", str(out), name="sim")
+        lines = lambda: len((out / "metrics.csv").read_text().splitlines()) if (out / "metrics.csv").exists() else 0  # noqa: E731
+        wait_until(lambda: lines() >= 1 + 2, 120, "trial 1 to be recorded")
+        t1 = time.monotonic()
+        wait_until(lambda: lines() >= 1 + 4, 60, "trial 2 to be recorded")
+        t2 = time.monotonic()
+        assert lines() == 1 + 4, "trial 3 was recorded at once: the trials are too short for this test"
+        time.sleep((t2 - t1) / 2)  # half a trial into trial 3 (where it landed is asserted below)
         p.send_signal(signal.SIGINT)
         assert procs.wait(p, 30) == 130
         log = procs.log(p)
-        assert "interrupted: trials 1-" in log and f"dilic simulate --resume {out}" in log.replace("\n", ""), log
-        res = runner.invoke(app, ["simulate", "--resume", str(out), "--no-plots"])
+        assert "interrupted: trials 1-2 of 5 are recorded" in log, log
+        assert f"dilic simulate --resume {out}" in log.replace("\n", ""), log
+        # where it landed: after trial 2 was recorded and the agents had checkpointed it, before
+        # trial 3 ended (an agent checkpoints a trial as it ends, before it is recorded)
+        assert lines() == 1 + 4 and not trial_file(out, 3).exists()
+        for i in (1, 2):
+            with np.load(checkpoint_file(out, i)) as z:
+                assert int(z["iteration"]) == 2, i
+        res = runner.invoke(app, ["simulate", "--resume", str(out), "--engine", "services", "--no-plots"])
         assert res.exit_code == 0, res.output
-        assert "resuming" in res.output and config.load(out / "config.toml").iterations == 30
-        import csv
-        rows = list(csv.DictReader(open(out / "metrics.csv")))
-        assert sorted({int(r["iteration"]) for r in rows}) == list(range(1, 31))
+        assert "resuming" in res.output and "after trial 2 of 5" in " ".join(res.output.split())
+        simulate(experiment=experiment(*cli_overrides(args)), out=tmp_path / "whole", engine="services")
+        got, want = files_of(out, ".", "trials", "checkpoints"), files_of(tmp_path / "whole", ".", "trials",
+                                                                         "checkpoints")
+        for name in ("manifest.jsonl",):  # the journal holds the resume; the rest is the run's
+            got.pop(name), want.pop(name)
+        assert got.keys() == want.keys() and "trials/trial-0003.npz" in got
+        for name in got:
+            assert got[name] == want[name], name
         again = runner.invoke(app, ["simulate", "--resume", str(out), "--iterations", "5"])
         assert again.exit_code != 0 and "drop --iterations" in again.output
     finally:

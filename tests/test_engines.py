@@ -161,15 +161,71 @@ def sender(key: str) -> str:
     return "/".join(parts[2:4]) if parts[2] == "agent" else "coordinator"
 
 
+TIED_TRIAL = 2  # the trial of ring4-breaching at whose end several arms are past a limit at once
+
+
+@pytest.fixture(scope="module")
+def tie(tmp_path_factory):
+    """Trial 2 of ring4-breaching, seen past its end: the status it ends on, and the
+    agents past a limit at that sample with their states, from the trial files of a run
+    whose limits are out of reach (so the trial goes on beyond the breach) and whose
+    trial 1 is stopped where the real one ended (with revert and backoff off, a stop
+    and a safety stop at one sample learn the same)."""
+    out = tmp_path_factory.mktemp("tie")
+    exp = experiment(*TEAMS["ring4-breaching"])
+    simulate(experiment=exp, out=out / "limited", engine="team")
+    limited = read(out / "limited")
+    ended = {r["iteration"]: r for r in limited.rows if r["agent"] == 1}
+    S1, S_k = ended[1]["samples"], ended[TIED_TRIAL]["samples"]
+    assert not exp.gains.revert and exp.gains.backoff == 1.0
+    free = experiment(*TEAMS["ring4-breaching"], f"iterations={TIED_TRIAL}", "arm.qd_max=[1e9, 1e9]",
+                      "arm.q_min=[-1e9, -1e9]", "arm.q_max=[1e9, 1e9]")
+    simulate(experiment=free, out=out / "free", engine="team", stop_at=lambda k: S1 if k == 1 else S_k + 2)
+    real, past = limited.trial(TIED_TRIAL), read(out / "free").trial(TIED_TRIAL)
+    states = {}
+    for a in exp.agents:
+        for name in ("q", "qd", "tau"):  # the same trial up to its end: the free run shows what came next
+            assert np.array_equal(real[f"agent{a.id}/{name}"], past[f"agent{a.id}/{name}"][:S_k]), (a.id, name)
+        # sample S_k's step gives the state at S_k + 1, the one found beyond the limits
+        states[a.id] = [(past[f"agent{a.id}/q"][s], past[f"agent{a.id}/qd"][s]) for s in range(S_k + 2)]
+    arms = {a.id: exp.arm_of(a.id) for a in exp.agents}
+
+    def beyond(i, s):
+        q, qd = states[i][s]
+        arm = arms[i]
+        return not (all(lo <= x <= hi for lo, x, hi in zip(arm.q_min, q, arm.q_max))
+                    and all(abs(v) <= m for v, m in zip(qd, arm.qd_max)))
+
+    assert not any(beyond(i, s) for i in states for s in range(S_k + 1)), "a limit was passed before the end"
+    return dict(status=ended[TIED_TRIAL]["status"], S_k=S_k, past=[i for i in sorted(states) if beyond(i, S_k + 1)],
+                state={i: states[i][S_k + 1] for i in states}, arms=arms)
+
+
+def test_the_tie_is_there_and_the_lowest_agent_id_is_named(tie):
+    # several agents past a limit after one sample's step: the tie the interleaving test exists for
+    assert len(tie["past"]) >= 2, tie["past"]
+    # the rule (ALGORITHM.md section 7, coordinator._first): the earliest sample, then the lowest
+    # agent id; within an agent, an angle outside its range first, else the joint speed with the
+    # largest |q_j'| / qd_max_j, written to 4 significant digits
+    i = min(tie["past"])
+    q, qd = tie["state"][i]
+    arm = tie["arms"][i]
+    assert all(lo <= x <= hi for lo, x, hi in zip(arm.q_min, q, arm.q_max))  # here a speed, not an angle
+    j = max(range(len(qd)), key=lambda j: abs(qd[j]) / arm.qd_max[j])
+    assert tie["status"] == (f"safety stop: agent {i}, |q{j + 1}'| = {abs(qd[j]):.4g} rad/s above "
+                             f"{arm.qd_max[j]:.4g} at sample {tie['S_k']}")
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_the_services_give_the_team_engines_bytes_whatever_order_messages_arrive_in(seed, tmp_path):
-    # Two arms breach at the same sample: the one named must not depend on which one's
-    # word reached the coordinator first (CI once saw agent 2 named over Zenoh, agent 1
-    # in process): the agents told to stop at that sample step it too, to see.
+def test_the_services_give_the_team_engines_bytes_whatever_order_messages_arrive_in(seed, tie, tmp_path):
+    # Several arms breach at the same sample (the fixture shows it): the one named must not
+    # depend on which one's word reached the coordinator first (CI once saw agent 2 named over
+    # Zenoh, agent 1 in process): the agents told to stop at that sample step it too, to see.
     exp = experiment(*TEAMS["ring4-breaching"])
     simulate(experiment=exp, out=tmp_path / "team", engine="team")
     simulate(experiment=exp, out=tmp_path / "services", engine="services", bus=InterleavedBus(seed))
-    assert "agent 1, |q2'| = 50.47 rad/s above 10 at sample 678" in (tmp_path / "team" / "metrics.csv").read_text()
+    tied = {r["status"] for r in read(tmp_path / "services").rows if r["iteration"] == TIED_TRIAL}
+    assert tied == {tie["status"]}
     a, b = files(tmp_path / "team"), files(tmp_path / "services")
     assert a.keys() == b.keys()
     for name in a:

@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +15,11 @@ import pytest
 
 from dilic.agents.results import read
 
+from dilic.agents.results.folder import trial_file
+
 from .conftest import simulated_metrics
 from .procs import free_port, wait_until
+from .teamwatch import TeamWatch, endpoint_of
 
 pytestmark = pytest.mark.integration
 
@@ -62,17 +64,22 @@ def rows(out):
     return list(csv.DictReader(open(out / "metrics.csv")))
 
 
+def trial_files(folder):
+    return {p.name: p.read_bytes() for p in sorted((folder / "trials").glob("*.npz"))}
+
+
 def test_a_killed_agent_ends_the_trial_early_and_rejoins_from_its_checkpoint(procs, tmp_path):
     args = ["--iterations", "4", "--set", 'trial_length={kind="fixed"}']
     co, out, port, eps, agent = team(procs, tmp_path, args, verbose=True)
     agent(1)
     victim = agent(2)
-    wait_until(lambda: "trial 2: started" in procs.log(co), 120, "trial 2 to start")
-    time.sleep(0.5)  # into the trial
-    os.killpg(victim.pid, signal.SIGKILL)
+    with TeamWatch(f"tcp/127.0.0.1:{port}") as watch:
+        seen = watch.wait_at(2, 500, 120)  # into the trial: both agents past its sample 500
+        os.killpg(victim.pid, signal.SIGKILL)
     victim.wait()
     wait_until(lambda: "agent 2: gone (its process ended" in procs.log(co), 5, "the coordinator to notice")
-    time.sleep(2.0)
+    # the team's trial 2 ended and was recorded before the agent comes back
+    wait_until(lambda: "trial 2/4: lost" in procs.log(co), 30, "trial 2 to be recorded as lost")
     again = agent(2, name="agent2-again")  # the same command again
     assert procs.wait(co, 240) == 0, procs.log(co)
     assert procs.wait(again, 30) == 0, procs.log(again)
@@ -83,6 +90,7 @@ def test_a_killed_agent_ends_the_trial_early_and_rejoins_from_its_checkpoint(pro
     assert cut["1"]["status"] == cut["2"]["status"], cut
     assert cut["2"]["status"].startswith(("lost: agent 2, process ended or unreachable", "lost: agent 2, seen gone")), cut
     assert cut["1"]["samples"] == cut["2"]["samples"] and 0 < int(cut["2"]["samples"]) < 12000, cut
+    assert int(cut["2"]["samples"]) >= min(st.sample for st in seen.values()), (cut, seen)  # killed after that
     # agent 1 kept its learning up to there only: beyond it, its profiles are those of trial 1
     S_k = int(cut["1"]["samples"])
     t1, t2 = read(out).trial(1), read(out).trial(2)
@@ -114,9 +122,9 @@ def test_a_killed_coordinator_resumed_from_its_folder_finishes_with_the_numbers_
     args = ["--iterations", "3"]
     co, out, port, eps, agent = team(procs, tmp_path, args, verbose=True)
     agents = [agent(1), agent(2)]
-    wait_until(lambda: "trial 2: started" in procs.log(co), 120, "trial 2 to start")
-    time.sleep(0.3)
-    os.killpg(co.pid, signal.SIGKILL)
+    with TeamWatch(f"tcp/127.0.0.1:{port}") as watch:
+        watch.wait_at(2, 200, 120)  # both agents into trial 2
+        os.killpg(co.pid, signal.SIGKILL)
     co.wait()
     for a in agents:
         wait_until(lambda: "the coordinator is gone; trial 2 ends here" in procs.log(a), 5, "the agents to notice")
@@ -165,11 +173,21 @@ def test_dilic_run_killed_outright_resumes_from_its_folder_to_the_numbers_of_a_c
     args = ["--iterations", "3", "--dt", "0.002"]
     out = tmp_path / "run"
     run = procs.start("run", *args, "--out", str(out), "--verbose", name="run")
-    wait_until(lambda: "trial 2: started" in procs.log(run), 120, "trial 2 to start")
-    time.sleep(0.3)
-    os.killpg(run.pid, signal.SIGKILL)
+    wait_until(lambda: endpoint_of(procs.log(run)), 60, "dilic run to print its endpoint")
+    with TeamWatch(endpoint_of(procs.log(run))) as watch:
+        seen = watch.wait_at(2, 500, 120)  # both agents 500 samples or more into trial 2
+        os.killpg(run.pid, signal.SIGKILL)
     run.wait()
+    # where it landed: inside trial 2 (its sample 500 passed, its end not recorded)
+    drawn = int(next(ln for ln in procs.log(run).splitlines() if "trial 2: started" in ln).split(", ")[1].split()[0])
+    assert all(st.sample < drawn for st in seen.values()), (seen, drawn)
+    assert [r["iteration"] for r in rows(out)] == ["1", "1"]
+    assert not trial_file(out, 2).exists()
+    records = [json.loads(line) for line in (out / "manifest.jsonl").read_text().splitlines()]
+    assert [r["record"] for r in records] == ["run", "trial"]
     again = procs.start("run", "--resume", str(out), "--verbose", name="again")
     assert procs.wait(again, 240) == 0, procs.log(again)
-    assert "trial 1: started" not in procs.log(again)
+    log = procs.log(again)
+    assert "trial 1: started" not in log and "trial 2: started" in log  # the unrecorded trial runs again
     assert (out / "metrics.csv").read_text() == simulated_metrics(args, tmp_path / "sim")
+    assert trial_files(out) == trial_files(tmp_path / "sim")

@@ -57,6 +57,25 @@ def test_sleep_until_never_returns_early():
     realtime.sleep_until(time.monotonic_ns() - MS)  # a time already past: at once
 
 
+@pytest.mark.parametrize("spin", [0, 100_000], ids=["asleep", "spin-100us"])
+def test_sleep_until_wakes_soon_after_its_time(spin):
+    # the median over 20 tries of how late it returns: a loaded 2-core machine wakes a sleeper
+    # within ~0.1 ms; 2 ms (two periods at 1 kHz) only fails a sleep that aims late or sleeps
+    # relative to a wrong time, not a busy host
+    over = []
+    for _ in range(20):
+        t = time.monotonic_ns() + 2 * MS
+        realtime.sleep_until(t, spin)
+        over.append(time.monotonic_ns() - t)
+    over.sort()
+    assert over[0] >= 0
+    assert (over[9] + over[10]) / 2 < 2 * MS, [f"{o / MS:.3f} ms" for o in over]
+    # a time already past returns at once, whatever the spin
+    t = time.monotonic_ns()
+    realtime.sleep_until(t - 10 * MS, spin)
+    assert time.monotonic_ns() - t < 2 * MS
+
+
 def test_real_time_settings_the_host_refuses_are_reported_with_what_they_need():
     problems = realtime.prepare(cpus=[10_000])
     assert len(problems) == 1 and "CPU affinity [10000]" in problems[0] and "give CPUs this machine has" in problems[0]

@@ -1,13 +1,52 @@
 """The law as dilic computes it against an independent implementation of ALGORITHM.md."""
 
+import numpy as np
 import pytest
 
 from dilic.agents import config
+from dilic.agents.results.folder import trial_file
 from dilic.agents.services.simulate import simulate
 
 from .reference_impl import run
 
 METRICS = ("gamma_l2", "gamma_rms", "gamma_mean", "gamma_max", "tau_l2")
+# What is compared, per trial and agent: the five metrics, each to REL of its value; the
+# executed samples' q, gamma and tau, and the profiles learned (alpha, theta, sigma, r
+# over the whole T), each series to REL of its largest magnitude. The two implementations
+# round differently (a numpy solve and array sums against dilic's compiled loop); measured
+# here: at most 1.5e-14 on the metrics, 5e-14 on the series (gamma, a difference of
+# nearly equal terms). A change of 1e-9 in one learning rate gives 1e-11 and more.
+REL = 1e-13
+SAMPLED = ("q", "gamma", "tau")
+PROFILES = ("alpha", "theta", "sigma", "r")
+
+
+def gaps(rows, out, ref) -> dict[str, float]:
+    """The largest relative gap of each compared quantity; asserts the lengths agree."""
+    worst: dict[str, float] = {}
+    for r in rows:
+        want, S_k, series = ref[r["iteration"] - 1]
+        assert r["samples"] == S_k, r
+        i = r["agent"]
+        for m in METRICS:
+            g = abs(r[m] - want[i - 1][m]) / abs(want[i - 1][m])
+            worst[m] = max(worst.get(m, 0.0), g)
+        with np.load(trial_file(out, r["iteration"])) as z:
+            for name in SAMPLED + PROFILES:
+                got, exp = z[f"agent{i}/{name}"], series[i - 1][name]
+                assert got.shape == exp.shape, (r["iteration"], i, name, got.shape, exp.shape)
+                scale = float(np.max(np.abs(exp)))  # 0 for a series that is all zeros (a leader's r)
+                diff = float(np.max(np.abs(got - exp)))
+                g = diff / scale if scale > 0 else (0.0 if diff == 0 else np.inf)
+                worst[name] = max(worst.get(name, 0.0), g)
+    return worst
+
+
+def check(rows, out, ref) -> None:
+    worst = gaps(rows, out, ref)
+    assert set(worst) == set(METRICS + SAMPLED + PROFILES)
+    bad = {k: v for k, v in worst.items() if not v <= REL}
+    assert not bad, f"relative gaps above {REL}: {bad} (all: {worst})"
 
 
 def rates(gains, dt):
@@ -23,9 +62,9 @@ def drawn_lengths(exp):
 
 
 @pytest.mark.parametrize("exact", [False, True], ids=["default", "exact-law"])
-def test_simulation_matches_independent_implementation(exact):
+def test_simulation_matches_independent_implementation(exact, tmp_path):
     exp = config.load(None, ["iterations=3", "dt=0.002"], exact=exact)
-    rows = simulate(experiment=exp)
+    rows = simulate(experiment=exp, out=tmp_path)
     g = exp.gains
     lengths = drawn_lengths(exp)
     assert len(set(lengths)) > 1, "the check should cover trials of different lengths"
@@ -34,34 +73,26 @@ def test_simulation_matches_independent_implementation(exact):
               T=12.0, dt=0.002, P=lambda k: g.P_at(k, 2, exp.dt)[0], f_q=exp.q_filter.f_q, normalise=g.normalise,
               loop_gain=g.loop_gain, estimate=g.estimate, hold_start=g.hold_start, extend=g.extend,
               **rates(g, exp.dt))
-    for r in rows:
-        want, S_k = ref[r["iteration"] - 1]
-        assert r["samples"] == S_k
-        for m in METRICS:
-            assert r[m] == pytest.approx(want[r["agent"] - 1][m], rel=1e-6), (r["iteration"], r["agent"], m)
+    check(rows, tmp_path, ref)
 
 
-def test_trials_that_end_on_a_safety_stop_match_the_independent_implementation():
+def test_trials_that_end_on_a_safety_stop_match_the_independent_implementation(tmp_path):
     # agent 2's second joint may not pass 0.78 rad; the paper's reference takes it to about 0.82 rad,
     # so every trial ends when it gets there, for the whole team
     exp = config.load(None, ["iterations=3", "dt=0.002", "agents.2.arm.q_max=[3.0, 0.78]"])
-    rows = simulate(experiment=exp)
+    rows = simulate(experiment=exp, out=tmp_path)
     g = exp.gains
     ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]], arms=[(1.0, 1.0, 0.5, 0.5, 9.81)] * 2,
               lengths=drawn_lengths(exp), T=12.0, dt=exp.dt, P=lambda k: g.P_at(k, 2, exp.dt)[0],
               f_q=exp.q_filter.f_q, normalise=g.normalise, loop_gain=g.loop_gain, q_max=[[3.0, 3.0], [3.0, 0.78]],
               revert=g.revert, backoff=g.backoff, estimate=g.estimate, hold_start=g.hold_start, extend=g.extend,
               **rates(g, exp.dt))
-    assert all(S_k < exp.samples for _, S_k in ref)  # every trial was cut short
+    assert all(S_k < exp.samples for _, S_k, _ in ref)  # every trial was cut short
     assert all(r["status"].startswith("safety stop: agent 2, q2 = 0.78") for r in rows)
-    for r in rows:
-        want, S_k = ref[r["iteration"] - 1]
-        assert r["samples"] == S_k, r
-        for m in METRICS:
-            assert r[m] == pytest.approx(want[r["agent"] - 1][m], rel=1e-6), (r["iteration"], r["agent"], m)
+    check(rows, tmp_path, ref)
 
 
-def test_a_team_whose_followers_are_one_to_three_hops_from_the_leader_matches_the_independent_implementation():
+def test_a_team_whose_followers_are_one_to_three_hops_from_the_leader_matches_the_independent_implementation(tmp_path):
     # a ring of four with a tail, the leader on the ring: followers estimate gamma from
     # neighbours one hop nearer (agent 4 from 1 and 3 both, agent 5 from 4), weighted
     edges = [(1, 2, 0.7), (2, 3, 1.3), (3, 4, 1.0), (4, 1, 0.9), (4, 5, 1.2)]
@@ -71,14 +102,10 @@ def test_a_team_whose_followers_are_one_to_three_hops_from_the_leader_matches_th
                        for i, (o, a) in enumerate(zip(offsets, arms)))
     exp = config.load(None, ["iterations=3", "dt=0.002", "T=3.0", 'trial_length={kind="uniform", low=2.0, high=3.0}',
                              f"agents=[{agents}]", f"edges={[list(e) for e in edges]}", "leaders=[2]"])
-    rows = simulate(experiment=exp)
+    rows = simulate(experiment=exp, out=tmp_path)
     g = exp.gains
     assert g.estimate and g.hold_start and g.extend and g.normalise  # the default law
     ref = run(N=5, edges=edges, leaders={2}, eps=offsets, arms=[(*a, 9.81) for a in arms], lengths=drawn_lengths(exp),
               T=3.0, dt=exp.dt, P=lambda k: g.P_at(k, 2, exp.dt)[0], f_q=exp.q_filter.f_q, normalise=g.normalise,
               loop_gain=g.loop_gain, estimate=True, hold_start=True, extend=True, **rates(g, exp.dt))
-    for r in rows:
-        want, S_k = ref[r["iteration"] - 1]
-        assert r["samples"] == S_k
-        for m in METRICS:
-            assert r[m] == pytest.approx(want[r["agent"] - 1][m], rel=1e-6), (r["iteration"], r["agent"], m)
+    check(rows, tmp_path, ref)

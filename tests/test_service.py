@@ -224,7 +224,19 @@ def test_a_neighbours_first_state_of_a_trial_run_again_is_kept_when_it_comes_bef
     co.start(2)
     bus.poll()
     assert co.complete()
-    assert {r["status"] for r in co.result().rows(exp.dt)} == {"complete"}
+    result = co.result()
+    assert {r["status"] for r in result.rows(exp.dt)} == {"complete"}
+    # run again from the profiles it started from, the trial gives the numbers recorded for it
+    from dilic.agents.results import metrics_csv
+
+    recorded = (tmp_path / "metrics.csv").read_text().splitlines(keepends=True)
+    again = metrics_csv(result.rows(exp.dt)).splitlines(keepends=True)
+    assert again[0] == recorded[0] and again[1:] == [ln for ln in recorded[1:] if ln.startswith("2,")]
+    trial = read(tmp_path).trial(2)
+    for i, a in result.agents.items():
+        for name in ("q", "qd", "tau", "alpha", "theta", "sigma", "r"):
+            np.testing.assert_array_equal(getattr(a.report, name), trial[f"agent{i}/{name}"], err_msg=(i, name))
+        np.testing.assert_array_equal(a.gamma, trial[f"agent{i}/gamma"], err_msg=(i, "gamma"))
 
 
 def test_a_neighbours_late_state_of_the_trial_that_just_ended_is_not_a_refusal():

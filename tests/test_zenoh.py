@@ -206,8 +206,43 @@ def test_ctrl_c_on_dilic_run_ends_every_process(procs, tmp_path, to_group, sig):
     p = procs.start("run", "--iterations", "50", "--out", str(tmp_path / "run"), name="run")
     wait_until(lambda: (tmp_path / "run" / "metrics.csv").exists(), 120, "the first trial to finish")
     (os.killpg if to_group else os.kill)(p.pid, getattr(signal, sig))
-    procs.wait(p, 30)
+    assert procs.wait(p, 30) == 130, procs.log(p)
+    assert "interrupted: trials 1-" in procs.log(p) and "dilic run --resume" in procs.log(p), procs.log(p)
     wait_until(lambda: no_process_left(p), 15, "every agent process to exit")
+
+
+def test_ctrl_c_on_dilic_run_in_a_trial_then_resume_gives_the_bytes_of_an_uninterrupted_run(procs, tmp_path):
+    """Ctrl-C (SIGINT to the process group, as a terminal sends it) while both agents are
+    inside trial 2, then `dilic run --resume`: metrics.csv and the trials are simulate's."""
+    import json
+    import signal
+
+    from dilic.agents.results.folder import trial_file
+
+    from .teamwatch import TeamWatch, endpoint_of
+
+    args = ["--iterations", "3", "--dt", "0.002", "--seed", "7"]
+    out = tmp_path / "run"
+    p = procs.start("run", *args, "--no-plots", "--verbose", "--out", str(out), name="run")
+    wait_until(lambda: endpoint_of(procs.log(p)), 60, "dilic run to print its endpoint")
+    with TeamWatch(endpoint_of(procs.log(p))) as watch:
+        seen = watch.wait_at(2, 500, 120)
+        os.killpg(p.pid, signal.SIGINT)
+    assert procs.wait(p, 30) == 130, procs.log(p)
+    wait_until(lambda: no_process_left(p), 15, "every agent process to exit")
+    log = procs.log(p)
+    assert "interrupted: trials 1-1 of 3 are recorded" in log and f"dilic run --resume {out}" in log.replace("\n", ""), log
+    # where it landed: inside trial 2 (past its sample 500, before its end was recorded)
+    drawn = int(next(ln for ln in log.splitlines() if "trial 2: started" in ln).split(", ")[1].split()[0])
+    assert all(st.sample < drawn for st in seen.values()), (seen, drawn)
+    assert not trial_file(out, 2).exists()
+    assert [json.loads(ln)["record"] for ln in (out / "manifest.jsonl").read_text().splitlines()] == ["run", "trial"]
+    again = procs.start("run", "--resume", str(out), "--no-plots", "--verbose", name="again")
+    assert procs.wait(again, 180) == 0, procs.log(again)
+    assert "trial 1: started" not in procs.log(again) and "trial 2: started" in procs.log(again)
+    assert (out / "metrics.csv").read_text() == sim_metrics(args, tmp_path)
+    assert trial_files(out) == trial_files(tmp_path / "sim")
+    wait_until(lambda: no_process_left(again), 15, "every agent process to exit")
 
 
 EXAMPLES = ["three_link", "panda", "paper_mujoco"]

@@ -58,9 +58,18 @@ def sleep_until(t: int, spin: int = 0) -> None:
         os.sched_yield()
 
 
+def _threads() -> list[int]:
+    """The ids of this process's threads (Linux: /proc/self/task; elsewhere none known)."""
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except (FileNotFoundError, ValueError):
+        return []
+
+
 def prepare(*, rt_priority: int | None = None, cpus: list[int] | None = None) -> list[str]:
     """Set up the calling thread for paced work: timer slack of 1 ns, and if asked
-    SCHED_FIFO at ``rt_priority`` and the CPUs ``cpus``. Returns what could not be
+    SCHED_FIFO at ``rt_priority`` (this thread only) and the CPUs ``cpus`` (every
+    thread of the process, and those it starts later). Returns what could not be
     done, each with what it needs (the agent runs on without it)."""
     problems = []
     if _LIBC is not None:
@@ -68,6 +77,13 @@ def prepare(*, rt_priority: int | None = None, cpus: list[int] | None = None) ->
     if cpus:
         try:
             os.sched_setaffinity(0, cpus)
+            # and every thread the process already has (numpy's import starts OpenBLAS's
+            # worker, before this runs): threads started later inherit the affinity
+            for tid in _threads():
+                try:
+                    os.sched_setaffinity(tid, cpus)
+                except ProcessLookupError:  # ended meanwhile
+                    pass
         except (OSError, ValueError) as err:
             problems.append(f"CPU affinity {cpus}: {err} (give CPUs this machine has: 0..{os.cpu_count() - 1})")
     if rt_priority is not None:
