@@ -1,6 +1,7 @@
 """Configuration: the paper's default, TOML round trip, overrides and refusals."""
 
 import tomllib
+from pathlib import Path
 
 import pytest
 
@@ -153,6 +154,33 @@ def test_default_gain_a_ramp_on_request_and_the_exact_law():
     x = config.load(None, ["gains.P=12"], exact=True)
     assert x.q_filter.f_q == 0.0
     assert {x.gains.P_at(k, 2)[0] for k in (1, 5, 50)} == {12.0}
+
+
+def test_eta_sigma_and_f_q_default_by_the_teams_arms_and_say_what_is_in_force(tmp_path):
+    """Two-link teams: eta_sigma 1, f_q 10 Hz; a team with a URDF arm: 4 and 20 Hz (the
+    real-arm suite's screen, docs/learning.md). config show prints the values in force,
+    which load back; a value given is kept; --exact-law is the paper's (0.1, no filter),
+    from a results folder's config.toml too, where the defaults stand written out."""
+    from dilic.agents.services.coordinator import agent_slice
+
+    three = Path(__file__).parent.parent / "examples" / "three_link.toml"
+    two, urdf = config.load(None), config.load(three)
+    assert (two.gains.eta_sigma, two.q_filter.f_q) == (1.0, 10.0)
+    assert (urdf.gains.eta_sigma, urdf.q_filter.f_q) == (4.0, 20.0)
+    text = urdf.to_toml()
+    assert 'eta_sigma = 4.0' in text and 'f_q = 20.0' in text
+    assert config.parse(tomllib.loads(text)) == urdf
+    given = config.load(three, ["gains.eta_sigma=2", "q_filter.f_q=15"])
+    assert (given.gains.eta_sigma, given.q_filter.f_q) == (2.0, 15.0)
+    for exp in (config.load(three, exact=True), config.load(None, exact=True)):
+        assert (exp.gains.eta_sigma, exp.q_filter.f_q) == (0.1, 0.0)
+    (tmp_path / "shown.toml").write_text(text)  # the defaults written out, as in a results folder
+    assert config.load(tmp_path / "shown.toml") == urdf
+    shown = config.load(tmp_path / "shown.toml", exact=True)
+    assert (shown.gains.eta_sigma, shown.q_filter.f_q) == (0.1, 0.0)
+    c = agent_slice(urdf, 1)
+    assert (c.eta_sigma, c.q_filter.f_q) == (4.0, 20.0)
+    assert agent_slice(two, 1).eta_sigma == 1.0
 
 
 def test_the_exact_law_has_none_of_the_defaults_additions_and_the_papers_rates():

@@ -214,7 +214,10 @@ class Gains(Strict):
     # from gamma_hat, a leader (which has no r_hat) was the worst agent of most teams
     # with the paper's rates (docs/learning.md). --exact-law: the paper's 0.1.
     eta_theta: float = Field(default=0.5, ge=0)  # rate of theta_hat
-    eta_sigma: float = Field(default=1.0, ge=0)  # rate of sigma_hat
+    # eta_sigma omitted: ETA_SIGMA_TWO_LINK for a team of two-link arms, ETA_SIGMA_URDF for
+    # a team with a URDF arm (its learning of the disturbance at the suite's rate was the
+    # slowest part on the real-arm suite; docs/learning.md, Real arms)
+    eta_sigma: float | None = Field(default=None, ge=0)  # rate of sigma_hat
     eta_r: float = Field(default=10.0, ge=0)  # rate of r_hat (followers)
     # The law uses delta_i / (d_i + l_i), d_i + l_i being the sum of agent i's own
     # weights: its feedback and learning then act on about gamma_i however many
@@ -309,7 +312,14 @@ class Bounds(Strict):
 class QFilter(Strict):
     """Zero-phase low-pass of the learned profiles between trials (section 5b)."""
 
-    f_q: float = Field(default=10.0, ge=0)  # cut-off [Hz]; 0 = off, the paper's exact law
+    # cut-off [Hz]; 0 = off, the paper's exact law. Omitted: F_Q_TWO_LINK for a team of
+    # two-link arms (ALGORITHM.md's 10 Hz), F_Q_URDF for a team with a URDF arm, whose
+    # light links need the faster start of a trial learned (docs/learning.md, Real arms)
+    f_q: float | None = Field(default=None, ge=0)
+
+
+F_Q_TWO_LINK, F_Q_URDF = 10.0, 20.0
+ETA_SIGMA_TWO_LINK, ETA_SIGMA_URDF = 1.0, 4.0
 
 
 def _paper_agents() -> list[AgentSpec]:
@@ -497,6 +507,13 @@ def _check_experiment(e: Experiment) -> None:
         raise ValueError(
             f"bounds: alpha_min = {e.bounds.alpha_min} is not below alpha_max = {e.bounds.alpha_max}"
         )
+    # the defaults that depend on the team's arms, resolved here: config show prints them
+    urdf = any(e.arm_of(a.id).model == "urdf" for a in e.agents)
+    if e.q_filter.f_q is None:
+        object.__setattr__(e, "q_filter", QFilter(f_q=F_Q_URDF if urdf else F_Q_TWO_LINK))
+    if e.gains.eta_sigma is None:
+        object.__setattr__(e, "gains", e.gains.model_copy(
+            update={"eta_sigma": ETA_SIGMA_URDF if urdf else ETA_SIGMA_TWO_LINK}))
     if e.q_filter.f_q > 0 and not 2 * e.q_filter.f_q * e.dt < 1:
         raise ValueError(
             f"q_filter.f_q = {e.q_filter.f_q} Hz is at or above the Nyquist frequency "
@@ -619,7 +636,9 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["input_scale"] = "unit"
         gains["theta0"] = "zero"
         for name, paper in PAPER_RATES.items():  # the paper's rates, unless the user chose others
-            if gains.get(name, getattr(Gains(), name)) == getattr(Gains(), name):
+            # (a default, printed in a results folder's config.toml, is not a choice)
+            defaults = {getattr(Gains(), name)} | ({ETA_SIGMA_TWO_LINK, ETA_SIGMA_URDF} if name == "eta_sigma" else set())
+            if gains.get(name, getattr(Gains(), name)) in defaults:
                 gains[name] = paper
         data["q_filter"] = {"f_q": 0.0}
     return parse(data)
