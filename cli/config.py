@@ -42,7 +42,7 @@ def check(
         return
     first = preflight.first_trial(exp)
     if not first.failed:
-        typer.echo(f"trial 1, dry-run on the arms' models: {first.samples} of {first.samples} samples, {first.status}")
+        typer.echo(f"trial 1, dry-run on the arms' models: {first.samples} of {first.of} samples, {first.status}")
         return
     err_console.print(f"[bold red]warning:[/] trial 1, dry-run on the arms' models, ends at sample {first.samples} "
                       f"of {first.of}: {first.status}. {first.why}. The law learns on from what each trial "

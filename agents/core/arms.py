@@ -225,6 +225,11 @@ class UrdfModel:
         M = np.triu(M) + np.triu(M, 1).T
         return [[float(x) for x in row] for row in M]
 
+    def gravity(self, q: list[float]) -> list[float]:
+        """G(q) [N m] (n,)."""
+        return [float(x) for x in self._pin.computeGeneralizedGravity(self.model, self.data,
+                                                                      np.asarray(q, dtype=np.float64))]
+
     def limits(self) -> tuple[list[float], list[float], list[float]]:
         """q_min, q_max [rad] and speed limits [rad/s] of the URDF (its own where finite
         and given, else -pi, pi and 10 rad/s)."""
@@ -340,9 +345,7 @@ def gravity(arm, q: list[float]) -> list[float]:
         from .plant import gravity as two_link_gravity
 
         return [float(x) for x in two_link_gravity(_two_link(arm), list(q))]
-    model = urdf_model(arm)
-    G = model._pin.computeGeneralizedGravity(model.model, model.data, np.asarray(q, dtype=np.float64))
-    return [float(x) for x in G]
+    return urdf_model(arm).gravity(q)
 
 
 def build(arm, dt: float, tab: np.ndarray) -> tuple[ArmModel, Plant]:

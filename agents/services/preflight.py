@@ -10,6 +10,7 @@ learned accelerate it, against how fast the law's feedback answers.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from dataclasses import dataclass
@@ -44,12 +45,9 @@ def dry_runnable(exp: Experiment) -> bool:
 def first_trial(exp: Experiment) -> FirstTrial:
     """Trial 1 of ``exp`` at its full length T, in memory (:func:`dry_runnable` first)."""
     one = exp.model_copy(update={"iterations": 1, "trial_length": Fixed()})
-    rows = simulate(experiment=one)
-    status, samples = rows[0]["status"], rows[0]["samples"]
-    first = FirstTrial(samples=samples, of=exp.samples, status=status, why="")
-    if not first.failed:
-        return first
-    return FirstTrial(samples=samples, of=exp.samples, status=status, why=explain(exp, status))
+    row = simulate(experiment=one)[0]
+    first = FirstTrial(samples=row["samples"], of=exp.samples, status=row["status"], why="")
+    return dataclasses.replace(first, why=explain(exp, first.status)) if first.failed else first
 
 
 _JOINT = re.compile(r"agent (\d+), \|q(\d+)(')?\|")
@@ -66,16 +64,19 @@ def explain(exp: Experiment, status: str) -> str:
     cfg = agent_slice(exp, i)
     arm = cfg.arm
     q = list(cfg.initial_q)
-    M = np.array(arms.inertia_matrix(arm, q))
+    # a URDF arm's model built once, for its M, G and joint names
+    model = arms.urdf_model(arm) if arm.model == "urdf" else None
+    M = np.array(model.inertia_matrix(q) if model is not None else arms.inertia_matrix(arm, q))
     Minv = np.linalg.inv(M)
     times = np.linspace(0.0, exp.T, 2001)
     d = cfg.disturbance.array(times)  # (t, n) [N m]
     a_d = float(np.max(np.abs(d @ Minv.T)[:, j]))
     d_j = float(np.max(np.abs(d[:, j])))
-    a_g = 0.0 if cfg.theta0 is not None else float(abs((Minv @ np.array(arms.gravity(arm, q)))[j]))
+    G = model.gravity(q) if model is not None else arms.gravity(arm, q)
+    a_g = 0.0 if cfg.theta0 is not None else float(abs((Minv @ np.array(G))[j]))
     P = exp.gains.P_at(1, len(q), exp.dt)[j]
     limit = arm.qd_max[j]
-    name = (arm.joints or (arms.urdf_model(arm).joints if arm.model == "urdf" else arms.TWO_LINK_JOINTS))[j]
+    name = (model.joints if model is not None else arms.TWO_LINK_JOINTS)[j]
     a = a_d + a_g
     head = (f"agent {i}'s joint {j + 1} ({name}): its inertia at the start pose is {M[j, j]:.3g} kg m^2; "
             f"the disturbance d (up to {d_j:.3g} N m on it) accelerates it at up to {a_d:.3g} rad/s^2"
