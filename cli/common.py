@@ -55,10 +55,14 @@ def load_experiment(config: Path | None, sets: list[str] | None, iterations: int
         raise  # unreachable
 
 
-def results_folder(out: Path | None, name: str) -> Path:
+def results_folder(out: Path | None, name: str, command: str | None = None) -> Path:
     """``out``, or a new default folder for ``name``, created now: a folder that
-    cannot be created is refused before anything starts."""
+    cannot be created, or (``command``: the one that writes a run there) that already
+    holds a run, is refused before anything starts."""
     out = out or default_out(name)
+    if command and any((out / f).exists() for f in ("metrics.csv", "manifest.jsonl")):
+        fail(f"--out {out} already holds a run; choose another --out, or continue that run with "
+             f"`dilic {command} --resume {out}`")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except FileExistsError:

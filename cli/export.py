@@ -19,8 +19,10 @@ def export(
     folder: Annotated[Path, typer.Argument(help="A results folder written by dilic simulate or dilic run.")],
     mat: Annotated[Path, typer.Option("--mat", help="The MATLAB file to write (.mat, compressed).")],
 ) -> None:
-    """Write a results folder as one MATLAB .mat file: per trial and agent t, q, q', tau_l,
-    tau, gamma, delta and the profiles, with the resolved configuration, the metrics and the units."""
+    """Write a results folder as one MATLAB .mat file, every number a double: per trial its
+    time t, the profiles' time t_profile, the reference q0 and Lambda, and per agent q, q',
+    tau_l, tau, gamma, delta and the profiles; with dt, T, the agents, leaders, edges,
+    offsets and joint names, the resolved configuration, the metrics and the units."""
     from dilic.agents.results.export import write_mat
 
     try:
@@ -33,4 +35,4 @@ def export(
         n = write_mat(res, mat)
     except OSError as err:
         fail(f"--mat {mat}: cannot write it ({err.strerror})")
-    console.print(f"{mat}: {len(res.rows)} metrics rows, the time series of {n} trials, config and units")
+    console.print(f"{mat}: {len(res.rows)} metrics rows, the time series of {n} trials, the experiment and units")

@@ -165,7 +165,7 @@ def coordinator(
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     rate = _rate(exp, rate, paced)  # refused before a results folder is made
     if resume is None:
-        out = results_folder(out, exp.name)
+        out = results_folder(out, exp.name, "coordinator")
         console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
     with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout, lowlatency=lowlatency) as bus:
         try:
@@ -194,9 +194,11 @@ def agent(
     """Run one manipulator; it gets its configuration from the coordinator (and, for a
     paced run, its rate: --rate is the coordinator's)."""
     from dilic.agents.transport import realtime
+    from dilic.agents.services.launch import die_with_parent
     from dilic.agents.services.node import default_checkpoint, run_agent
 
     _logging(verbose)
+    die_with_parent()
     checkpoint = checkpoint or default_checkpoint(experiment, id)
     cpu_list = None
     if cpus:
@@ -251,7 +253,7 @@ def run(
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     rate = _rate(exp, rate, paced)  # refused before a results folder is made
     if resume is None:
-        out = results_folder(out, exp.name)
+        out = results_folder(out, exp.name, "run")
     try:
         with trial_progress(exp.iterations, waiting="waiting for agents",
                             done=writer.recorded if writer is not None else 0) as on_trial:
@@ -435,7 +437,8 @@ def record(
             fail(str(err))
         ended = []
         bus.subscribe(keys.end(experiment), lambda key, msg: ended.append(msg) if isinstance(msg, End) else None)
-        console.print(f"recording dilic/{experiment}/** to {out}")
+        console.print(f"recording dilic/{experiment}/** to {out}, on this host's clock (no message on the wire "
+                      "carries dt; the coordinator's --record is on the simulated time)")
         deadline = None if duration is None else time.monotonic() + duration
         while not stop.is_set() and not ended and (deadline is None or time.monotonic() < deadline):
             bus.idle(0.05)
@@ -454,7 +457,8 @@ def replay(
     listen: ListenOpt = None, connect: ConnectOpt = None, zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None,
     speed: Annotated[float, typer.Option(min=1e-6, help="Times faster than recorded.")] = 1.0,
 ) -> None:
-    """Publish a recording again, with its original timing (for a viewer, or to test a tool)."""
+    """Publish a recording again with its recorded timing, from its first trial's start (a
+    coordinator's --record: its simulated time, a trial of T s in T s), for a viewer or to test a tool."""
     from dilic.agents.results.recording import replay as replay_file
 
     if not file.is_file():

@@ -51,7 +51,7 @@ def simulate(
                       f"of {exp.iterations}")
     else:
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
-        out = results_folder(out, exp.name)
+        out = results_folder(out, exp.name, "simulate")
         console.print(f"experiment [bold]{exp.name}[/]: {len(exp.agents)} agents, {exp.iterations} iterations, "
                       f"dt = {exp.dt} s, T = {exp.T} s -> {out}")
     try:

@@ -119,6 +119,21 @@ def test_a_folder_given_as_config_or_an_out_that_cannot_be_made_is_one_line_erro
         assert res.exception is None or isinstance(res.exception, SystemExit), (args, repr(res.exception))
 
 
+def test_an_out_that_holds_a_run_is_refused_before_anything_starts_with_the_commands_own_resume(tmp_path):
+    out = tmp_path / "run"
+    assert runner.invoke(app, ["simulate", *SHORT, "--iterations", "1", "--out", str(out), "--no-plots"]).exit_code == 0
+    before = (out / "metrics.csv").read_text()
+    res = runner.invoke(app, ["simulate", *SHORT, "--out", str(out), "--no-plots"])
+    assert res.exit_code == 2, res.output
+    text = " ".join(res.output.split())
+    assert f"continue that run with `dilic simulate --resume {out}`" in text, text
+    assert "experiment" not in text and "coordinator" not in text, text  # no header, no progress: refused first
+    assert (out / "metrics.csv").read_text() == before
+    res = runner.invoke(app, ["simulate", "--resume", str(tmp_path)])
+    text = " ".join(res.output.split())
+    assert res.exit_code == 2 and "`dilic simulate`, `dilic run` or `dilic coordinator`" in text, text
+
+
 def test_export_writes_a_mat_file_that_scipy_reads_back_with_the_npz_numbers(tmp_path):
     import numpy as np
     from scipy.io import loadmat

@@ -196,3 +196,22 @@ def test_the_exact_law_has_none_of_the_defaults_additions_and_the_papers_rates()
     e = config.load(None, exact=True)
     assert not agent_slice(e, 2).estimate and not agent_slice(e, 2).hold_start
     assert agent_slice(config.load(None), 2).estimate
+
+
+def test_a_bad_value_is_refused_in_dilics_words_not_pydantics():
+    """The value given and what is wanted, one line per field: no branch names of
+    pydantic's unions ('gains.P.float'), no regular expressions."""
+    cases = {
+        "gains.P=abc": "gains.P: 'abc' is not valid here; give a number or a list of numbers",
+        'gains.input_scale="foo"': "gains.input_scale: 'foo' is not valid here; give one of 'unit', 'inertia', "
+                                   "'full' or a list of numbers",
+        "iterations=abc": "iterations: 'abc' is not a whole number",
+        "gains.normalise=3": "gains.normalise: 3 is not true or false",
+        'arm.model="x"': "arm.model: 'x' is not one of: 'two_link', 'urdf'",
+        'disturbance.joints=[{terms=[{amplitude=1.0,freq_hz=1.0,fn="cosine"}]}]':
+            "disturbance.joints.0.terms.0.fn: 'cosine' is not one of: sin, cos",
+    }
+    for override, line in cases.items():
+        with pytest.raises(ConfigError) as err:
+            config.load(None, [override])
+        assert str(err.value) == f"invalid configuration:\n  {line}", (override, str(err.value))

@@ -191,3 +191,38 @@ def test_dilic_run_killed_outright_resumes_from_its_folder_to_the_numbers_of_a_c
     assert "trial 1: started" not in log and "trial 2: started" in log  # the unrecorded trial runs again
     assert (out / "metrics.csv").read_text() == simulated_metrics(args, tmp_path / "sim")
     assert trial_files(out) == trial_files(tmp_path / "sim")
+
+
+def children(pid: int) -> list[int]:
+    """The pids whose parent is ``pid`` (from /proc)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rpartition(")")[2].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_agents_of_a_dilic_run_killed_with_sigkill_end_with_it(procs, tmp_path):
+    # SIGKILL (or the OOM killer) ends `dilic run` with no chance to end its agents:
+    # they end themselves, cleanly, instead of waiting for a coordinator that is gone.
+    run = procs.start("run", "--iterations", "50", "--dt", "0.002", "--out", str(tmp_path / "run"),
+                      "--verbose", name="run")
+    wait_until(lambda: "trial 1: started" in procs.log(run), 120, "trial 1 to start")
+    agents = children(run.pid)
+    assert len(agents) == 2 and all(alive(a) for a in agents), agents
+    run.send_signal(signal.SIGKILL)  # the run alone, not its process group
+    run.wait()
+    wait_until(lambda: not any(alive(a) for a in agents), 15, "the agents of the killed run to end")

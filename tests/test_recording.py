@@ -71,52 +71,76 @@ def test_a_replay_publishes_the_recorded_messages_in_order(tmp_path):
     assert n == rec.messages and [k for k, _ in out.log] == [r.key for r in recorded]
 
 
-def test_a_websocket_client_receives_the_teams_states_from_the_foxglove_server():
-    import asyncio
-    import struct
+def test_a_coordinators_recording_is_on_the_simulated_time_and_replays_at_its_pace(tmp_path):
+    """Trial k's sample s at ((k - 1) S + s) dt, each state with its trial time t = s dt,
+    the file saying so; a replay plays that time line. A recorder without the
+    experiment (a plain `dilic record`: no message carries dt) keeps the wall clock."""
+    import time
 
-    websockets = pytest.importorskip("websockets")
-    pytest.importorskip("foxglove")
-    from dilic.agents.results.live import FoxgloveServer
-    from dilic.protocol.messages import AgentState
+    from mcap.reader import make_reader
 
-    from .procs import free_port
-
+    exp = experiment("iterations=2", "dt=0.002", "T=1.0", 'trial_length={kind="uniform", low=0.5, high=1.0}')
     bus = InMemoryBus()
-    server = FoxgloveServer(free_port(), "paper", bus)
-    state = lambda s: AgentState(experiment="paper", iteration=1, sample=s, agent=1, q=[0.1, 0.2],  # noqa: E731
-                                 qd=[0.0, 0.0], tau_l=[0.0, 0.0], gamma_hat=[0.0, 0.0])
-    bus.publish("dilic/paper/agent/1/state", state(0))  # the channel exists once a message came
+    rec = recording.Recorder(tmp_path / "run.mcap", exp.name, bus, experiment=exp)
+    plain = recording.Recorder(tmp_path / "plain.mcap", exp.name, bus)
+    before = time.time_ns()
+    simulate(experiment=exp, bus=bus, engine="services")
+    after = time.time_ns()
+    rec.close()
+    plain.close()
+    ns = lambda k, s: round(((k - 1) * exp.samples + s) * exp.dt * 1e9)  # noqa: E731
+    with open(tmp_path / "run.mcap", "rb") as f:
+        reader = make_reader(f)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        kinds = set()
+        for _, channel, m in reader.iter_messages(log_time_order=False):
+            data = json.loads(m.data)
+            kinds.add(kind := data["kind"])
+            k = data["iteration"]
+            expected = {"state": lambda: ns(k, data["sample"]), "trial_start": lambda: ns(k, 0)}.get(
+                kind, lambda: ns(k, data["samples"]))()  # an end, a halt, a report: after its last sample
+            assert m.log_time == m.publish_time == expected, (channel.topic, data.get("sample"))
+            if kind == "state":
+                assert data["t"] == data["sample"] * exp.dt
+    assert kinds == {"state", "trial_start", "trial_end", "halted", "report"}
+    assert meta["dilic.time"] == {"clock": "simulated", "dt": "0.002", "samples": "500"}
+    _, msgs = recording.read(tmp_path / "run.mcap")
+    times = [r.time_ns for r in msgs]
+    span = (times[-1] - times[0]) / 1e9  # from trial 1's start to trial 2's last report
+    assert span > 1.0 and times == sorted(times)
+    start = time.monotonic()
+    recording.replay(tmp_path / "run.mcap", InMemoryBus(), speed=4.0)
+    assert span / 4 - 0.01 <= time.monotonic() - start < span / 4 + 1.0
+    with open(tmp_path / "plain.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert {m.name: m.metadata for m in reader.iter_metadata()} == {"dilic.time": {"clock": "wall"}}
+        assert all(before <= m.log_time <= after for _, _, m in reader.iter_messages())
+
+
+def test_a_replay_of_a_resumed_runs_recording_starts_at_its_first_trial(tmp_path):
+    """A resumed coordinator records from trial k on, at (k - 1) T: the agents' hellos
+    before it go at once, not (k - 1) T earlier."""
+    import time
+
+    from dilic.protocol.messages import AgentState, Hello, TrialStart
+
+    exp = experiment("iterations=9", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
+    bus = InMemoryBus()
+    rec = recording.Recorder(tmp_path / "resumed.mcap", exp.name, bus, experiment=exp)
+    bus.publish("dilic/paper/agent/1/hello", Hello(experiment="paper", agent=1, heard=[2]))
+    bus.publish("dilic/paper/trial/start", TrialStart(experiment="paper", iteration=8, samples=500, M_d=[1, 1],
+                                                      C_d=[15.5, 15.5], K_d=[7.5, 7.5], P=[10, 10]))
+    for s in (0, 50):  # 0.1 s of the trial
+        bus.publish("dilic/paper/agent/1/state", AgentState(
+            experiment="paper", iteration=8, sample=s, agent=1, q=[0.0, 0.0], qd=[0.0, 0.0], tau_l=[0.0, 0.0],
+            gamma_hat=[0.0, 0.0]))
     bus.poll()
-
-    async def client():
-        async with websockets.connect(f"ws://127.0.0.1:{server.port}", subprotocols=["foxglove.sdk.v1"]) as ws:
-            channels = {}
-            while "dilic/paper/agent/1/state" not in channels:
-                msg = json.loads(await asyncio.wait_for(ws.recv(), 5))
-                if msg.get("op") == "advertise":
-                    channels.update({c["topic"]: c for c in msg["channels"]})
-            ch = channels["dilic/paper/agent/1/state"]
-            assert ch["encoding"] == "json" and json.loads(ch["schema"])["title"] == "AgentState"
-            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": ch["id"]}]}))
-            await asyncio.sleep(0.3)
-            for s in (1, 2, 3):
-                bus.publish("dilic/paper/agent/1/state", state(s))
-                bus.poll()
-            got = []
-            while len(got) < 3:
-                data = await asyncio.wait_for(ws.recv(), 5)
-                if isinstance(data, bytes) and data[0] == 1:  # a message data frame
-                    sub, _t = struct.unpack_from("<IQ", data, 1)
-                    assert sub == 7
-                    got.append(json.loads(data[13:]))
-            return got
-
-    try:
-        got = asyncio.run(client())
-    finally:
-        server.close()
-    assert [m["sample"] for m in got] == [1, 2, 3] and got[0]["q"] == [0.1, 0.2]
+    rec.close()
+    _, msgs = recording.read(tmp_path / "resumed.mcap")
+    assert [r.time_ns for r in msgs] == [0, 7_000_000_000, 7_000_000_000, 7_100_000_000]
+    start = time.monotonic()
+    assert recording.replay(tmp_path / "resumed.mcap", InMemoryBus()) == 4
+    assert 0.1 - 0.01 <= time.monotonic() - start < 1.0  # the trial's 0.1 s, not 7 s before it
 
 
 def test_a_recorder_waits_for_the_reports_that_arrive_after_the_end(tmp_path):

@@ -59,7 +59,7 @@ def test_resume_takes_the_recorded_trials_from_the_manifest_and_rewrites_metrics
 
 def test_resume_refuses_a_changed_config_and_a_new_run_refuses_the_folder(tmp_path):
     exp, out = _folder(tmp_path, iterations=1)
-    with pytest.raises(ConfigError, match="continue it with `dilic coordinator --resume"):
+    with pytest.raises(ConfigError, match="continue that run with --resume"):
         ResultsWriter(out, exp)
     (out / "config.toml").write_text((out / "config.toml").read_text().replace("iterations = 1", "iterations = 2"))
     with pytest.raises(ConfigError, match="config.toml was changed after the run started"):

@@ -560,8 +560,41 @@ def _check_damping(e: Experiment, a: AgentSpec) -> None:
 # loading, with errors a person can act on
 
 
+_EXPECTED = {"float_parsing": "a number", "float_type": "a number", "int_parsing": "a whole number",
+             "int_type": "a whole number", "int_from_float": "a whole number", "bool_parsing": "true or false",
+             "bool_type": "true or false", "list_type": "a list", "string_type": "a string", "dict_type": "a table",
+             "model_type": "a table"}
+
+
+def _branch(part: object) -> bool:
+    """A part of a pydantic location that names a branch of a union ('float',
+    'list[float]', "literal['unit','full']"), not a field."""
+    return isinstance(part, str) and (part in ("float", "int", "str", "bool") or "[" in part)
+
+
+def _message(item: dict) -> str:
+    """One error in dilic's words: what was given, and what is expected."""
+    kind, given = item["type"], item.get("input")
+    shown = f"{given!r}" if isinstance(given, (str, int, float, bool)) and not isinstance(given, dict) else ""
+    ctx = item.get("ctx") or {}
+    if kind == "extra_forbidden":
+        return f"unknown field '{item['loc'][-1]}'; remove it or check its spelling"
+    if kind == "union_tag_invalid":
+        return f"{item['msg']}; give kind = \"mixture\", \"fixed\", \"uniform\" or \"truncnormal\""
+    if kind == "string_pattern_mismatch":
+        m = re.fullmatch(r"\^\(([\w|]+)\)\$", str(ctx.get("pattern", "")))
+        if m:
+            return f"{shown} is not one of: {', '.join(m.group(1).split('|'))}"
+    if kind == "literal_error":
+        return f"{shown} is not one of: {ctx.get('expected', '')}".replace(" or ", ", ")
+    if kind in _EXPECTED:
+        return f"{shown} is not {_EXPECTED[kind]}" if shown else f"expected {_EXPECTED[kind]}"
+    return item["msg"].removeprefix("Value error, ")
+
+
 def _describe(err: ValidationError, data: dict[str, Any] | None = None) -> str:
-    lines = []
+    lines: list[str] = []
+    unions: dict[str, list[dict]] = {}  # a value no branch of a union took: one line for all its branches
     agents = data.get("agents") if isinstance(data, dict) else None
     for item in err.errors():
         where = list(item["loc"])
@@ -570,13 +603,29 @@ def _describe(err: ValidationError, data: dict[str, Any] | None = None) -> str:
                 and where[1] < len(agents) and isinstance(agents[where[1]], dict) \
                 and isinstance(agents[where[1]].get("id"), int):
             where[1] = agents[where[1]]["id"]
-        loc = ".".join(str(p) for p in where)
-        msg = item["msg"].removeprefix("Value error, ")
-        if item["type"] == "extra_forbidden":
-            msg = f"unknown field '{item['loc'][-1]}'; remove it or check its spelling"
-        elif item["type"] == "union_tag_invalid":
-            msg = f"{msg}; give kind = \"mixture\", \"fixed\", \"uniform\" or \"truncnormal\""
-        lines.append(f"{loc}: {msg}" if loc else msg)
+        branch = len(where) > 1 and _branch(where[-1]) and len(item["loc"]) == len(where)
+        loc = ".".join(str(p) for p in (where[:-1] if branch else where))
+        if branch:
+            if loc not in unions:
+                unions[loc] = []
+                lines.append(loc)  # filled in below, in its place
+            unions[loc].append(item)
+        else:
+            lines.append(f"{loc}: {_message(item)}" if loc else _message(item))
+    for i, line in enumerate(lines):
+        if line in unions:
+            items = unions[line]
+            given = items[0].get("input")
+            wants = []
+            for it in items:
+                want = _EXPECTED.get(it["type"])
+                if it["type"] == "literal_error":
+                    want = "one of " + str((it.get("ctx") or {}).get("expected", "")).replace(" or ", ", ")
+                if it["type"] == "list_type" and "list[float]" in str(it["loc"][-1]):
+                    want = "a list of numbers"
+                wants.append(want or it["msg"])
+            shown = f"{given!r}" if isinstance(given, (str, int, float, bool)) else "this value"
+            lines[i] = f"{line}: {shown} is not valid here; give {' or '.join(dict.fromkeys(wants))}"
     return "invalid configuration:\n  " + "\n  ".join(lines)
 
 

@@ -80,7 +80,7 @@ class ResultsWriter:
         for name in ("metrics.csv", "manifest.jsonl"):
             if (self.out / name).exists():
                 raise ConfigError(f"{self.out} already holds a run ({name}); choose another --out, "
-                                  f"or continue it with `dilic coordinator --resume {self.out}`")
+                                  f"or continue that run with --resume {self.out}")
         self.out.mkdir(parents=True, exist_ok=True)
         text = experiment.to_toml(self._copy_model_files(experiment))
         atomic_write_text(self.out / "config.toml", text)
@@ -137,7 +137,7 @@ class ResultsWriter:
         config = out / "config.toml"
         if not config.exists() or not (out / "manifest.jsonl").exists():
             raise ConfigError(f"{out}: no config.toml and manifest.jsonl here; --resume takes the folder "
-                              "of a run started by `dilic coordinator` or `dilic run`")
+                              "of a run that `dilic simulate`, `dilic run` or `dilic coordinator` started")
         text = config.read_text()
         try:
             records = Manifest(out / "manifest.jsonl").read()

@@ -2,11 +2,22 @@
 
 A :class:`Recorder` is a subscriber of its own on ``dilic/<experiment>/**`` (never
 an agent's control loop): every message it receives is written as JSON on one
-MCAP channel per key, with one JSON schema per message kind, so that Foxglove
-and PlotJuggler open the file. A recording made by the coordinator (``--record``
-on ``dilic run`` and ``dilic coordinator``) also holds the experiment, in the
-metadata record ``dilic.experiment``: its metrics can then be recomputed from the
-recording alone (:func:`recorded_metrics`).
+MCAP channel per key, with one JSON schema per message kind (``dilic.<kind>``, the
+names the live view uses too), so that Foxglove and PlotJuggler open the file. A
+recording made by the coordinator (``--record`` on ``dilic run`` and ``dilic
+coordinator``) also holds the experiment, in the metadata record
+``dilic.experiment``: its metrics can then be recomputed from the recording alone
+(:func:`recorded_metrics`).
+
+Time. A recorder that knows the experiment (the coordinator's) stamps every
+message with the team's simulated time (:class:`SimulatedTime`): trial k's sample
+s at ((k - 1) S + s) dt, so that trial k starts at (k - 1) T and the trials follow
+each other on one time line, and each state carries the trial's own time ``t`` =
+s dt in its JSON. Foxglove and PlotJuggler then plot q against time with no
+arithmetic, and a replay plays the run at the pace of its simulation. The
+metadata record ``dilic.time`` says which clock a file holds. A plain `dilic
+record` knows the team only from the wire, where no message carries dt: its
+times are its own wall clock when a message came.
 
 The ``mcap`` package (the format's reference Python library: a writer and a
 reader, pure Python with lz4/zstd) writes and reads the files.
@@ -26,7 +37,9 @@ from pathlib import Path
 import numpy as np
 
 from dilic.protocol import messages as wire
-from dilic.protocol.messages import KINDS, PROTOCOL_VERSION, AgentReport, Message, validate
+from dilic.protocol.messages import (
+    KINDS, PROTOCOL_VERSION, AgentReport, AgentState, Halted, Message, Status, TrialEnd, TrialStart, validate,
+)
 
 from ..config.experiment import Experiment, parse
 from ..core.metrics import TrialResult, agent_result, reference_table
@@ -34,6 +47,7 @@ from ..errors import DilicError
 from ..transport.bus import Bus
 
 EXPERIMENT_METADATA = "dilic.experiment"
+TIME_METADATA = "dilic.time"  # {"clock": "simulated", "dt": ..., "samples": ...} or {"clock": "wall"}
 
 
 def to_json(value):
@@ -88,8 +102,76 @@ def schema_of(cls: type) -> dict:
                          and f.default_factory is dataclasses.MISSING]}
 
 
+TRIAL_TIME = "t"  # the field a recorded or live state adds to the wire's: the trial's time s dt [s]
+
+
+def schema_name(kind: str) -> str:
+    """The schema name of a message kind, in a recording and in the live view."""
+    return f"dilic.{kind}"
+
+
+def recorded_schema(kind: str) -> dict:
+    """The JSON schema of a message kind as recorded and served live: the wire's, and a
+    state's trial time ``t`` (present when the recorder knows dt)."""
+    schema = schema_of(KINDS[kind])
+    if kind == "state":
+        schema["properties"][TRIAL_TIME] = {
+            "type": "number", "description": "the trial's simulated time t_s = sample dt [s] (not on the wire)"}
+    return schema
+
+
+class SimulatedTime:
+    """The team's simulated time of a message, in ns: trial k's sample s at
+    ((k - 1) S + s) dt (trial k starts at (k - 1) T, a short trial leaves the rest of
+    its T empty). A state is at its sample, a trial's start at its sample 0, its end,
+    an agent's halt and report after their last sample; a message of no sample of its
+    own (a hello, a stop, the experiment's end) at the latest time given so far. A
+    message's own time is a function of the message alone, not of the order in which
+    messages came: states over the agents' links and the coordinator's messages over
+    its own get the same times however they interleave."""
+
+    def __init__(self, dt: float, samples: int) -> None:
+        self.dt, self.samples = dt, samples  # [s], S of the nominal trial
+        self.now = 0  # the latest time given [ns]
+
+    def of(self, msg: Message) -> int:
+        own = self._own(msg)
+        if own is None:
+            return self.now
+        self.now = max(self.now, own)
+        return own
+
+    def _own(self, msg: Message) -> int | None:
+        if isinstance(msg, AgentState):
+            s = msg.sample
+        elif isinstance(msg, (TrialEnd, Halted, AgentReport)):
+            s = msg.samples
+        elif isinstance(msg, TrialStart):
+            s = 0
+        elif isinstance(msg, Status) and msg.iteration > 0:
+            s = msg.sample
+        else:
+            return None
+        return round(((msg.iteration - 1) * self.samples + s) * self.dt * 1e9)
+
+    def trial_time(self, msg: AgentState) -> float:
+        """t_s = s dt of a state [s] (ALGORITHM.md section 6)."""
+        return msg.sample * self.dt
+
+
+def recorded_json(msg: Message, clock: SimulatedTime | None) -> bytes:
+    """A message as a recording and the live view hold it: the wire's fields as JSON,
+    and a state's trial time when ``clock`` knows dt."""
+    data = to_json(msg)
+    if clock is not None and isinstance(msg, AgentState):
+        data[TRIAL_TIME] = clock.trial_time(msg)
+    return json.dumps(data).encode()
+
+
 class Recorder:
-    """Writes every message under ``dilic/<name>/`` that ``bus`` delivers to ``path``."""
+    """Writes every message under ``dilic/<name>/`` that ``bus`` delivers to ``path``,
+    stamped with the simulated time when ``experiment`` is given, else with the wall
+    clock (a plain `dilic record`: nothing on the wire carries dt)."""
 
     def __init__(self, path: str | Path, name: str, bus: Bus, experiment: Experiment | None = None) -> None:
         from mcap.writer import Writer
@@ -101,9 +183,14 @@ class Recorder:
             raise DilicError(f"--record {path}: cannot write it ({err.strerror})") from None
         self._writer = Writer(self._file)
         self._writer.start(profile="", library=f"dilic (protocol {PROTOCOL_VERSION})")
+        self.clock = None if experiment is None else SimulatedTime(experiment.dt, experiment.samples)
         if experiment is not None:
             self._writer.add_metadata(EXPERIMENT_METADATA, {"toml": experiment.to_toml(),
                                                             "protocol": str(PROTOCOL_VERSION)})
+            self._writer.add_metadata(TIME_METADATA, {"clock": "simulated", "dt": repr(experiment.dt),
+                                                      "samples": str(experiment.samples)})
+        else:
+            self._writer.add_metadata(TIME_METADATA, {"clock": "wall"})
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._closed = False
@@ -115,13 +202,13 @@ class Recorder:
         kind = msg.kind
         if kind not in self._schemas:
             self._schemas[kind] = self._writer.register_schema(
-                name=f"dilic.{kind}", encoding="jsonschema", data=json.dumps(schema_of(KINDS[kind])).encode())
+                name=schema_name(kind), encoding="jsonschema", data=json.dumps(recorded_schema(kind)).encode())
         if key not in self._channels:
             self._channels[key] = self._writer.register_channel(topic=key, message_encoding="json",
                                                                 schema_id=self._schemas[kind])
-        now = time.time_ns()
+        now = time.time_ns() if self.clock is None else self.clock.of(msg)
         self._writer.add_message(channel_id=self._channels[key], log_time=now, publish_time=now,
-                                 data=json.dumps(to_json(msg)).encode(), sequence=self.messages)
+                                 data=recorded_json(msg, self.clock), sequence=self.messages)
         self.messages += 1
 
     def until_quiet(self, bus: Bus, quiet: float = 1.0, limit: float = 10.0,
@@ -166,6 +253,7 @@ def read(path: str | Path) -> tuple[Experiment | None, Iterator[Recorded]]:
         with open(path, "rb") as f:
             for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
                 data = json.loads(message.data)
+                data.pop(TRIAL_TIME, None)  # the recording's, not the wire's
                 yield Recorded(key=channel.topic, time_ns=message.log_time, message=validate(data["kind"], data))
 
     return exp, messages()
@@ -195,12 +283,18 @@ def recorded_metrics(path: str | Path, experiment: Experiment | None = None) -> 
 
 
 def replay(path: str | Path, bus: Bus, speed: float = 1.0, on_message: Callable[[Recorded], None] | None = None) -> int:
-    """Publish a recording's messages on ``bus`` with their original timing (``speed``
-    times faster); returns how many were published."""
+    """Publish a recording's messages on ``bus`` with their recorded timing (``speed``
+    times faster) from its first trial's start on: the simulated time of a coordinator's
+    recording, so that a trial of T s takes T s, the wall clock of a plain `dilic
+    record`. What came before the first trial (the agents' hellos) goes at once: a
+    resumed run's recording starts at trial k's time, (k - 1) T after its hellos'.
+    Returns how many were published."""
     _, msgs = read(path)
-    start_wall, start_rec, count = time.monotonic(), None, 0
+    start_wall, start_rec, started, count = time.monotonic(), None, False, 0
     for rec in msgs:
-        start_rec = rec.time_ns if start_rec is None else start_rec
+        if start_rec is None or (not started and isinstance(rec.message, TrialStart)):
+            start_wall, start_rec = time.monotonic(), rec.time_ns
+            started = isinstance(rec.message, TrialStart)
         wait = (rec.time_ns - start_rec) / 1e9 / speed - (time.monotonic() - start_wall)
         if wait > 0:
             time.sleep(wait)

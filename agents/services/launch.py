@@ -16,6 +16,7 @@ of that folder) goes on after them.
 from __future__ import annotations
 
 import logging
+import os
 import shutil
 import subprocess
 import sys
@@ -32,6 +33,11 @@ from ..transport.bus import Bus
 from ..transport.ports import free_port
 
 log = logging.getLogger(__name__)
+
+# Set by `dilic run` in its agents' environment: the pid of the run. An agent that
+# finds it ends with that process, even one killed with SIGKILL (or by the OOM
+# killer), which can end nothing itself (:func:`die_with_parent`).
+PARENT_ENV = "DILIC_RUN_PID"
 
 Say = Callable[[str], None]
 
@@ -68,7 +74,7 @@ def coordinate(*, experiment: Experiment, bus: Bus, out: Path, join_timeout: flo
         if foxglove is not None:
             from ..results.live import FoxgloveServer
 
-            server = FoxgloveServer(foxglove, experiment.name, bus)
+            server = FoxgloveServer(foxglove, experiment.name, bus, experiment=experiment)
             say(f"Foxglove: open a connection to ws://127.0.0.1:{server.port}")
         node = CoordinatorNode(experiment=experiment, bus=bus, out=out, resume=resume, rate=rate, hold=hold)
         if node.first > experiment.iterations:
@@ -123,7 +129,8 @@ def run_team(*, experiment: Experiment, out: Path, join_timeout: float = 60.0, r
                     cmd.append("--verbose")
                 if rt_priority is not None:
                     cmd += ["--rt-priority", str(rt_priority)]
-                procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL))
+                procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL,
+                                              env={**os.environ, PARENT_ENV: str(os.getpid())}))
             coordinate(experiment=experiment, bus=bus, out=out, join_timeout=join_timeout, resume=resume,
                        record=record, foxglove=foxglove, rate=rate, hold=hold, on_trial=on_trial, say=say)
     finally:
@@ -161,6 +168,26 @@ def local_team(exp: Experiment, sockets: Path | None = None) -> tuple[str, Path 
         opts[a.id] = ["--mode", "peer", "--lowlatency", "--zenoh-config", str(config), "--connect", endpoint,
                       *(x for j in lower for x in ("--connect", own[j])), "--listen", own[a.id]]
     return endpoint, config, opts
+
+
+def die_with_parent() -> None:
+    """In an agent that `dilic run` started (:data:`PARENT_ENV` in its environment):
+    ask Linux for SIGTERM when that process ends, however it ends, and end now if
+    it has already. SIGTERM is the clean stop (Ctrl-C's path). Elsewhere, and off
+    Linux, nothing."""
+    parent = os.environ.pop(PARENT_ENV, None)
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    PR_SET_PDEATHSIG = 1
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
+        log.warning("cannot ask to end with dilic run (prctl: errno %d): kill this agent by hand if the run "
+                    "is killed", ctypes.get_errno())
+    elif os.getppid() != int(parent):  # the run ended before the request was made
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def end_processes(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
