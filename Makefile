@@ -13,6 +13,7 @@ install: $(STAMP) octave
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "dilic needs Python >= 3.11; set PYTHON=python3.11")'
+	@echo "installing dilic and its dependencies into $(VENV)/ (about 80 s the first time)"
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test,arms,live,cluster]'

@@ -74,6 +74,26 @@ def results_folder(out: Path | None, name: str, command: str | None = None) -> P
     return out
 
 
+def writable_file(flag: str, path: Path | None) -> None:
+    """A file an option will write (``--record FILE``), refused before anything
+    starts when it cannot be: its folder missing or not writable, or a folder there."""
+    if path is None:
+        return
+    folder = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        fail(f"{flag} {path}: a folder; give a file name, e.g. {path / 'run.mcap'}")
+    if not folder.is_dir():
+        fail(f"{flag} {path}: no folder {folder}; create it first, or choose another path")
+    existed = path.exists()
+    try:  # the one test that holds everywhere (root, /proc, read-only mounts): open it
+        with open(path, "ab"):
+            pass
+    except OSError as err:
+        fail(f"{flag} {path}: cannot write this file ({err.strerror}); choose another path")
+    if not existed:
+        path.unlink(missing_ok=True)
+
+
 def default_out(name: str) -> Path:
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     base = Path("runs") / f"{stamp}-{name}"
@@ -159,7 +179,13 @@ def finish_run(out: Path, plots: bool = True) -> None:
     if plots:
         from dilic.agents.results.plots import render  # matplotlib loads only when drawing
 
-        render(res)
+        try:
+            with console.status(f"drawing the figures in {out / 'plots'} ..."):
+                render(res)
+        except KeyboardInterrupt:
+            err_console.print(f"interrupted while drawing the figures: the run is complete in {out}; draw them "
+                              f"with `dilic report {out}`", highlight=False)
+            raise typer.Exit(130) from None
     failed = show_summary(res)
     console.print(f"results in {out}")
     if failed:

@@ -32,7 +32,11 @@ def export(
     if mat.suffix != ".mat":
         fail(f"--mat {mat}: give a file name ending in .mat")
     try:
-        n = write_mat(res, mat)
+        with console.status(f"writing {mat} ..."):
+            n = write_mat(res, mat)
     except OSError as err:
         fail(f"--mat {mat}: cannot write it ({err.strerror})")
+    except KeyboardInterrupt:
+        mat.unlink(missing_ok=True)  # a half-written file is not an export
+        fail(f"interrupted: {mat} not written", 130)
     console.print(f"{mat}: {len(res.rows)} metrics rows, the time series of {n} trials, the experiment and units")

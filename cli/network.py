@@ -23,6 +23,7 @@ from dilic.protocol.messages import StopRequest
 from .common import (
     ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, err_console, fail, finish_run,
     ResumeOpt, interrupted, load_experiment, results_folder, resume_writer, terminate_like_ctrl_c, trial_progress,
+    writable_file,
 )
 
 app = typer.Typer()
@@ -164,6 +165,7 @@ def coordinator(
     else:
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     rate = _rate(exp, rate, paced)  # refused before a results folder is made
+    writable_file("--record", record)
     if resume is None:
         out = results_folder(out, exp.name, "coordinator")
         console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
@@ -252,6 +254,7 @@ def run(
     else:
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     rate = _rate(exp, rate, paced)  # refused before a results folder is made
+    writable_file("--record", record)
     if resume is None:
         out = results_folder(out, exp.name, "run")
     try:
@@ -430,6 +433,7 @@ def record(
     from dilic.agents.results.recording import Recorder
     from dilic.protocol.messages import End
 
+    writable_file("--out", out)
     with _graceful() as stop, _bus(zenoh_config, listen, connect, mode) as bus:
         try:
             rec = Recorder(out, experiment, bus)

@@ -10,6 +10,7 @@ import typer
 from dilic.agents import results as results_mod
 from dilic.agents.errors import DilicError
 from dilic.agents.services.simulate import ENGINES, simulate as run_simulation
+from dilic.agents.services.team import team_refusal
 
 from .common import (
     FAILING_EXIT, ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, ResumeOpt, SeedOpt, SetOpt, console,
@@ -51,6 +52,9 @@ def simulate(
                       f"of {exp.iterations}")
     else:
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
+        refusal = team_refusal(exp) if engine == "team" else None
+        if refusal:
+            fail(refusal)  # before a results folder is made
         out = results_folder(out, exp.name, "simulate")
         console.print(f"experiment [bold]{exp.name}[/]: {len(exp.agents)} agents, {exp.iterations} iterations, "
                       f"dt = {exp.dt} s, T = {exp.T} s -> {out}")

@@ -124,9 +124,12 @@ def sweep(
     else:
         jobs = jobs or os.cpu_count() or 1
         console.print(f"sweep of {len(points)} points, {jobs} at a time -> {out}")
-        with _progress(len(points)) as on_progress:
-            outcomes = sweep_mod.run_sweep(points=points, out=out, jobs=jobs, keep_trials=keep_trials,
-                                           on_progress=on_progress)
+        try:
+            with _progress(len(points)) as on_progress:
+                outcomes = sweep_mod.run_sweep(points=points, out=out, jobs=jobs, keep_trials=keep_trials,
+                                               on_progress=on_progress)
+        except KeyboardInterrupt:
+            fail(f"interrupted; the points done are kept: run the others with dilic sweep --resume {out}", 130)
     rows = sweep_mod.summarise(out, outcomes)
     atomic_write_text(out / "summary.csv", sweep_mod.summary_csv(rows))
     sweep_mod.comparison_plot(out, outcomes, out / "comparison.png")

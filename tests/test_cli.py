@@ -1,6 +1,7 @@
 """The dilic command through typer's CliRunner."""
 
 import tomllib
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -132,6 +133,28 @@ def test_an_out_that_holds_a_run_is_refused_before_anything_starts_with_the_comm
     res = runner.invoke(app, ["simulate", "--resume", str(tmp_path)])
     text = " ".join(res.output.split())
     assert res.exit_code == 2 and "`dilic simulate`, `dilic run` or `dilic coordinator`" in text, text
+
+
+def test_a_recording_that_cannot_be_written_is_refused_before_anything_starts(tmp_path):
+    (tmp_path / "afolder").mkdir()
+    cases = [("/proc/1/x.mcap", "cannot write this file"), (str(tmp_path / "none" / "x.mcap"), "no folder"),
+             (str(tmp_path / "afolder"), "a folder; give a file name")]
+    for command in ("run", "coordinator"):
+        for path, words in cases:
+            out = tmp_path / f"{command}-out"
+            res = runner.invoke(app, [command, *SHORT, "--record", path, "--out", str(out)])
+            assert res.exit_code == 2 and words in " ".join(res.output.split()), (command, path, res.output)
+            assert not out.exists(), (command, path)  # no empty results folder left behind
+    res = runner.invoke(app, ["record", "--out", "/proc/1/x.mcap"])
+    assert res.exit_code == 2 and "cannot write this file" in res.output, res.output
+
+
+def test_the_team_engine_on_a_team_it_cannot_run_is_refused_before_a_results_folder_is_made(tmp_path):
+    out = tmp_path / "run"
+    res = runner.invoke(app, ["simulate", str(Path(__file__).parent.parent / "examples" / "paper_mujoco.toml"), "--engine", "team", "--out", str(out)])
+    text = " ".join(res.output.split())
+    assert res.exit_code == 2 and "run them with --engine services" in text, text
+    assert "iterations" not in text and not out.exists(), text  # refused before the bar and the folder
 
 
 def test_export_writes_a_mat_file_that_scipy_reads_back_with_the_npz_numbers(tmp_path):

@@ -50,3 +50,25 @@ def test_the_figures_label_their_axes_inside_the_figure_with_whole_iterations(fo
         ticks = figs[name].axes[0].get_xticks()
         assert all(float(t).is_integer() for t in ticks), (name, ticks)
     assert figs["gamma_agent1"].axes[0].get_yscale() == "log"
+
+
+def test_trial_lengths_legend_shows_each_kind_in_its_bars_colour_and_gamma_axis_starts_at_the_errors(tmp_path,
+                                                                                                    monkeypatch):
+    from matplotlib.colors import to_rgba
+
+    out = tmp_path / "stops"
+    # joint speeds limited to 0.56 rad/s: trial 2 ends on a safety stop, the others complete
+    simulate(experiment=experiment("iterations=6", "T=2.0", 'trial_length={kind="fixed"}', "arm.qd_max=[0.56, 0.56]"),
+             out=out)
+    figs = {}
+    monkeypatch.setattr(plots, "_save", lambda fig, out, name: figs.setdefault(name, fig) and [])
+    plots.render(out)
+    ax = figs["trial_lengths"].axes[0]
+    bars = {to_rgba(p.get_facecolor()) for p in ax.patches}
+    legend = {t.get_text(): to_rgba(h.get_facecolor()) for t, h in zip(ax.get_legend().get_texts(),
+                                                                          ax.get_legend().legend_handles)
+              if hasattr(h, "get_facecolor")}
+    assert set(legend) == {"complete", "ended early: safety stop"}, legend
+    assert set(legend.values()) <= bars and len(set(legend.values())) == len(legend), (legend, bars)
+    g = figs["gamma_agent1"].axes[0]
+    assert g.get_ylim()[0] > 1e-9, g.get_ylim()  # not stretched to gamma(0) = 0's 1e-15

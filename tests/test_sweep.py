@@ -97,3 +97,21 @@ def test_once_the_kernels_are_compiled_a_sweep_needs_no_warm_up_before_its_paral
 
     warm_cache()  # what a sweep does when the cache is cold
     assert cache_is_warm()  # then every later sweep starts -j points at once
+
+
+def test_ctrl_c_on_a_sweep_says_how_to_resume_and_ends_its_points(procs, tmp_path):
+    import signal
+
+    from .procs import wait_until
+
+    out = tmp_path / "sw"
+    p = procs.start("sweep", "--set", "dt=0.001,0.002", "--fix", "iterations=50", "-j", "1", "--out", str(out),
+                    name="sweep")
+    wait_until(lambda: any(out.glob("paper-dt=*/metrics.csv")), 120, "the first point to record a trial")
+    p.send_signal(signal.SIGINT)
+    assert procs.wait(p, 30) == 130
+    text = " ".join(procs.log(p).split())
+    assert f"the points done are kept: run the others with dilic sweep --resume {out}" in text, text
+    point = next(out.glob("paper-dt=*/metrics.csv")).parent
+    assert not (point / "sweep-status.json").exists() or \
+        json.loads((point / "sweep-status.json").read_text())["status"] != "done"

@@ -77,10 +77,16 @@ def render(results: Results | str | Path) -> list[Path]:
     trials = {k: results.trial(k) for k in snapshots}
     for i in results.agents if kept else []:
         fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
+        seen = []
         for k in snapshots:
             g = trials[k][f"agent{i}/gamma"]
             # a log axis: the later trials' errors are orders of magnitude below the first's
-            ax.semilogy(trials[k]["t"][: len(g)], np.linalg.norm(g, axis=1), lw=1, label=f"k = {k}")
+            norm = np.linalg.norm(g, axis=1)
+            ax.semilogy(trials[k]["t"][: len(g)], norm, lw=1, label=f"k = {k}")
+            seen.append(norm[1:][norm[1:] > 0])
+        seen = np.concatenate(seen) if seen else np.zeros(0)
+        if seen.size:  # gamma(0) = 0 and the first samples' near-zero errors would stretch the axis to 1e-15
+            ax.set_ylim(bottom=float(np.percentile(seen, 0.5)))
         ax.set(xlabel="t [s]", ylabel="|gamma_i(t)| [rad/s]", title=f"Impedance error of agent {i}")
         ax.grid(True, alpha=0.3)
         ax.legend()
@@ -98,12 +104,16 @@ def render(results: Results | str | Path) -> list[Path]:
     k, T_k = results.series(results.agents[0], "trial_length")
     colours = [EARLY_STYLE.get(ends.kind_of(early[it]), ("", "k"))[1] if it in early else "tab:blue" for it in k]
     ax.bar(k, T_k, width=0.8, color=colours)
-    for kind in sorted({ends.kind_of(t) for t in early.values()}):
-        ax.bar([], [], color=EARLY_STYLE.get(kind, ("", "k"))[1], label=f"ended early: {kind}")
-    ax.axhline(results.experiment.T, color="k", lw=0.8, ls="--", label="T")
+    from matplotlib.patches import Patch
+
+    # the legend's own patches: an empty bar series has no colour of its own to show
+    handles = [Patch(color="tab:blue", label="complete")] if len(early) < len(k) else []
+    handles += [Patch(color=EARLY_STYLE.get(kind, ("", "k"))[1], label=f"ended early: {kind}")
+                for kind in sorted({ends.kind_of(t) for t in early.values()})]
+    handles.append(ax.axhline(results.experiment.T, color="k", lw=0.8, ls="--", label="T"))
     ax.set(xlabel="iteration k", ylabel="T_k [s]", title="Trial lengths")
     ax.xaxis.get_major_locator().set_params(integer=True)
-    ax.legend(fontsize=8)
+    ax.legend(handles=handles, fontsize=8)
     written += _save(fig, out, "trial_lengths")
     return written
 

@@ -44,6 +44,17 @@ def uncompiled(exp: Experiment) -> list[int]:
             if exp.arm_of(a.id).plant != "model" or (mixed and exp.arm_of(a.id).model == "urdf")]
 
 
+def team_refusal(exp: Experiment) -> str | None:
+    """Why the team engine cannot run ``exp`` (None: it can), to refuse before anything starts."""
+    others = uncompiled(exp)
+    if not others:
+        return None
+    arm = exp.arm_of(others[0])
+    return (f"the team engine runs arms on their own model, a team of two-link or of URDF arms; agents {others} "
+            f"have model = {arm.model!r}, plant = {arm.plant!r} (a plant called from Python each sample, or a "
+            f"team of both kinds): run them with --engine services (the default for such teams)")
+
+
 @dataclass
 class _Member:
     config: AgentConfig
@@ -60,13 +71,9 @@ class TeamEngine:
     def __init__(self, *, coordinator: Coordinator, bus: InMemoryBus, checkpoints: dict[int, Path] | None = None) -> None:
         self.co, self.bus = coordinator, bus
         exp = coordinator.exp
-        others = uncompiled(exp)
-        if others:
-            arm = exp.arm_of(others[0])
-            raise DilicError(
-                f"the team engine runs arms on their own model, a team of two-link or of URDF arms; agents {others} "
-                f"have model = {arm.model!r}, plant = {arm.plant!r} (a plant called from Python each sample, or a "
-                f"team of both kinds): run them with --engine services (the default for such teams)")
+        refusal = team_refusal(exp)
+        if refusal:
+            raise DilicError(refusal)
         self.members: list[_Member] = []
         for a in exp.agents:
             c = bus.request(keys.agent_config(exp.name, a.id))
