@@ -32,6 +32,9 @@ ListenOpt = Annotated[Optional[list[str]], typer.Option("--listen", "-l", help="
 ConnectOpt = Annotated[Optional[list[str]], typer.Option("--connect", "-e", help="Zenoh endpoint to connect to, e.g. tcp/10.0.0.1:7447 (repeatable).")]
 ZenohConfigOpt = Annotated[Optional[Path], typer.Option("--zenoh-config", help="Zenoh session config (JSON5); default: $ZENOH_CONFIG, else zenoh's defaults.")]
 ExperimentOpt = Annotated[str, typer.Option("--experiment", "-x", help="Experiment name (the key prefix dilic/<name>/).")]
+TeamOpt = Annotated[Optional[str], typer.Option(
+    "--experiment", "-x", help="Experiment name (the key prefix dilic/<name>/); default: that of the team running "
+                               "on this host (dilic run, dilic coordinator --listen), else paper.")]
 ModeOpt = Annotated[Optional[str], typer.Option("--mode", help="Zenoh mode: peer or client (default: the config's, else peer).")]
 JoinOpt = Annotated[float, typer.Option("--join-timeout", help="Seconds to wait for the team (or the coordinator) to appear.")]
 RateOpt = Annotated[Optional[float], typer.Option(
@@ -169,12 +172,21 @@ def coordinator(
     if resume is None:
         out = results_folder(out, exp.name, "coordinator")
         console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
+    from dilic.agents.services.launch import announce_local_team
+
     with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout, lowlatency=lowlatency) as bus:
+        # this host's `dilic status`, `stop` and `watch` find it (a wildcard address: over loopback)
+        here = next((e.replace("/0.0.0.0:", "/127.0.0.1:").replace("/[::]:", "/[::1]:") for e in listen or ()
+                     if not zenoh_config), None)
+        announced = announce_local_team(exp.name, here) if here else None
         try:
             _coordinate(exp, out, bus, join_timeout, resume=writer, plots=plots, record=record, foxglove=foxglove,
                         rate=rate, hold=hold)
         except DilicError as err:
             fail(str(err), code=1)
+        finally:
+            if announced is not None:
+                announced.unlink(missing_ok=True)
 
 
 @app.command()
@@ -278,12 +290,31 @@ def _ask_coordinator(bus, key: str, experiment: str, timeout: float, payload=Non
         answer = bus.request(key, timeout=min(1.0, deadline - time.monotonic()), payload=payload)
         if answer is not None:
             return answer
-    fail(f"no coordinator of experiment '{experiment}' answered within {timeout:g} s", code=1)
+    fail(f"no coordinator of experiment '{experiment}' answered within {timeout:g} s; for a team on another host "
+         f"give its endpoint, e.g. --connect tcp/HOST:7447 (dilic run and dilic coordinator print theirs), "
+         f"and --experiment its name", code=1)
+
+
+@contextmanager
+def _team_bus(experiment: str | None, zenoh_config: Path | None, listen: list[str] | None,
+              connect: list[str] | None, mode: str | None, timeout: float):
+    """The bus of an operator's command (status, stop, watch) and the experiment it asks
+    about. Given no endpoint and no Zenoh configuration, it connects to the team running
+    on this host (the newest `dilic run`, or `dilic coordinator --listen`), and takes
+    its experiment when none is given."""
+    from dilic.agents.services.launch import find_local_team
+
+    if not (zenoh_config or listen or connect or os.environ.get("ZENOH_CONFIG")):
+        team = find_local_team(experiment)
+        if team is not None:
+            connect, experiment = [team["endpoint"]], team["experiment"]
+    with _bus(zenoh_config, listen, connect, mode, open_timeout=timeout) as bus:
+        yield bus, experiment or "paper"
 
 
 @app.command()
 def stop(
-    experiment: ExperimentOpt = "paper", listen: ListenOpt = None, connect: ConnectOpt = None,
+    experiment: TeamOpt = None, listen: ListenOpt = None, connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None,
     timeout: Annotated[float, typer.Option(help="Seconds to wait for the coordinator's answer.")] = 5.0,
     at_sample: Annotated[Optional[int], typer.Option(
@@ -291,7 +322,7 @@ def stop(
                                    "ends on exactly that sample, in every transport.")] = None,
 ) -> None:
     """Emergency stop: end the running trial now (learning takes it as a shorter trial)."""
-    with _bus(zenoh_config, listen, connect, mode, open_timeout=timeout) as bus:
+    with _team_bus(experiment, zenoh_config, listen, connect, mode, timeout) as (bus, experiment):
         _ask_coordinator(bus, keys.stop_request(experiment), experiment, timeout,
                          payload=StopRequest(experiment=experiment, reason="stop requested", at_sample=at_sample))
         when = "now" if at_sample is None else f"after sample {at_sample}"
@@ -300,12 +331,12 @@ def stop(
 
 @app.command()
 def status(
-    experiment: ExperimentOpt = "paper", listen: ListenOpt = None, connect: ConnectOpt = None,
+    experiment: TeamOpt = None, listen: ListenOpt = None, connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None,
     timeout: Annotated[float, typer.Option(help="Seconds to wait for the coordinator's answer.")] = 5.0,
 ) -> None:
     """Who is alive, and which iteration and sample each agent is at (asks the coordinator)."""
-    with _bus(zenoh_config, listen, connect, mode, open_timeout=timeout) as bus:
+    with _team_bus(experiment, zenoh_config, listen, connect, mode, timeout) as (bus, experiment):
         team = _ask_coordinator(bus, keys.team_status(experiment), experiment, timeout)
         table = Table(title=f"dilic/{experiment}: trial {team.iteration} of {team.iterations}")
         for col in ("agent", "alive", "iteration", "sample", "running", "refused"):
@@ -368,7 +399,7 @@ def watch_table(team) -> Table:
 
 @app.command()
 def watch(
-    experiment: ExperimentOpt = "paper", listen: ListenOpt = None, connect: ConnectOpt = None,
+    experiment: TeamOpt = None, listen: ListenOpt = None, connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None,
     period: Annotated[float, typer.Option(min=0.05, help="Seconds between refreshes.")] = 0.5,
     once: Annotated[bool, typer.Option("--once", help="Print the view once and exit.")] = False,
@@ -378,7 +409,7 @@ def watch(
     the running trial's rms gamma_hat, the last trials' errors as a curve, alive or lost."""
     from rich.live import Live
 
-    with _bus(zenoh_config, listen, connect, mode, open_timeout=timeout) as bus:
+    with _team_bus(experiment, zenoh_config, listen, connect, mode, timeout) as (bus, experiment):
         team = _ask_coordinator(bus, keys.team_status(experiment), experiment, timeout)
         if once:
             console.print(watch_table(team))

@@ -226,3 +226,26 @@ def test_agents_of_a_dilic_run_killed_with_sigkill_end_with_it(procs, tmp_path):
     run.send_signal(signal.SIGKILL)  # the run alone, not its process group
     run.wait()
     wait_until(lambda: not any(alive(a) for a in agents), 15, "the agents of the killed run to end")
+
+
+def test_status_stop_and_watch_find_the_team_running_on_this_host_with_no_endpoint(procs, tmp_path):
+    # `dilic run` says where it listens in the user's state folder; the operator's
+    # commands, given no --connect and no --experiment, ask that team (here named "mine")
+    run = procs.start("run", "--iterations", "50", "--dt", "0.002", "--set", 'name="mine"', "--out",
+                      str(tmp_path / "run"), "--verbose", name="run")
+    wait_until(lambda: "trial 1: started" in procs.log(run), 120, "trial 1 to start")
+    st = procs.start("status", name="status")
+    assert procs.wait(st, 60) == 0, procs.log(st)
+    assert "dilic/mine: trial" in procs.log(st), procs.log(st)
+    w = procs.start("watch", "--once", name="watch")
+    assert procs.wait(w, 60) == 0 and "dilic/mine: trial" in procs.log(w), procs.log(w)
+    sp = procs.start("stop", name="stop")
+    assert procs.wait(sp, 60) == 0 and "the coordinator of 'mine' ends the running trial now" in procs.log(sp)
+    wait_until(lambda: "stop requested" in procs.log(run), 30, "the run to take the stop")
+    run.send_signal(signal.SIGINT)
+    assert procs.wait(run, 60) == 130
+    assert not list((tmp_path / "state" / "dilic" / "local-teams").glob("*.json"))  # gone with the run
+    # no team here: the error says how to reach one elsewhere
+    st = procs.start("status", "--timeout", "1", name="none")
+    assert procs.wait(st, 60) == 1
+    assert "--connect tcp/HOST:7447" in " ".join(procs.log(st).split()), procs.log(st)

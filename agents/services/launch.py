@@ -114,8 +114,10 @@ def run_team(*, experiment: Experiment, out: Path, join_timeout: float = 60.0, r
 
     sockets = Path(tempfile.mkdtemp(prefix="dilic-")) if lowlatency else None  # the Unix sockets' folder
     procs: list[subprocess.Popen] = []
+    announced: Path | None = None
     try:
         endpoint, zenoh_config, agent_opts = local_team(experiment, sockets)
+        announced = announce_local_team(experiment.name, endpoint)
         say(f"experiment {experiment.name}: coordinator on {endpoint}"
             f"{' (low-latency transport)' if lowlatency else ''}, {len(experiment.agents)} agent processes -> {out}")
         conf = session_config(zenoh_config=zenoh_config, listen=[endpoint], connect=(), mode="peer",
@@ -135,6 +137,8 @@ def run_team(*, experiment: Experiment, out: Path, join_timeout: float = 60.0, r
                        record=record, foxglove=foxglove, rate=rate, hold=hold, on_trial=on_trial, say=say)
     finally:
         end_processes(procs)
+        if announced is not None:
+            announced.unlink(missing_ok=True)
         if sockets:
             shutil.rmtree(sockets, ignore_errors=True)
 
@@ -168,6 +172,49 @@ def local_team(exp: Experiment, sockets: Path | None = None) -> tuple[str, Path 
         opts[a.id] = ["--mode", "peer", "--lowlatency", "--zenoh-config", str(config), "--connect", endpoint,
                       *(x for j in lower for x in ("--connect", own[j])), "--listen", own[a.id]]
     return endpoint, config, opts
+
+
+def local_teams_folder() -> Path:
+    """Where the teams running on this host say where they listen (the user's state folder)."""
+    base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
+    return base / "dilic" / "local-teams"
+
+
+def announce_local_team(experiment: str, endpoint: str) -> Path:
+    """Tell this host's `dilic status`, `stop` and `watch` where a team started here listens:
+    a small file, removed when the team ends (:func:`local_team`)."""
+    import json
+
+    folder = local_teams_folder()
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{os.getpid()}.json"
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"experiment": experiment, "endpoint": endpoint, "pid": os.getpid(),
+                               "started": time.time()}))
+    tmp.replace(path)
+    return path
+
+
+def find_local_team(experiment: str | None = None) -> dict | None:
+    """The team most recently started on this host by `dilic run` or `dilic coordinator
+    --listen` that is still running (of ``experiment``, if given): its experiment and
+    endpoint; None if there is none. Files of processes that are gone are removed."""
+    import json
+
+    folder = local_teams_folder()
+    found = []
+    for path in folder.glob("*.json") if folder.is_dir() else ():
+        try:
+            info = json.loads(path.read_text())
+            os.kill(int(info["pid"]), 0)
+        except ProcessLookupError:
+            path.unlink(missing_ok=True)  # its process ended without removing it (SIGKILL)
+            continue
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if experiment is None or info.get("experiment") == experiment:
+            found.append(info)
+    return max(found, key=lambda i: i.get("started", 0), default=None)
 
 
 def die_with_parent() -> None:
