@@ -474,6 +474,14 @@ def record(
         bus.subscribe(keys.end(experiment), lambda key, msg: ended.append(msg) if isinstance(msg, End) else None)
         console.print(f"recording dilic/{experiment}/** to {out}, on this host's clock (no message on the wire "
                       "carries dt; the coordinator's --record is on the simulated time)")
+        # A coordinator that answers a query sent after the subscriptions has them (one
+        # link, in order): from then on nothing it sends is missed. One that does not
+        # answer yet (a recorder started before the team) gets them when it comes.
+        reached = time.monotonic() + 3.0
+        while time.monotonic() < reached and not stop.is_set():
+            if bus.request(keys.team_status(experiment), timeout=0.5) is not None:
+                console.print(f"the coordinator of '{experiment}' is reached: its messages are recorded from now on")
+                break
         deadline = None if duration is None else time.monotonic() + duration
         while not stop.is_set() and not ended and (deadline is None or time.monotonic() < deadline):
             bus.idle(0.05)

@@ -290,8 +290,8 @@ def test_dilic_record_records_a_team_from_a_subscriber_of_its_own(procs, tmp_pat
                      "--out", str(tmp_path / "run"), name="coordinator")
     rec = procs.start("record", "--connect", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "team.mcap"),
                       name="record")
-    wait_until(lambda: "recording dilic/paper/**" in procs.log(rec), 30, "the recorder to subscribe")
-    time.sleep(0.5)
+    # the recorder's subscriptions are at the coordinator once its query there is answered
+    wait_until(lambda: "the coordinator of 'paper' is reached" in procs.log(rec), 30, "the recorder to reach the team")
     agents = [procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
                           "--listen", f"tcp/127.0.0.1:{free_port()}", name=f"agent{i}") for i in (1, 2)]
     assert procs.wait(co, 180) == 0, procs.log(co)
