@@ -116,3 +116,23 @@ def agent_id(key: str) -> int | None:
         if p == "agent" and parts[i + 1].isdigit():
             return int(parts[i + 1])
     return None
+
+
+_KINDS = {  # the last chunks of a key: the kind of message that travels on it
+    ("agent", "state"): "state", ("agent", "hello"): "hello", ("agent", "halted"): "halted",
+    ("agent", "report"): "report", ("agent", "status"): "status", ("agent", "config"): "agent_config",
+    ("trial", "start"): "trial_start", ("trial", "stop"): "trial_stop", ("trial", "end"): "trial_end",
+    ("control", "clock"): "clock", ("control", "stop"): "stop_request", ("control", "end"): "end",
+}
+
+
+def kind_of(key: str) -> str | None:
+    """The kind of message a key of :mod:`keys` carries (a query's key: its answer's kind), or None."""
+    parts = key.split("/")
+    if len(parts) == 5 and parts[2] == "agent":
+        return _KINDS.get(("agent", parts[4]))
+    if len(parts) == 4:
+        return _KINDS.get((parts[2], parts[3]))
+    if len(parts) == 3 and parts[2] == "status":
+        return "team_status"
+    return None

@@ -40,8 +40,17 @@ def test_bad_zenoh_config_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="no such file"):
         session_config(zenoh_config=tmp_path / "missing.json5")
     (tmp_path / "bad.json5").write_text("{ mode: ")
-    with pytest.raises(ConfigError, match="zenoh configuration"):
+    with pytest.raises(ConfigError, match="--zenoh-config .*bad.json5: ") as err:
         session_config(zenoh_config=tmp_path / "bad.json5")
+    assert ".rs:" not in str(err.value) and "Json5Err" not in str(err.value), err.value
+    (tmp_path / "endpoint.json5").write_text('{ connect: { endpoints: ["foo"] } }')
+    with pytest.raises(ConfigError) as err:
+        session_config(zenoh_config=tmp_path / "endpoint.json5")
+    assert "Endpoints must be of the form <protocol>/<address>" in str(err.value), err.value
+    assert str(err.value).endswith(": foo") and ".rs:" not in str(err.value), err.value
+    for flag, kw in (("--connect", "connect"), ("--listen", "listen")):
+        with pytest.raises(ConfigError, match=f"^{flag} foo: not an endpoint; give <protocol>/<address>, e.g. tcp/"):
+            session_config(**{kw: ["foo"]})
 
 
 def test_systemd_units_run_dilic():

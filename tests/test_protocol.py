@@ -160,7 +160,7 @@ def test_chunks_out_of_their_place_drop_their_message_with_the_reason_and_the_ne
     a, b = chunks(data, msg_id=1), chunks(data, msg_id=2)
     joiner = Reassembler()
     decode_part(a[0], joiner, "k")
-    with pytest.raises(ProtocolError, match="chunk 2 of .* came out of its place"):
+    with pytest.raises(ProtocolError, match="a chunk came out of its place"):
         decode_part(a[2], joiner, "k")  # part 1 lost
     assert joiner.lost == 1
     for stray in a[1], a[3]:  # the rest of the dropped message: refused, never joined

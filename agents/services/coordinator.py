@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
+from collections import Counter
 from collections.abc import Callable
 
 import numpy as np
@@ -128,8 +130,25 @@ class Coordinator:
         self._length = 0.0
         self.configured: set[int] = set()  # agents that asked for their slice
         self.slices = {i: agent_slice(experiment, i, run=run) for i in self.ids}  # served by serve()
+        self.refused: Counter[str] = Counter()  # members' messages refused, by reason
+        self.stale = 0  # halts and reports of a trial no longer running (expected after an early end)
+        self._p = {i: arms.params(c.arm) for i, c in self.slices.items()}  # p, theta's length, per agent
+        self._neighbours = {i: {j for j, _ in experiment.graph.neighbours(i)} for i in self.ids}
         bus.subscribe(keys.agents_halted(experiment.name), self._on_halted)
-        bus.subscribe(keys.agent_reports(experiment.name), self._on_report)
+        bus.subscribe(keys.agent_reports(experiment.name), self._on_report, limit=self.report_limit())
+
+    def report_limit(self) -> int:
+        """The largest report a member can send [bytes]: a whole trial's trajectory, its
+        profiles of every sample, and room for the status and the timing."""
+        S, n, p = self.exp.samples, self.exp.n, max(self._p.values())
+        return 8 * S * (5 * n + 1 + p + 2 * n) + 64 * 1024
+
+    def refuse(self, reason: str) -> None:
+        """Count a member's message that is not what this coordinator expects, and drop it
+        (logged the first time each reason is seen)."""
+        if not self.refused[reason]:
+            log.warning("refused a message (%s); counting further ones", reason)
+        self.refused[reason] += 1
 
     def models(self) -> dict[int, dict]:
         """What each URDF agent's theta means (results/arms/agent-I.json): its joints, the
@@ -220,21 +239,84 @@ class Coordinator:
 
     def _on_halted(self, key: str, msg: Message) -> None:
         run = self._running
-        if not (isinstance(msg, Halted) and run is not None and msg.experiment == self.exp.name
-                and msg.iteration == run.iteration and msg.agent == keys.agent_id(key) and msg.agent in self.ids):
+        i = keys.agent_id(key)
+        if not isinstance(msg, Halted):
+            return self.refuse("not a halt on a halt key")
+        if msg.experiment != self.exp.name or msg.agent != i or i not in self.ids:
+            return self.refuse("a halt whose agent or experiment does not match its key")
+        if run is None or msg.iteration != run.iteration:
+            self.stale += 1
             return
-        self._halts[msg.agent] = msg
-        if msg.cause is not None and self._end is None:
+        if msg.samples > run.samples:
+            return self.refuse("a halt past the trial's last sample")
+        heard = self._neighbours[i]
+        if not all(len(h) == 2 and h[0] in heard and 0 <= h[1] <= run.samples for h in msg.heard) \
+                or len({h[0] for h in msg.heard}) != len(msg.heard):
+            return self.refuse("a halt whose heard list is not [neighbour, sample] pairs within the trial")
+        cause = msg.cause
+        if cause is not None and not self._own(i, msg.samples, cause):
+            # Blame: a halt's cause is its sender's own (its arm, its wait, the neighbour it
+            # saw go). One that names another agent is refused; the halt still counts, and
+            # the trial ends there on the sender's word, naming the sender.
+            self.refuse("a halt whose cause does not name its sender")
+            cause = ends.status(ends.ERROR, f"agent {i} halted at sample {msg.samples} giving a cause that does not "
+                                f"name it (refused)", agent=i, sample=msg.samples)
+            msg = Halted(experiment=msg.experiment, iteration=msg.iteration, agent=i, samples=msg.samples,
+                         cause=cause, heard=msg.heard)
+        self._halts[i] = msg
+        if cause is not None and self._end is None:
             # one agent could not go on: the trial ends there for the whole team
-            self._causes.append((msg.samples, msg.agent, msg.cause))
+            self._causes.append((msg.samples, i, cause))
             self._halt_at(msg.samples)
         self._maybe_end()
 
+    def _own(self, i: int, samples: int, cause: Ending) -> bool:
+        """Whether ``cause``, in agent i's halt after ``samples`` samples, is one agent i can
+        give: its own breach, error, timeout or deadline (``agent i ...``), or a neighbour j it
+        saw go (``agent j, seen gone by agent i at sample ...``), at the sample it halted on."""
+        if cause.sample != samples:
+            return False
+        if cause.kind == ends.LOST:
+            return cause.agent in self._neighbours[i] and cause.detail == \
+                f"agent {cause.agent}, seen gone by agent {i} at sample {samples}"
+        return (cause.kind in (ends.SAFETY, ends.DIVERGED, ends.ERROR, ends.TIMEOUT, ends.DEADLINE)
+                and cause.agent == i and cause.detail.startswith((f"agent {i} ", f"agent {i},")))
+
     def _on_report(self, key: str, msg: Message) -> None:
-        if (isinstance(msg, AgentReport) and self._end is not None and msg.experiment == self.exp.name
-                and msg.iteration == self._end.iteration and msg.agent == keys.agent_id(key)
-                and msg.agent in self.ids and msg.q.shape[1:] == (self.exp.n,)):
-            self._reports[msg.agent] = msg
+        i, end = keys.agent_id(key), self._end
+        if not isinstance(msg, AgentReport):
+            return self.refuse("not a report on a report key")
+        if msg.experiment != self.exp.name or msg.agent != i or i not in self.ids:
+            return self.refuse("a report whose agent or experiment does not match its key")
+        if end is None or msg.iteration != end.iteration:
+            self.stale += 1
+            return
+        fault = self._report_fault(i, msg, end)
+        if fault is not None:
+            return self.refuse(f"a report {fault}")
+        if i in self._reports:
+            return self.refuse("a second report of the same trial")
+        self._reports[i] = msg
+
+    def _report_fault(self, i: int, rep: AgentReport, end: TrialEnd) -> str | None:
+        """What in agent i's report of the trial that ended with ``end`` is not what the
+        metrics need (a trajectory of the team's samples, profiles of every sample), or None."""
+        S, n, p, k = self.exp.samples, self.exp.n, self._p[i], end.iteration
+        if rep.samples != end.samples or rep.status != end.status:
+            return "whose samples or status are not the trial's end"
+        if not 0 <= rep.base < k:
+            return "learned from a trial that is not an earlier one"
+        if any(getattr(rep, f).shape != (end.samples, n) for f in ("q", "qd", "tau_l", "tau", "delta")):
+            return "whose trajectory is not (samples, joints)"
+        if rep.alpha.shape != (S,) or rep.theta.shape != (S, p) or rep.sigma.shape != (S, n) or rep.r.shape != (S, n):
+            return "whose profiles are not (samples of a trial, their lengths)"
+        t = rep.timing
+        if (t is None) != (self._running.pace is None):
+            return "with a timing for an unpaced trial, or none for a paced one"
+        if t is not None and (t.periods > self._running.samples + 1 or not all(
+                math.isfinite(x) for x in (t.late_p50, t.late_p99, t.late_max, t.clock_offset or 0.0))):
+            return "whose timing is not of this trial"
+        return None
 
     def agent_lost(self, i: int, why: str) -> None:
         """Agent i's process is gone: the running trial ends for everyone, and its

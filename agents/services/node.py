@@ -75,7 +75,9 @@ class Handshake:
 
     def _on_hello(self, key: str, msg: Message) -> None:
         j = keys.agent_id(key)
-        if not isinstance(msg, Hello) or msg.agent != j or j not in self.svc.neighbour_ids:
+        if not isinstance(msg, Hello) or msg.agent != j or j not in self.svc.neighbour_ids \
+                or msg.experiment != self.svc.experiment:
+            self.svc._drop("a hello whose agent or experiment does not match its key")
             return
         new = j not in self.heard
         self.heard.add(j)
@@ -220,14 +222,23 @@ class CoordinatorNode:
         bus.watch_tokens(keys.router_sessions(), self._on_session)
         bus.declare_token(keys.coordinator_alive(name))
 
-    def _on_stop_request(self, key: str, payload: Message | None) -> Message:
+    def _on_stop_request(self, key: str, payload: Message | None) -> Message | None:
         # runs on a transport thread: hand over to the main loop
-        at = payload.at_sample if isinstance(payload, StopRequest) else None
+        if payload is not None and not (isinstance(payload, StopRequest) and payload.experiment == self.exp.name):
+            self.co.refuse("a stop request that is not a StopRequest of this experiment")
+            return None
+        at = payload.at_sample if payload is not None else None
         self._stops.put(("stop requested" if at is None else f"stop requested at sample {at}", at))
         return StopRequest(experiment=self.exp.name, reason="accepted", at_sample=at)
 
     def _on_status(self, key: str, msg: Message) -> None:
-        if isinstance(msg, Status) and msg.agent == keys.agent_id(key) and msg.agent in self.co.ids:
+        if not (isinstance(msg, Status) and msg.experiment == self.exp.name and msg.agent == keys.agent_id(key)
+                and msg.agent in self.co.ids):
+            self.co.refuse("a status whose agent or experiment does not match its key")
+        elif not (msg.iteration <= self.exp.iterations and msg.sample <= self.exp.samples
+                  and math.isfinite(msg.gamma_hat_rms) and msg.gamma_hat_rms >= 0):
+            self.co.refuse("a status beyond the experiment's trials and samples, or with a non-finite rms")
+        else:
             self.statuses[msg.agent] = msg
 
     def _team_status(self, key: str, payload: Message | None) -> Message:
@@ -356,6 +367,10 @@ class CoordinatorNode:
                     on_trial(result, trial_rows)
         finally:
             self._ended = True
+            refused = {**self.bus.refused, **self.co.refused}
+            if refused:  # each reason was logged the first time; the totals once, at the end
+                log.warning("refused %d messages: %s", sum(refused.values()),
+                            "; ".join(f"{n} x {r}" for r, n in sorted(refused.items(), key=lambda x: -x[1])))
             self.bus.publish(keys.end(self.exp.name), End(experiment=self.exp.name, reason="experiment over"))
             # agents leave when they hear it; their tokens going away confirms that
             self.bus.run_until(lambda: not self.alive, 3.0)

@@ -16,15 +16,18 @@ slice (:func:`fetch_config` asks the coordinator for it).
 from __future__ import annotations
 
 import logging
+import math
 import time
 from pathlib import Path
 
 from dilic.protocol import keys
+from dilic.protocol.codec import encode
 from dilic.protocol.messages import AgentConfig, AgentState, End, Message, Status, TrialEnd, TrialStart, TrialStop
 
 from ..core import ends, tables
+from ..core.impedance import split
 from ..core.law import Profiles, load_q_filter
-from ..errors import DilicError
+from ..errors import ConfigError, DilicError
 from ..transport.bus import Bus
 from .checkpointer import Checkpointer
 from .inbox import Inbox
@@ -48,6 +51,14 @@ def fetch_config(bus: Bus, experiment: str, agent: int, timeout: float) -> Agent
     return msg
 
 
+def state_limit(experiment: str, n: int) -> int:
+    """The largest state a neighbour can send [bytes]: n joints, the largest numbers (a
+    state of the paper's arm is about 200 bytes; anything longer is refused undecoded)."""
+    top = 2 ** 64 - 1
+    return len(encode(AgentState(experiment=experiment, iteration=top, sample=top, agent=top, q=[0.1] * n,
+                                 qd=[0.1] * n, tau_l=[0.1] * n, gamma_hat=[0.1] * n))) + 16
+
+
 class AgentService:
     """Agent ``config.agent`` of ``config.experiment``, built from its configuration slice.
 
@@ -68,7 +79,7 @@ class AgentService:
         self.ended = False  # the coordinator declared the experiment over
         self._state_keys = {keys.agent_state(self.experiment, j): j for j in tb.neighbours}
         for key in self._state_keys:
-            bus.subscribe(key, self._on_state)
+            bus.subscribe(key, self._on_state, limit=state_limit(self.experiment, tb.n))
         bus.subscribe(keys.trial_start(self.experiment), self._on_start)
         bus.subscribe(keys.trial_stop(self.experiment), self._on_stop)
         bus.subscribe(keys.trial_end(self.experiment), self._on_trial_end)
@@ -122,12 +133,31 @@ class AgentService:
         if not isinstance(msg, TrialStart) or msg.experiment != self.experiment:
             self._drop("not a trial start of this experiment")
             return
+        fault = self._start_fault(msg)
+        if fault is not None:
+            self._drop(f"a trial start {fault}")
+            return
         t = self.trial
         if t is not None:
             if msg.iteration == t.iteration:
                 return  # a repeat of the running trial's start
             self.runner.finish(None, ends.status(ends.STOPPED, f"superseded by trial {msg.iteration}"))
         self.runner.begin(msg)
+
+    def _start_fault(self, msg: TrialStart) -> str | None:
+        """What in a trial start this agent cannot run (it would fail in the law), or None."""
+        n = self.tables.n
+        if not len(msg.M_d) == len(msg.C_d) == len(msg.K_d) == len(msg.P) == n:
+            return f"whose impedance or P is not of {n} joints"
+        try:
+            split(msg.M_d, msg.C_d, msg.K_d)
+        except ConfigError:
+            return "whose impedance the law cannot use (M_d <= 0, or complex roots)"
+        pace = msg.pace
+        if pace is not None and not (math.isfinite(pace.t0) and pace.t0 < 1e11 and 1e-6 <= pace.period <= 60.0
+                                     and pace.hold <= 1_000_000):
+            return "whose pace is not a time, a period and a hold"
+        return None
 
     def _on_stop(self, key: str, msg: Message) -> None:
         if not isinstance(msg, TrialStop) or msg.experiment != self.experiment:
@@ -147,6 +177,9 @@ class AgentService:
             return
         t = self.trial
         if t is not None and msg.iteration == t.iteration:
+            if msg.samples > t.samples:
+                self._drop("a trial end past the trial's samples")
+                return
             self.runner.finish(msg.samples, msg.status)
 
     def _on_state(self, key: str, msg: Message) -> None:

@@ -47,8 +47,10 @@ class Bus(ABC):
         """Send ``message`` on ``key`` to every subscriber (none may be listening)."""
 
     @abstractmethod
-    def subscribe(self, pattern: str, handler: Handler) -> None:
-        """Call ``handler(key, message)`` for every message on a key matching ``pattern``."""
+    def subscribe(self, pattern: str, handler: Handler, limit: int | None = None) -> None:
+        """Call ``handler(key, message)`` for every message on a key matching ``pattern``.
+        ``limit``: a transport refuses, undecoded, a message of more bytes than that
+        (None: the bound of its kind, ``protocol.codec.limit``)."""
 
     @abstractmethod
     def poll(self, timeout: float) -> bool:
@@ -127,7 +129,7 @@ class InMemoryBus(Bus):
         for h in route:
             self._queue.append((h, key, message))
 
-    def subscribe(self, pattern: str, handler: Handler) -> None:
+    def subscribe(self, pattern: str, handler: Handler, limit: int | None = None) -> None:
         self._subs.append((pattern, handler))
         self._routes.clear()
 

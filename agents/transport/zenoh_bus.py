@@ -10,6 +10,13 @@ decode is counted and logged once per reason, never handed on.
 A message larger than one chunk (32 KiB, less when the configuration's batch is
 smaller) is put, or replied, as chunks in order and joined by the receiver
 (protocol.codec): Zenoh's low-latency transport does not fragment.
+
+What a session takes is bounded before anything is decoded: no Zenoh message of
+more than :data:`RX_MAX` bytes is joined by Zenoh itself (every message dilic sends
+is at most one chunk), each key takes the size of its kind of message
+(``codec.limit``; a subscriber may pass a tighter one), a query payload that of its
+kind (``codec.query_limit``: none for a status), and unfinished chunked messages
+have a budget and a timeout (``codec.Reassembler``).
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import logging
 import os
 import queue
 import random
+import re
 import threading
 import time
 from collections import Counter
@@ -29,6 +37,7 @@ from pathlib import Path
 import zenoh
 
 from dilic.protocol import keys
+from dilic.protocol import codec
 from dilic.protocol.codec import CHUNK, Reassembler, chunks, decode, decode_part, encode
 from dilic.protocol.messages import Chunk, Message
 
@@ -36,6 +45,12 @@ from ..errors import ConfigError, ProtocolError, TransportError
 from .bus import Bus, Handler
 
 log = logging.getLogger(__name__)
+
+RX_MAX = 1 << 20  # bytes: Zenoh's bound on a message it joins from fragments (its default: 1 GiB)
+PART_MAX = CHUNK + 1024  # bytes of one payload on the wire: a message that fits a chunk, or a chunk with its header
+REASONS = 64  # distinct refusal reasons logged and counted apart; the rest count together
+OTHERS = "other reasons (not logged one by one)"
+SWEEP = 1.0  # s between looks for chunked messages that stopped coming
 
 
 def session_config(
@@ -47,6 +62,11 @@ def session_config(
     endpoints multicast scouting is turned off (teams name their peers).
     ``lowlatency``: Zenoh's low-latency transport, with QoS off (it needs both on
     each side of a link; a link to a session without them is an ordinary one)."""
+    for flag, endpoints in (("--listen", listen), ("--connect", connect)):
+        for e in endpoints:
+            if not re.fullmatch(r"[a-z][a-z0-9-]*/\S+", e):
+                raise ConfigError(f"{flag} {e}: not an endpoint; give <protocol>/<address>, "
+                                  f"e.g. tcp/10.0.0.5:7447 (or tls/..., udp/..., unixsock-stream/<path>)")
     try:
         if zenoh_config is not None:
             if not Path(zenoh_config).is_file():
@@ -64,14 +84,29 @@ def session_config(
             conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
         if listen or connect:
             conf.insert_json5("scouting/multicast/enabled", "false")
+        if int(json.loads(conf.get_json("transport/link/rx/max_message_size"))) == 1 << 30:  # Zenoh.s default
+            # dilic never sends a message of more than a chunk: a larger one is junk, and
+            # Zenoh would hold up to 1 GiB of its fragments before handing it to us
+            conf.insert_json5("transport/link/rx/max_message_size", str(RX_MAX))
         if lowlatency:
             conf.insert_json5("transport/unicast/lowlatency", "true")
             conf.insert_json5("transport/unicast/qos/enabled", "false")
     except ConfigError:
         raise
     except Exception as err:  # zenoh raises ZError for bad JSON5 or endpoints
-        raise ConfigError(f"zenoh configuration: {err}") from None
+        where = f"--zenoh-config {zenoh_config}" if zenoh_config is not None else "zenoh configuration"
+        raise ConfigError(f"{where}: {zenoh_words(err)}") from None
     return conf
+
+
+def zenoh_words(err: Exception) -> str:
+    """A Zenoh error without its Rust wrapping: the message of a Json5Err, no source
+    paths of zenoh's build (``at /root/.cargo/...rs:86``)."""
+    text = str(err)
+    m = re.search(r'msg: "((?:[^"\\]|\\.)*)"', text)
+    if m:
+        text = m.group(1)
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", text).strip()
 
 
 class ZenohBus(Bus):
@@ -108,6 +143,8 @@ class ZenohBus(Bus):
         self._declared: list = []  # subscribers, queryables, tokens: undeclared on close
         self.refused: Counter[str] = Counter()  # payloads that did not decode, by reason
         self._count_lock = threading.Lock()
+        self._joiners: list[Reassembler] = []  # every subscription's, swept for messages that stopped coming
+        self._swept = time.monotonic()
         self._closed = False
 
     # Bus
@@ -122,11 +159,20 @@ class ZenohBus(Bus):
         for part in chunks(encode(message), next(self._ids), self.chunk):  # a per-sample state: itself
             pub.put(part)
 
-    def subscribe(self, pattern: str, handler: Handler) -> None:
-        parts = Reassembler()  # a key's chunked messages, joined
+    def subscribe(self, pattern: str, handler: Handler, limit: int | None = None) -> None:
+        """``limit``: the largest message taken [bytes] (default: its kind's, ``codec.limit``)."""
+        bound = (lambda key: limit) if limit is not None else codec.limit
+        parts = Reassembler(bound)  # a key's chunked messages, joined
+        self._joiners.append(parts)
 
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
+            try:
+                # the size first, from the payload's length: nothing is copied or decoded before
+                codec.check_size(key, len(sample.payload), min(bound(key), PART_MAX))
+            except ProtocolError as err:
+                self._refuse(key, str(err))
+                return
             msg = self._decode(key, sample.payload.to_bytes(), parts, key)
             if msg is not None:
                 self._deliver(handler, key, msg)
@@ -150,7 +196,19 @@ class ZenohBus(Bus):
                 # a handler's bug must not kill zenoh's callback thread silently
                 log.exception("handling a message on %s", key)
 
+    def _sweep(self) -> None:
+        """Drop the chunked messages whose next part stopped coming (a look a second at most)."""
+        now = time.monotonic()
+        if now - self._swept >= SWEEP:
+            self._swept = now
+            for parts in self._joiners:
+                stale, parts.expired_sources = parts.sweep(now) + parts.expired_sources, []
+                for source in stale:  # counted and logged as any refusal: a report lost this way holds a trial
+                    self._refuse(str(source), f"a chunked message whose next part did not come within "
+                                              f"{parts.timeout:g} s: dropped")
+
     def idle(self, timeout: float) -> None:
+        self._sweep()
         if self.direct:
             time.sleep(timeout)  # handlers run on their own; waking per message would cost a thread switch each
         else:
@@ -164,6 +222,7 @@ class ZenohBus(Bus):
         """Wait up to ``timeout`` s for a delivery. Direct delivery: handlers ran as
         messages arrived. Queue delivery: run up to ``batch`` of them now (a busy
         stream never keeps the caller's loop, the watchdog and status, from running)."""
+        self._sweep()
         got = self._activity.wait(timeout) if timeout > 0 else self._activity.is_set()
         self._activity.clear()
         for _ in range(batch):
@@ -206,6 +265,11 @@ class ZenohBus(Bus):
             try:
                 key, payload = str(query.key_expr), None
                 if query.payload is not None:
+                    try:  # before it is copied or decoded: a status query carries nothing, a stop a few bytes
+                        codec.check_size(key, len(query.payload), codec.query_limit(key))
+                    except ProtocolError as err:
+                        self._refuse(key, str(err))
+                        return
                     payload = self._decode(key, query.payload.to_bytes())
                     if payload is None:
                         return
@@ -221,10 +285,16 @@ class ZenohBus(Bus):
     def request(self, key: str, timeout: float, payload: Message | None = None) -> Message | None:
         """The first valid reply to a query on ``key`` (carrying ``payload``), or None within ``timeout`` s."""
         extra = {} if payload is None else {"payload": encode(payload)}
-        parts = Reassembler()  # a chunked reply, joined per replier
+        bound = codec.limit(key)
+        parts = Reassembler(bound)  # a chunked reply, joined per replier
         # consolidation off: the chunks of one reply share its key
         for reply in self.session.get(key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE, **extra):
             if reply.ok is not None:
+                try:
+                    codec.check_size(key, len(reply.ok.payload), min(bound, PART_MAX))
+                except ProtocolError as err:
+                    self._refuse(key, str(err))
+                    continue
                 msg = self._decode(key, reply.ok.payload.to_bytes(), parts, str(reply.replier_id))
                 if msg is not None:
                     return msg
@@ -255,13 +325,21 @@ class ZenohBus(Bus):
                 return msg
             return decode_part(payload, parts, source)
         except ProtocolError as err:
-            reason = str(err)
-            with self._count_lock:
-                self.refused[reason] += 1
-                first = self.refused[reason] == 1
-            if first:
-                log.warning("refused a message on %s: %s (counting further ones)", key, reason)
-            return None
+            self._refuse(key, str(err))
+        except Exception as err:  # decode raises only ProtocolError; this is a bug's safety net
+            self._refuse(key, f"malformed message ({type(err).__name__})")
+        return None
+
+    def _refuse(self, key: str, reason: str) -> None:
+        """Count a refused payload by reason, logged the first time; past :data:`REASONS`
+        distinct reasons, the rest count together (a sender can vary a reason at will)."""
+        with self._count_lock:
+            if reason not in self.refused and len(self.refused) >= REASONS:
+                reason = OTHERS
+            self.refused[reason] += 1
+            first = self.refused[reason] == 1
+        if first:
+            log.warning("refused a message on %s: %s (counting further ones)", key[:200], reason)
 
 
 class SessionTokens:
