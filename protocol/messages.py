@@ -26,7 +26,7 @@ from dilic.agents.core.signals import Signal
 # 8: a message larger than a chunk travels as Chunks (the low-latency transport does not fragment);
 # 9: an ArmSlice names the base and tip links of an arm cut out of a larger URDF;
 # 10: an ArmSlice carries the joints' armature (reflected motor inertia)
-PROTOCOL_VERSION = 10
+PROTOCOL_VERSION = 11
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -214,6 +214,8 @@ class TrialStart:
     experiment: str
     iteration: Id  # k, from 1
     samples: Id  # S_k, samples to run
+    dt: float  # [s] the run's sample time, and its nominal trial's samples S: with them a
+    nominal: Id  # subscriber (dilic record) puts sample s of trial k at ((k - 1) S + s) dt
     M_d: FloatVec  # (n,) diagonals of this iteration's impedance
     C_d: FloatVec
     K_d: FloatVec
@@ -277,7 +279,7 @@ class AgentState:
     agent: Id
     q: FloatVec  # (n,) [rad]
     qd: FloatVec  # (n,) [rad/s]
-    tau_l: FloatVec  # (n,) filter state [N m]
+    tau_l: FloatVec  # (n,) filter state [rad/s]: gamma = e' + Lambda e + tau_l
     gamma_hat: FloatVec  # (n,) the sender's estimate of its impedance error at the previous sample [rad/s]
 
 
@@ -296,7 +298,7 @@ class AgentReport:
     base: Count  # the trial whose learned profiles this one started from: k - 1 unless they were lost
     q: Array  # (S_k, n) q(t_s) before each step [rad]
     qd: Array  # (S_k, n) [rad/s]
-    tau_l: Array  # (S_k, n) filter state [N m]
+    tau_l: Array  # (S_k, n) filter state [rad/s]
     tau: Array  # (S_k, n) applied torque [N m]
     delta: Array  # (S_k, n) neighbourhood error [rad/s]
     alpha: Array  # (S,) learned profiles after this iteration (filtered)

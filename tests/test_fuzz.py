@@ -272,13 +272,15 @@ def test_a_trial_start_an_agent_cannot_run_is_refused_and_counted(caplog):
     w = world("idle")
     start = REAL["trial_start"][0][1]
     for bad in (dataclasses.replace(start, M_d=[1.0]), dataclasses.replace(start, P=[1.0, 2.0, 3.0]),
-                dataclasses.replace(start, M_d=[0.0, 1.0]), dataclasses.replace(start, C_d=[0.1, 0.1])):
+                dataclasses.replace(start, M_d=[0.0, 1.0]), dataclasses.replace(start, C_d=[0.1, 0.1]),
+                dataclasses.replace(start, dt=start.dt * 2), dataclasses.replace(start, nominal=start.nominal + 1),
+                dataclasses.replace(start, samples=start.nominal + 1)):
         msg = decode(encode(bad))
         with caplog.at_level(logging.WARNING):
             w.deliver(keys.trial_start(NAME), msg)
     svc = w.agents[0]
     assert svc.trial is None
-    assert sum(v for r, v in svc.dropped.items() if r.startswith("a trial start")) == 4
+    assert sum(v for r, v in svc.dropped.items() if r.startswith("a trial start")) == 7
     assert isinstance(start, TrialStart) and isinstance(REAL["trial_end"][0][1], TrialEnd)
 
 

@@ -30,7 +30,7 @@ def report(S_k=5, S=8):
 
 MESSAGES = [
     AgentState(**{k: v for k, v in STATE.items() if k not in ("v", "kind")}),
-    TrialStart(experiment="paper", iteration=1, samples=100, M_d=[1.0, 1.0], C_d=[15.5, 15.5], K_d=[7.5, 7.5], P=[10.0, 10.0]),
+    TrialStart(experiment="paper", iteration=1, samples=100, dt=0.001, nominal=12000, M_d=[1.0, 1.0], C_d=[15.5, 15.5], K_d=[7.5, 7.5], P=[10.0, 10.0]),
     TrialStop(experiment="paper", iteration=4, reason="stop requested"),
     TrialStop(experiment="paper", iteration=4, reason="stopped: stop requested", at_sample=1200),
     Halted(experiment="paper", iteration=4, agent=2, samples=1199, heard=[[1, 1199]],

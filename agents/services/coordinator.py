@@ -199,8 +199,8 @@ class Coordinator:
         e = self.exp
         self._length, S_k = self.draw(k)
         M_d, C_d, K_d = e.impedance.at(k)
-        msg = TrialStart(experiment=e.name, iteration=k, samples=S_k, M_d=M_d, C_d=C_d, K_d=K_d,
-                         P=self.P_at(k), pace=pace)
+        msg = TrialStart(experiment=e.name, iteration=k, samples=S_k, dt=e.dt, nominal=e.samples, M_d=M_d, C_d=C_d,
+                         K_d=K_d, P=self.P_at(k), pace=pace)
         self._reports, self._halts, self._lost, self._causes = {}, {}, {}, []
         self._target, self._stopped, self._end = None, False, None
         self._running = msg

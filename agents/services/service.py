@@ -146,7 +146,9 @@ class AgentService:
 
     def _start_fault(self, msg: TrialStart) -> str | None:
         """What in a trial start this agent cannot run (it would fail in the law), or None."""
-        n = self.tables.n
+        n, c = self.tables.n, self.config
+        if msg.dt != c.dt or msg.nominal != c.samples or msg.samples > c.samples:
+            return f"whose dt or trial length is not this run's (dt = {c.dt:g} s, S = {c.samples})"
         if not len(msg.M_d) == len(msg.C_d) == len(msg.K_d) == len(msg.P) == n:
             return f"whose impedance or P is not of {n} joints"
         try:
