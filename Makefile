@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	@echo "installing dilic and its dependencies into $(VENV)/ (about 80 s the first time)"
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,arms,live,cluster]'
+	$(BIN)/python -m pip install --quiet -e '.[test,arms,live,cluster,ros2]'
 	@touch $(STAMP)
 
 # GNU Octave (a Debian package, about 40 s to install with apt-get update): installed when

@@ -115,6 +115,26 @@ RecordOpt = Annotated[Optional[Path], typer.Option(
     "--record", help="Write the team's bus traffic to this MCAP file (Foxglove, PlotJuggler), with the "
                      "experiment: its metrics can be recomputed from it alone.")]
 
+ProfileOpt = Annotated[str, typer.Option(
+    "--profile", help="The recording's MCAP profile: json (Foxglove, PlotJuggler), or ros2 (ROS 2's readers, "
+                      "rosbags and mcap-ros2-support: JointState and String messages in CDR; the ros2 extra; "
+                      "docs/recordings.md).")]
+
+
+def _check_profile(flag: str, record: Path | None, profile: str) -> None:
+    """A recording's profile refused before anything starts: not one, its extra missing,
+    or given with no file to record to."""
+    from rich.markup import escape
+
+    from dilic.agents.results.recording import check_profile
+
+    try:
+        check_profile(profile)
+    except DilicError as err:
+        fail(escape(str(err)))  # its fix names the extra in brackets: dilic[ros2]
+    if record is None and profile != "json":
+        fail(f"--profile {profile}: for a recording; give {flag} FILE too")
+
 
 FoxgloveOpt = Annotated[Optional[int], typer.Option(
     "--foxglove", min=1, max=65535, help="Serve the team's bus traffic live to Foxglove on ws://127.0.0.1:PORT "
@@ -123,13 +143,14 @@ FoxgloveOpt = Annotated[Optional[int], typer.Option(
 
 def _coordinate(exp, out: Path, bus, join_timeout: float, resume=None, command: str = "coordinator",
                plots: bool = True, record: Path | None = None, foxglove: int | None = None,
-               rate: float | None = None, hold: int = DEFAULT_HOLD) -> None:
+               rate: float | None = None, hold: int = DEFAULT_HOLD, record_profile: str = "json") -> None:
     """`dilic coordinator`'s run on ``bus``, with its progress bar, then the figures and the summary."""
     done = resume.recorded if resume is not None else 0
     try:
         with trial_progress(exp.iterations, waiting="waiting for agents", done=done) as on_trial:
             launch.coordinate(experiment=exp, bus=bus, out=out, join_timeout=join_timeout, resume=resume,
-                              record=record, foxglove=foxglove, rate=rate, hold=hold, on_trial=on_trial, say=_say)
+                              record=record, foxglove=foxglove, rate=rate, hold=hold, on_trial=on_trial, say=_say,
+                              record_profile=record_profile)
     except launch.RunInterrupted as stop:
         raise _interrupted(stop, command) from None
     finish_run(out, plots)
@@ -152,6 +173,7 @@ def coordinator(
     resume: ResumeOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True, record: RecordOpt = None,
+    profile: ProfileOpt = "json",
     foxglove: FoxgloveOpt = None, rate: RateOpt = None, paced: PacedOpt = False, hold: HoldOpt = DEFAULT_HOLD,
     lowlatency: LowLatencyOpt = False,
 ) -> None:
@@ -169,6 +191,7 @@ def coordinator(
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     rate = _rate(exp, rate, paced)  # refused before a results folder is made
     writable_file("--record", record)
+    _check_profile("--record", record, profile)
     if resume is None:
         out = results_folder(out, exp.name, "coordinator")
         console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
@@ -181,7 +204,7 @@ def coordinator(
         announced = announce_local_team(exp.name, here) if here else None
         try:
             _coordinate(exp, out, bus, join_timeout, resume=writer, plots=plots, record=record, foxglove=foxglove,
-                        rate=rate, hold=hold)
+                        rate=rate, hold=hold, record_profile=profile)
         except DilicError as err:
             fail(str(err), code=1)
         finally:
@@ -248,6 +271,7 @@ def run(
     resume: ResumeOpt = None,
     verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Log every join, loss, stop and trial end (INFO).")] = False,
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True, record: RecordOpt = None,
+    profile: ProfileOpt = "json",
     foxglove: FoxgloveOpt = None, rate: RateOpt = None, paced: PacedOpt = False, hold: HoldOpt = DEFAULT_HOLD,
     rt_priority: RtOpt = None,
     lowlatency: Annotated[bool, typer.Option(
@@ -267,6 +291,7 @@ def run(
         exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     rate = _rate(exp, rate, paced)  # refused before a results folder is made
     writable_file("--record", record)
+    _check_profile("--record", record, profile)
     if resume is None:
         out = results_folder(out, exp.name, "run")
     try:
@@ -274,7 +299,7 @@ def run(
                             done=writer.recorded if writer is not None else 0) as on_trial:
             launch.run_team(experiment=exp, out=out, join_timeout=join_timeout, resume=writer, record=record,
                             foxglove=foxglove, rate=rate, hold=hold, rt_priority=rt_priority, lowlatency=lowlatency,
-                            verbose=verbose, on_trial=on_trial, say=_say)
+                            verbose=verbose, on_trial=on_trial, say=_say, record_profile=profile)
     except launch.RunInterrupted as stop:
         raise _interrupted(stop, "run") from None
     except DilicError as err:
@@ -459,15 +484,17 @@ def record(
     zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None,
     duration: Annotated[Optional[float], typer.Option(help="Stop after this many seconds; default: at the "
                                                            "experiment's end, or Ctrl-C.")] = None,
+    profile: ProfileOpt = "json",
 ) -> None:
     """Record a running team's bus traffic to MCAP, from a subscriber of its own."""
     from dilic.agents.results.recording import Recorder
     from dilic.protocol.messages import End
 
     writable_file("--out", out)
+    _check_profile("--out", out, profile)
     with _graceful() as stop, _bus(zenoh_config, listen, connect, mode) as bus:
         try:
-            rec = Recorder(out, experiment, bus)
+            rec = Recorder(out, experiment, bus, profile=profile)
         except DilicError as err:
             fail(str(err))
         ended = []
@@ -496,7 +523,7 @@ def record(
 
 @app.command()
 def replay(
-    file: Annotated[Path, typer.Argument(help="An MCAP file written by dilic record or --record.")],
+    file: Annotated[Path, typer.Argument(help="An MCAP file written by dilic record or --record (either profile).")],
     listen: ListenOpt = None, connect: ConnectOpt = None, zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None,
     speed: Annotated[float, typer.Option(min=1e-6, help="Times faster than recorded.")] = 1.0,
 ) -> None:
@@ -507,5 +534,10 @@ def replay(
     if not file.is_file():
         fail(f"{file}: no such recording")
     with _bus(zenoh_config, listen, connect, mode) as bus:
-        n = replay_file(file, bus, speed=speed)
+        try:
+            n = replay_file(file, bus, speed=speed)
+        except DilicError as err:
+            from rich.markup import escape
+
+            fail(escape(str(err)))
     console.print(f"replayed {n} messages from {file}")

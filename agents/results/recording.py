@@ -19,6 +19,13 @@ metadata record ``dilic.time`` says which clock a file holds. A plain `dilic
 record` knows the team only from the wire, where no message carries dt: its
 times are its own wall clock when a message came.
 
+Profiles. The default, ``json``, is the above. ``ros2`` (``--profile ros2``,
+:mod:`.ros2_profile`) writes MCAP's ros2 profile instead, which ROS 2 tools read:
+each state as a ``sensor_msgs/msg/JointState`` too, every message as a
+``std_msgs/msg/String`` of the same JSON (so :func:`read`, :func:`replay` and
+:func:`recorded_metrics` take either profile and give the same messages), and a
+coordinator's recording each trial's metrics.
+
 The ``mcap`` package (the format's reference Python library: a writer and a
 reader, pure Python with lz4/zstd) writes and reads the files.
 """
@@ -46,6 +53,7 @@ from ..core.metrics import TrialResult, agent_result, reference_table
 from ..errors import DilicError
 from ..transport.bus import Bus
 
+PROFILES = ("json", "ros2")  # of a recording: --profile
 EXPERIMENT_METADATA = "dilic.experiment"
 TIME_METADATA = "dilic.time"  # {"clock": "simulated", "dt": ..., "samples": ...} or {"clock": "wall"}
 
@@ -168,21 +176,40 @@ def recorded_json(msg: Message, clock: SimulatedTime | None) -> bytes:
     return json.dumps(data).encode()
 
 
+def check_profile(profile: str) -> None:
+    """Refuse a profile that is not one, or whose extra is not installed (DilicError, one line)."""
+    if profile not in PROFILES:
+        raise DilicError(f"--profile {profile}: give one of {', '.join(PROFILES)}")
+    if profile == "ros2":
+        from .ros2_profile import typestore
+
+        typestore()
+
+
 class Recorder:
     """Writes every message under ``dilic/<name>/`` that ``bus`` delivers to ``path``,
     stamped with the simulated time when ``experiment`` is given, else with the wall
-    clock (a plain `dilic record`: nothing on the wire carries dt)."""
+    clock (a plain `dilic record`: nothing on the wire carries dt). ``profile``: "json"
+    (the default) or "ros2" (:mod:`.ros2_profile`)."""
 
-    def __init__(self, path: str | Path, name: str, bus: Bus, experiment: Experiment | None = None) -> None:
+    def __init__(self, path: str | Path, name: str, bus: Bus, experiment: Experiment | None = None,
+                 profile: str = "json") -> None:
         from mcap.writer import Writer
 
+        check_profile(profile)  # before the file is made
         self.path, self.messages = Path(path), 0
         try:
             self._file = open(self.path, "wb")
         except OSError as err:
             raise DilicError(f"--record {path}: cannot write it ({err.strerror})") from None
         self._writer = Writer(self._file)
-        self._writer.start(profile="", library=f"dilic (protocol {PROTOCOL_VERSION})")
+        self._writer.start(profile="" if profile == "json" else profile,
+                           library=f"dilic (protocol {PROTOCOL_VERSION})")
+        self._ros2 = None
+        if profile == "ros2":
+            from .ros2_profile import Ros2Channels
+
+            self._ros2 = Ros2Channels(self._writer, experiment)
         self.clock = None if experiment is None else SimulatedTime(experiment.dt, experiment.samples)
         if experiment is not None:
             self._writer.add_metadata(EXPERIMENT_METADATA, {"toml": experiment.to_toml(),
@@ -198,6 +225,11 @@ class Recorder:
 
     def _on_message(self, key: str, msg: Message) -> None:
         if self._closed:
+            return
+        if self._ros2 is not None:
+            now = time.time_ns() if self.clock is None else self.clock.of(msg)
+            self._ros2.add(key, msg, recorded_json(msg, self.clock), now, self.messages)
+            self.messages += 1
             return
         kind = msg.kind
         if kind not in self._schemas:
@@ -227,6 +259,8 @@ class Recorder:
     def close(self) -> None:
         if not self._closed:
             self._closed = True
+            if self._ros2 is not None:
+                self._ros2.close(time.time_ns() if self.clock is None else self.clock.now, self.messages)
             self._writer.finish()
             self._file.close()
 
@@ -245,18 +279,41 @@ def read(path: str | Path) -> tuple[Experiment | None, Iterator[Recorded]]:
 
     path = Path(path)
     with open(path, "rb") as f:
-        meta = [m for m in make_reader(f).iter_metadata() if m.name == EXPERIMENT_METADATA]
+        reader = make_reader(f)
+        ros2 = reader.get_header().profile == "ros2"
+        meta = [m for m in reader.iter_metadata() if m.name == EXPERIMENT_METADATA]
     import tomllib
     exp = parse(tomllib.loads(meta[0].metadata["toml"])) if meta else None
+    payload = None
+    if ros2:  # the dilic messages are the String channels that name their key
+        from .ros2_profile import KEY_METADATA, payload_reader
+
+        payload = payload_reader()
 
     def messages() -> Iterator[Recorded]:
         with open(path, "rb") as f:
             for schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
-                data = json.loads(message.data)
+                if payload is None:
+                    key, data = channel.topic, json.loads(message.data)
+                elif KEY_METADATA in channel.metadata:
+                    key, data = channel.metadata[KEY_METADATA], json.loads(payload(message.data))
+                else:
+                    continue  # a JointState or a metric: made from the bus's messages, not one of them
                 data.pop(TRIAL_TIME, None)  # the recording's, not the wire's
-                yield Recorded(key=channel.topic, time_ns=message.log_time, message=validate(data["kind"], data))
+                yield Recorded(key=key, time_ns=message.log_time, message=validate(data["kind"], data))
 
     return exp, messages()
+
+
+def trial_rows(exp: Experiment, k: int, reports: dict[int, AgentReport]) -> list[dict]:
+    """The metrics.csv rows of trial k from its agents' reports (the coordinator's
+    computation, section 8)."""
+    q0, q0d = reference_table(exp.reference, exp.samples, exp.dt)
+    lam = exp.gains_at(k).lam
+    agents = {i: agent_result(rep, q0, q0d, exp.agent(i).offset, lam, exp.dt) for i, rep in reports.items()}
+    any_rep = next(iter(agents.values())).report
+    return TrialResult(iteration=k, samples=any_rep.samples, trial_length=any_rep.samples * exp.dt,
+                       agents=agents, executed=any_rep.samples, status=any_rep.status).rows(exp.dt)
 
 
 def recorded_metrics(path: str | Path, experiment: Experiment | None = None) -> list[dict]:
@@ -267,19 +324,11 @@ def recorded_metrics(path: str | Path, experiment: Experiment | None = None) -> 
     exp = experiment or exp
     if exp is None:
         raise DilicError(f"{path} holds no experiment (it was recorded by `dilic record`): give its configuration")
-    q0, q0d = reference_table(exp.reference, exp.samples, exp.dt)
     reports: dict[int, dict[int, AgentReport]] = {}
     for rec in msgs:
         if isinstance(rec.message, AgentReport):
             reports.setdefault(rec.message.iteration, {})[rec.message.agent] = rec.message
-    rows = []
-    for k in sorted(reports):
-        lam = exp.gains_at(k).lam
-        agents = {i: agent_result(rep, q0, q0d, exp.agent(i).offset, lam, exp.dt) for i, rep in reports[k].items()}
-        any_rep = next(iter(agents.values())).report
-        rows += TrialResult(iteration=k, samples=any_rep.samples, trial_length=any_rep.samples * exp.dt,
-                            agents=agents, executed=any_rep.samples, status=any_rep.status).rows(exp.dt)
-    return rows
+    return [row for k in sorted(reports) for row in trial_rows(exp, k, reports[k])]
 
 
 def replay(path: str | Path, bus: Bus, speed: float = 1.0, on_message: Callable[[Recorded], None] | None = None) -> int:

@@ -53,10 +53,11 @@ class RunInterrupted(KeyboardInterrupt):
 def coordinate(*, experiment: Experiment, bus: Bus, out: Path, join_timeout: float = 120.0,
                resume: ResultsWriter | None = None, record: Path | None = None, foxglove: int | None = None,
                rate: float | None = None, hold: int = DEFAULT_HOLD,
-               on_trial: Callable | None = None, say: Say = log.info) -> None:
+               on_trial: Callable | None = None, say: Say = log.info, record_profile: str = "json") -> None:
     """Coordinate ``experiment``'s team over ``bus`` until its last trial; writes ``out``.
 
-    ``record``: an MCAP file of the bus traffic (with the experiment); ``foxglove``: a
+    ``record``: an MCAP file of the bus traffic (with the experiment), of the profile
+    ``record_profile`` ("json" or "ros2": recording.PROFILES); ``foxglove``: a
     port to serve it live on; ``rate``: samples per second of paced trials (None:
     unpaced), ``hold`` the periods a late state is waited for; ``on_trial(result,
     rows)`` after each trial; ``say`` what a user is told. Raises DilicError when the
@@ -69,7 +70,7 @@ def coordinate(*, experiment: Experiment, bus: Bus, out: Path, join_timeout: flo
     if record is not None:
         from ..results.recording import Recorder
 
-        recorder = Recorder(record, experiment.name, bus, experiment=experiment)
+        recorder = Recorder(record, experiment.name, bus, experiment=experiment, profile=record_profile)
     try:
         if foxglove is not None:
             from ..results.live import FoxgloveServer
@@ -103,7 +104,8 @@ def coordinate(*, experiment: Experiment, bus: Bus, out: Path, join_timeout: flo
 def run_team(*, experiment: Experiment, out: Path, join_timeout: float = 60.0, resume: ResultsWriter | None = None,
              record: Path | None = None, foxglove: int | None = None, rate: float | None = None,
              hold: int = DEFAULT_HOLD, rt_priority: int | None = None, lowlatency: bool = False,
-             verbose: bool = False, on_trial: Callable | None = None, say: Say = log.info) -> None:
+             verbose: bool = False, on_trial: Callable | None = None, say: Say = log.info,
+             record_profile: str = "json") -> None:
     """`dilic run`: the coordinator here and one ``dilic agent`` process per agent on
     this host, their sessions as :func:`local_team` opens them (``lowlatency``: Zenoh's
     low-latency transport over Unix sockets in a temporary folder); each agent keeps
@@ -134,7 +136,8 @@ def run_team(*, experiment: Experiment, out: Path, join_timeout: float = 60.0, r
                 procs.append(subprocess.Popen(cmd, stdin=subprocess.DEVNULL,
                                               env={**os.environ, PARENT_ENV: str(os.getpid())}))
             coordinate(experiment=experiment, bus=bus, out=out, join_timeout=join_timeout, resume=resume,
-                       record=record, foxglove=foxglove, rate=rate, hold=hold, on_trial=on_trial, say=say)
+                       record=record, foxglove=foxglove, rate=rate, hold=hold, on_trial=on_trial, say=say,
+                       record_profile=record_profile)
     finally:
         end_processes(procs)
         if announced is not None:
