@@ -499,8 +499,8 @@ def record(
             fail(str(err))
         ended = []
         bus.subscribe(keys.end(experiment), lambda key, msg: ended.append(msg) if isinstance(msg, End) else None)
-        console.print(f"recording dilic/{experiment}/** to {out}, on this host's clock (no message on the wire "
-                      "carries dt; the coordinator's --record is on the simulated time)")
+        console.print(f"recording dilic/{experiment}/** to {out}, on the team's simulated time from the first "
+                      "trial start (it carries dt)")
         # A coordinator that answers a query sent after the subscriptions has them (one
         # link, in order): from then on nothing it sends is missed. One that does not
         # answer yet (a recorder started before the team) gets them when it comes.

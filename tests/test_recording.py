@@ -10,6 +10,7 @@ from dilic.agents.results import recording
 from dilic.agents.transport.bus import InMemoryBus, key_matches
 from dilic.agents.results import metrics_csv
 from dilic.agents.services.simulate import simulate
+from dilic.protocol.messages import Hello
 
 from .conftest import experiment
 
@@ -74,7 +75,8 @@ def test_a_replay_publishes_the_recorded_messages_in_order(tmp_path):
 def test_a_coordinators_recording_is_on_the_simulated_time_and_replays_at_its_pace(tmp_path):
     """Trial k's sample s at ((k - 1) S + s) dt, each state with its trial time t = s dt,
     the file saying so; a replay plays that time line. A recorder without the
-    experiment (a plain `dilic record`: no message carries dt) keeps the wall clock."""
+    experiment (a plain `dilic record`) takes dt and S from the first trial start and
+    writes the same times; one that sees no trial start keeps the wall clock."""
     import time
 
     from mcap.reader import make_reader
@@ -111,10 +113,18 @@ def test_a_coordinators_recording_is_on_the_simulated_time_and_replays_at_its_pa
     start = time.monotonic()
     recording.replay(tmp_path / "run.mcap", InMemoryBus(), speed=4.0)
     assert span / 4 - 0.01 <= time.monotonic() - start < span / 4 + 1.0
+    times_of = lambda path: [(c.topic, m.log_time, m.data) for _, c, m in make_reader(open(path, "rb")).iter_messages(
+        log_time_order=False)]  # noqa: E731
+    assert times_of(tmp_path / "plain.mcap") == times_of(tmp_path / "run.mcap")  # the same messages, times, JSON
     with open(tmp_path / "plain.mcap", "rb") as f:
+        assert {m.name: m.metadata for m in make_reader(f).iter_metadata()} == {"dilic.time": meta["dilic.time"]}
+    idle = recording.Recorder(tmp_path / "idle.mcap", exp.name, bus2 := InMemoryBus())
+    bus2.publish("dilic/paper/agent/1/hello", Hello(experiment="paper", agent=1, heard=[2]))
+    idle.close()
+    with open(tmp_path / "idle.mcap", "rb") as f:
         reader = make_reader(f)
         assert {m.name: m.metadata for m in reader.iter_metadata()} == {"dilic.time": {"clock": "wall"}}
-        assert all(before <= m.log_time <= after for _, _, m in reader.iter_messages())
+        assert all(before <= m.log_time <= time.time_ns() for _, _, m in reader.iter_messages())
 
 
 def test_a_replay_of_a_resumed_runs_recording_starts_at_its_first_trial(tmp_path):

@@ -186,7 +186,8 @@ def test_a_replay_of_a_ros2_recording_publishes_the_json_recordings_messages(rec
 
 
 def test_a_plain_record_without_the_experiment_names_the_joints_from_the_states(tmp_path):
-    """A `dilic record` knows no experiment: the wall clock, and joint names by position."""
+    """A `dilic record` knows no experiment: the simulated time of the trial starts it
+    sees, and joint names by position."""
     exp = experiment("iterations=1", "dt=0.002", "T=0.5", 'trial_length={kind="fixed"}')
     bus = InMemoryBus()
     plain = recording.Recorder(tmp_path / "plain.mcap", exp.name, bus, profile="ros2")
@@ -196,7 +197,8 @@ def test_a_plain_record_without_the_experiment_names_the_joints_from_the_states(
         states = reader(tmp_path / "plain.mcap")
         got = states["/dilic/paper/agent_1/joint_states"]
         assert len(got) == exp.samples and all(names == ["joint1", "joint2"] for _, _, names, *_ in got)
-        assert all(t == stamp for t, stamp, *_ in got) and got[0][0] > 1_500_000_000 * 10**9  # this host's clock
+        assert all(t == stamp for t, stamp, *_ in got)
+        assert [t for t, *_ in got] == [round(s * exp.dt * 1e9) for s in range(exp.samples)]  # trial 1's samples
 
 
 def test_ros2_topic_names_are_valid_for_any_experiment_name():

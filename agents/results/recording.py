@@ -16,8 +16,10 @@ each other on one time line, and each state carries the trial's own time ``t`` =
 s dt in its JSON. Foxglove and PlotJuggler then plot q against time with no
 arithmetic, and a replay plays the run at the pace of its simulation. The
 metadata record ``dilic.time`` says which clock a file holds. A plain `dilic
-record` knows the team only from the wire, where no message carries dt: its
-times are its own wall clock when a message came.
+record` knows the team only from the wire: each trial start carries dt and S, so
+from the first one it sees it is on the simulated time too (what came before it
+waits, then goes out on it). A recording in which no trial started keeps the wall
+clock the messages came at.
 
 Profiles. The default, ``json``, is the above. ``ros2`` (``--profile ros2``,
 :mod:`.ros2_profile`) writes MCAP's ros2 profile instead, which ROS 2 tools read:
@@ -55,6 +57,7 @@ from ..transport.bus import Bus
 
 PROFILES = ("json", "ros2")  # of a recording: --profile
 EXPERIMENT_METADATA = "dilic.experiment"
+WAIT_LIMIT = 200_000  # messages a plain recorder holds while it waits for a trial start (dt)
 TIME_METADATA = "dilic.time"  # {"clock": "simulated", "dt": ..., "samples": ...} or {"clock": "wall"}
 
 
@@ -188,8 +191,9 @@ def check_profile(profile: str) -> None:
 
 class Recorder:
     """Writes every message under ``dilic/<name>/`` that ``bus`` delivers to ``path``,
-    stamped with the simulated time when ``experiment`` is given, else with the wall
-    clock (a plain `dilic record`: nothing on the wire carries dt). ``profile``: "json"
+    stamped with the simulated time: the ``experiment``'s, or without it (a plain
+    `dilic record`) that of the first trial start that comes (its dt and S); with no
+    trial start at all, the wall clock. ``profile``: "json"
     (the default) or "ros2" (:mod:`.ros2_profile`)."""
 
     def __init__(self, path: str | Path, name: str, bus: Bus, experiment: Experiment | None = None,
@@ -197,7 +201,7 @@ class Recorder:
         from mcap.writer import Writer
 
         check_profile(profile)  # before the file is made
-        self.path, self.messages = Path(path), 0
+        self.path, self.messages, self.received = Path(path), 0, 0  # written, and come
         try:
             self._file = open(self.path, "wb")
         except OSError as err:
@@ -210,24 +214,47 @@ class Recorder:
             from .ros2_profile import Ros2Channels
 
             self._ros2 = Ros2Channels(self._writer, experiment)
-        self.clock = None if experiment is None else SimulatedTime(experiment.dt, experiment.samples)
-        if experiment is not None:
-            self._writer.add_metadata(EXPERIMENT_METADATA, {"toml": experiment.to_toml(),
-                                                            "protocol": str(PROTOCOL_VERSION)})
-            self._writer.add_metadata(TIME_METADATA, {"clock": "simulated", "dt": repr(experiment.dt),
-                                                      "samples": str(experiment.samples)})
-        else:
-            self._writer.add_metadata(TIME_METADATA, {"clock": "wall"})
+        self.clock: SimulatedTime | None = None
+        # Without the experiment (a plain `dilic record`), the first trial start tells dt
+        # and S: the messages before it wait here, then go out on the simulated time too.
+        # None came (a recording of no trial): they go out on the wall clock they came at.
+        self._waiting: list[tuple[str, Message, int]] | None = [] if experiment is None else None
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._closed = False
+        if experiment is not None:
+            self._writer.add_metadata(EXPERIMENT_METADATA, {"toml": experiment.to_toml(),
+                                                            "protocol": str(PROTOCOL_VERSION)})
+            self._on_time(SimulatedTime(experiment.dt, experiment.samples))
         bus.subscribe(f"dilic/{name}/**", self._on_message)
+
+    def _on_time(self, clock: SimulatedTime) -> None:
+        self.clock = clock
+        self._writer.add_metadata(TIME_METADATA, {"clock": "simulated", "dt": repr(clock.dt),
+                                                  "samples": str(clock.samples)})
 
     def _on_message(self, key: str, msg: Message) -> None:
         if self._closed:
             return
+        self.received += 1
+        if self._waiting is not None:
+            if isinstance(msg, TrialStart) and msg.dt > 0 and msg.nominal > 0:
+                self._on_time(SimulatedTime(msg.dt, msg.nominal))
+                waiting, self._waiting = self._waiting, None
+                for k, m, _ in waiting:
+                    self._write(k, m, self.clock.of(m))
+            elif len(self._waiting) < WAIT_LIMIT:
+                self._waiting.append((key, msg, time.time_ns()))
+                return
+            else:  # no trial start in all this: the wall clock, from here on
+                self._writer.add_metadata(TIME_METADATA, {"clock": "wall"})
+                waiting, self._waiting = self._waiting, None
+                for k, m, t in waiting:
+                    self._write(k, m, t)
+        self._write(key, msg, time.time_ns() if self.clock is None else self.clock.of(msg))
+
+    def _write(self, key: str, msg: Message, now: int) -> None:
         if self._ros2 is not None:
-            now = time.time_ns() if self.clock is None else self.clock.of(msg)
             self._ros2.add(key, msg, recorded_json(msg, self.clock), now, self.messages)
             self.messages += 1
             return
@@ -238,7 +265,6 @@ class Recorder:
         if key not in self._channels:
             self._channels[key] = self._writer.register_channel(topic=key, message_encoding="json",
                                                                 schema_id=self._schemas[kind])
-        now = time.time_ns() if self.clock is None else self.clock.of(msg)
         self._writer.add_message(channel_id=self._channels[key], log_time=now, publish_time=now,
                                  data=recorded_json(msg, self.clock), sequence=self.messages)
         self.messages += 1
@@ -249,15 +275,20 @@ class Recorder:
         passed, or ``stop`` is set). A recorder linked to each agent gets the
         coordinator's end on one link and the agents' last reports on theirs: sent
         before the end, they may arrive after it."""
-        deadline, seen, last = time.monotonic() + limit, self.messages, time.monotonic()
+        deadline, seen, last = time.monotonic() + limit, self.received, time.monotonic()
         while not (stop is not None and stop.is_set()) and time.monotonic() < deadline \
                 and time.monotonic() - last < quiet:
             bus.idle(min(0.05, quiet))
-            if self.messages != seen:
-                seen, last = self.messages, time.monotonic()
+            if self.received != seen:
+                seen, last = self.received, time.monotonic()
 
     def close(self) -> None:
         if not self._closed:
+            if self._waiting is not None:  # no trial start came: the wall clock the messages came at
+                self._writer.add_metadata(TIME_METADATA, {"clock": "wall"})
+                waiting, self._waiting = self._waiting, None
+                for k, m, t in waiting:
+                    self._write(k, m, t)
             self._closed = True
             if self._ros2 is not None:
                 self._ros2.close(time.time_ns() if self.clock is None else self.clock.now, self.messages)
