@@ -28,11 +28,13 @@ class Procs:
         self.logdir = logdir
         self.procs: list[tuple[subprocess.Popen, Path]] = []
 
-    def start(self, *args: str, name: str, prefix: list[str] | None = None) -> subprocess.Popen:
-        """``dilic ARGS`` in a new session (``prefix`` runs it elsewhere, e.g. in a namespace)."""
+    def start(self, *args: str, name: str, prefix: list[str] | None = None,
+              program: list[str] | None = None) -> subprocess.Popen:
+        """``dilic ARGS`` in a new session (``prefix`` runs it elsewhere, e.g. in a namespace;
+        ``program``: another command line in place of ``dilic``'s, e.g. a test's wrapper of it)."""
         log = self.logdir / f"{name}.log"
         f = open(log, "w")
-        cmd = [*(prefix or []), sys.executable, "-m", "dilic.cli.main", *args]
+        cmd = [*(prefix or []), *(program or [sys.executable, "-m", "dilic.cli.main"]), *args]
         p = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL, start_new_session=True,
                              env={**os.environ, "COLUMNS": "200", "XDG_STATE_HOME": str(self.logdir / "state")})

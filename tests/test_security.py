@@ -376,3 +376,36 @@ def test_a_second_session_during_a_trial_stops_it_and_the_run_goes_on(procs, tmp
     stopped = [k for k, s in status.items() if s != "complete"]
     assert len(stopped) == 1 and status[stopped[0]] == f"stopped: {DOUBLED}", status
     assert sorted(status) == [1, 2, 3, 4, 5] and stopped[0] >= 2, status
+
+
+@pytest.mark.parametrize("widened", [False, True], ids=["acl", "acl-widened"])
+def test_a_members_forgeries_from_its_own_session_while_a_trial_runs_change_no_number(procs, tmp_path, widened):
+    """Agent 2, admitted, forges from its own session once trial 2 runs: agent 1's
+    states, a stop of trial 2, the experiment's end (tests/forger.py). The access list
+    lets a member write its own keys only: the run is `dilic simulate`'s. The positive
+    control widens agent 2's write rule to those keys: the forgeries then land."""
+    conf_dir, router = locked_team(procs, tmp_path)
+    if widened:
+        conf = json.loads((conf_dir / "router.json5").read_text())
+        rule = next(r for r in conf["access_control"]["rules"] if r["id"] == "agent-2 writes")
+        rule["key_exprs"] += [keys.agent_state("paper", 1), keys.trial_stop("paper"), keys.end("paper")]
+        (conf_dir / "router.json5").write_text(json.dumps(conf))
+        procs.close()  # the router again, with the widened rule
+        r = procs.start("router", "--zenoh-config", str(conf_dir / "router.json5"), name="router-widened")
+        wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
+    args = ["--iterations", "3"]
+    co = procs.start("coordinator", *args, "--zenoh-config", str(conf_dir / "coordinator.json5"),
+                     "--out", str(tmp_path / "run"), "--verbose", name="co")
+    procs.start("agent", "--id", "1", "--zenoh-config", str(conf_dir / "agent-1.json5"),
+                "--checkpoint", str(tmp_path / "agent-1.npz"), name="agent1")
+    forger = procs.start("agent", "--id", "2", "--zenoh-config", str(conf_dir / "agent-2.json5"),
+                         "--checkpoint", str(tmp_path / "agent-2.npz"), name="agent2-forger",
+                         program=[sys.executable, str(Path(__file__).parent / "forger.py")])
+    wait_logs(procs, lambda: "forged at trial 2" in procs.log(forger), 180, "agent 2 to forge in trial 2", co, forger)
+    code = procs.wait(co, 240)
+    metrics = (tmp_path / "run" / "metrics.csv")
+    same = code == 0 and metrics.exists() and metrics.read_text() == simulated_metrics(args, tmp_path / "sim")
+    if widened:
+        assert not same, procs.log(co)  # the forgeries got through: the test can tell
+    else:
+        assert same, procs.log(co)
