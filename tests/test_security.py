@@ -272,13 +272,14 @@ def test_dilic_router_listens_only_where_it_is_told(procs):
     assert procs.wait(p, 30) == 2 and "give --listen ENDPOINT" in procs.log(p)
 
 
-def twin(conf_dir: Path, tmp_path: Path, agent: int, *forged: str) -> subprocess.Popen:
-    """A second session holding agent ``agent``'s certificate and presence token (and
-    the ``forged`` tokens)."""
+def twin(conf_dir: Path, tmp_path: Path, agent: int | None, *forged: str) -> subprocess.Popen:
+    """A second session holding agent ``agent``'s certificate and presence token (None:
+    the coordinator's certificate and its token) and the ``forged`` tokens."""
     out = tmp_path / f"twin-{len(list(tmp_path.glob('twin-*')))}.out"
+    conf, token = ((conf_dir / "coordinator.json5", keys.coordinator_alive("paper")) if agent is None
+                   else (conf_dir / f"agent-{agent}.json5", keys.agent_alive("paper", agent)))
     with open(out, "w") as f:
-        p = subprocess.Popen([sys.executable, str(Path(__file__).parent / "twin.py"),
-                              str(conf_dir / f"agent-{agent}.json5"), keys.agent_alive("paper", agent), *forged],
+        p = subprocess.Popen([sys.executable, str(Path(__file__).parent / "twin.py"), str(conf), token, *forged],
                              stdin=subprocess.PIPE, stdout=f, text=True)
     wait_until(lambda: "ready" in out.read_text() or p.poll() is not None, 60, "the twin session")
     assert p.poll() is None, "the twin's session did not open"
@@ -409,3 +410,30 @@ def test_a_members_forgeries_from_its_own_session_while_a_trial_runs_change_no_n
         assert not same, procs.log(co)  # the forgeries got through: the test can tell
     else:
         assert same, procs.log(co)
+
+
+def test_a_twin_of_the_coordinators_credential_stops_the_trial_and_holds_the_next(procs, tmp_path):
+    """Treated as strictly as an agent's twin (issue 23 item 7): a second session with
+    the coordinator's certificate, opened while trial 2 runs, stops it; no trial starts
+    until it has left; the run completes the rest. The warning comes once, not per change."""
+    import csv
+
+    conf_dir, router = locked_team(procs, tmp_path)
+    co = start_team(procs, tmp_path, conf_dir, ["--iterations", "4"])
+    wait_logs(procs, lambda: "trial 2: started" in procs.log(co), 120, "trial 2", co, *procs.started("agent"))
+    t = twin(conf_dir, tmp_path, None)
+    try:
+        wait_logs(procs, lambda: "waits until the coordinator's credential is held by one session" in procs.log(co),
+                  60, "the coordinator to hold the next trial", co, router)
+        assert "trial 3: started" not in procs.log(co)
+    finally:
+        leave(t)
+    assert procs.wait(co, 240) == 0, procs.log(co)
+    log = procs.log(co)
+    assert "the coordinator's credential: one session again" in log, log
+    assert log.count("another process has it; no trial runs until one session is left") == 1, log  # warned once
+    with open(tmp_path / "run" / "metrics.csv") as f:
+        status = {int(r["iteration"]): r["status"] for r in csv.DictReader(f)}
+    stopped = [k for k, s in status.items() if s != "complete"]
+    assert stopped == [2] and status[2] == "stopped: the coordinator's credential is held by 2 sessions at the router"
+    assert sorted(status) == [1, 2, 3, 4], status

@@ -35,6 +35,8 @@ from .service import AgentService, fetch_config
 
 log = logging.getLogger(__name__)
 
+SESSION_NOTE = 10.0  # s between warnings of one credential's sessions (a flood changes them hundreds of times)
+
 HELLO_PERIOD = 0.05  # s between hellos while the handshake runs
 DEFAULT_WATCHDOG = 1.0  # s without a steppable sample before a trial is ended
 STATUS_PERIOD = 0.5  # s between an agent's status messages
@@ -207,6 +209,7 @@ class CoordinatorNode:
             self.writer.write_models(self.co.models())
         self.alive: set[int] = set()  # agents whose token is up
         self.sessions: dict[str, set[str]] = {}  # identity: its sessions at the router (a locked-down team)
+        self._session_noted: dict[str, float] = {}  # identity: when its sessions were last warned of
         self._stops: queue.SimpleQueue[tuple[str, int | None]] = queue.SimpleQueue()  # (reason, at_sample)
         self.statuses: dict[int, Status] = {}
         self.history: collections.deque[TrialLine] = collections.deque(maxlen=HISTORY)  # for dilic watch
@@ -281,8 +284,26 @@ class CoordinatorNode:
         session is the agent. Known only in a locked-down team (``dilic router``)."""
         return {i: sorted(z) for i in self.co.ids if len(z := self.sessions.get(access.agent_name(i), ())) > 1}
 
+    def coordinator_doubled(self) -> int:
+        """Sessions that hold the coordinator's credential at the router, when more than
+        one does (else 0): another process has this coordinator's certificate, and could
+        start, stop or end trials as it. No trial runs until one session is left."""
+        n = len(self.sessions.get("coordinator", ()))
+        return n if n > 1 else 0
+
     def ready(self) -> set[int]:
+        if self.coordinator_doubled():
+            return set()  # as strict as an agent's twin: no one trial can be trusted to come from us
         return self.alive - set(self.doubled())
+
+    def _session_warning(self, who: str, text: str, *args) -> None:
+        """A warning of ``who``'s sessions, at most one per SESSION_NOTE s for each
+        credential (a flood of sessions changes the count hundreds of times), the
+        Zenoh ids cut to the first four."""
+        now = time.monotonic()
+        if now - self._session_noted.get(who, -math.inf) >= SESSION_NOTE:
+            self._session_noted[who] = now
+            log.warning(text, *args)
 
     def _on_session(self, key: str, alive: bool) -> None:
         at = keys.session_of(key)
@@ -295,18 +316,28 @@ class CoordinatorNode:
         if len(held) == before:
             return
         i = next((i for i in self.co.ids if access.agent_name(i) == who), None)
-        if len(held) > 1 and who == "coordinator":
-            log.warning("the coordinator's credential is held by %d sessions at the router (%s): another "
-                        "process has it", len(held), ", ".join(sorted(held)))
+        zids = ", ".join(sorted(held)[:4]) + (f", and {len(held) - 4} more" if len(held) > 4 else "")
+        if who == "coordinator":
+            if len(held) > 1:
+                self._session_warning(who, "the coordinator's credential is held by %d sessions at the router (%s): "
+                                      "another process has it; no trial runs until one session is left",
+                                      len(held), zids)
+                self.co.stop(f"the coordinator's credential is held by {len(held)} sessions at the router")
+            elif before > 1:
+                log.info("the coordinator's credential: one session again")
+                self._session_noted.pop(who, None)
+            return
         if i is None:
             return
         if len(held) > 1:
-            log.warning("agent %d: its credential (%s) is held by %d sessions at the router (%s): another process "
-                        "has it, or the agent reconnected before its old link's lease ended; agent %d counts as "
-                        "absent until one session is left", i, who, len(held), ", ".join(sorted(held)), i)
+            self._session_warning(who, "agent %d: its credential (%s) is held by %d sessions at the router (%s): "
+                                  "another process has it, or the agent reconnected before its old link's lease "
+                                  "ended; agent %d counts as absent until one session is left",
+                                  i, who, len(held), zids, i)
             self.co.stop(f"agent {i}'s credential is held by {len(held)} sessions at the router")
         elif before > 1:
             log.info("agent %d: one session again", i)
+            self._session_noted.pop(who, None)
 
     def wait_for_agents(self, timeout: float) -> None:
         ids = set(self.co.ids)
@@ -323,6 +354,9 @@ class CoordinatorNode:
             for i, z in doubled.items():
                 msg += (f"; agent {i}'s credential is held by {len(z)} sessions at the router ({', '.join(z)}): stop "
                         f"the process that should not have it, or revoke {access.agent_name(i)}'s certificate")
+            if self.coordinator_doubled():
+                msg += (f"; the coordinator's credential is held by {self.coordinator_doubled()} sessions at the "
+                        "router: stop the other process that has it, or revoke the coordinator's certificate")
             raise DilicError(msg)
 
     def run(self, *, join_timeout: float = 60.0, rejoin_timeout: float = 120.0,
@@ -334,7 +368,11 @@ class CoordinatorNode:
         try:
             for k in range(self.first, self.exp.iterations + 1):
                 if k > self.first and set(self.co.ids) - self.ready():
-                    log.warning("trial %d waits for agents %s to come back", k, sorted(set(self.co.ids) - self.ready()))
+                    if self.coordinator_doubled():
+                        log.warning("trial %d waits until the coordinator's credential is held by one session", k)
+                    else:
+                        log.warning("trial %d waits for agents %s to come back", k,
+                                    sorted(set(self.co.ids) - self.ready()))
                     self.wait_for_agents(rejoin_timeout)
                 pace = None if self.rate is None else Pace(t0=time.time() + START_LEAD, period=1 / self.rate,
                                                           hold=self.hold)
