@@ -13,6 +13,7 @@ from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -36,7 +37,9 @@ OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Results fol
 
 
 def fail(message: str, code: int = 2) -> None:
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False)
+    """Print ``message`` as the error it is (plain text: a fix such as dilic[ros2] keeps its
+    brackets) and exit with ``code``."""
+    err_console.print("[bold red]error:[/] " + escape(message), highlight=False)
     raise typer.Exit(code)
 
 
@@ -79,7 +82,7 @@ def writable_file(flag: str, path: Path | None) -> None:
     starts when it cannot be: its folder missing or not writable, or a folder there."""
     if path is None:
         return
-    folder = path.parent if str(path.parent) else Path(".")
+    folder = path.parent  # Path("x").parent is Path(".")
     if path.is_dir():
         fail(f"{flag} {path}: a folder; give a file name, e.g. {path / 'run.mcap'}")
     if not folder.is_dir():

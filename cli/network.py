@@ -124,14 +124,12 @@ ProfileOpt = Annotated[str, typer.Option(
 def _check_profile(flag: str, record: Path | None, profile: str) -> None:
     """A recording's profile refused before anything starts: not one, its extra missing,
     or given with no file to record to."""
-    from rich.markup import escape
-
     from dilic.agents.results.recording import check_profile
 
     try:
         check_profile(profile)
     except DilicError as err:
-        fail(escape(str(err)))  # its fix names the extra in brackets: dilic[ros2]
+        fail(str(err))
     if record is None and profile != "json":
         fail(f"--profile {profile}: for a recording; give {flag} FILE too")
 
@@ -195,21 +193,16 @@ def coordinator(
     if resume is None:
         out = results_folder(out, exp.name, "coordinator")
         console.print(f"coordinator of [bold]{exp.name}[/]: waiting for agents {[a.id for a in exp.agents]} -> {out}")
-    from dilic.agents.services.launch import announce_local_team
-
-    with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout, lowlatency=lowlatency) as bus:
-        # this host's `dilic status`, `stop` and `watch` find it (a wildcard address: over loopback)
-        here = next((e.replace("/0.0.0.0:", "/127.0.0.1:").replace("/[::]:", "/[::1]:") for e in listen or ()
-                     if not zenoh_config), None)
-        announced = announce_local_team(exp.name, here) if here else None
+    # this host's `dilic status`, `stop` and `watch` find it (a wildcard address: over loopback)
+    here = next((e.replace("/0.0.0.0:", "/127.0.0.1:").replace("/[::]:", "/[::1]:") for e in listen or ()
+                 if not zenoh_config), None)
+    with _bus(zenoh_config, listen, connect, mode, open_timeout=join_timeout, lowlatency=lowlatency) as bus, \
+            launch.announced(exp.name, here):
         try:
             _coordinate(exp, out, bus, join_timeout, resume=writer, plots=plots, record=record, foxglove=foxglove,
                         rate=rate, hold=hold, record_profile=profile)
         except DilicError as err:
             fail(str(err), code=1)
-        finally:
-            if announced is not None:
-                announced.unlink(missing_ok=True)
 
 
 @app.command()
@@ -537,7 +530,5 @@ def replay(
         try:
             n = replay_file(file, bus, speed=speed)
         except DilicError as err:
-            from rich.markup import escape
-
-            fail(escape(str(err)))
+            fail(str(err))
     console.print(f"replayed {n} messages from {file}")

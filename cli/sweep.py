@@ -11,7 +11,6 @@ from typing import Annotated, Optional
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.markup import escape
 from rich.table import Table
 
 from dilic.agents.studies import cluster as cluster_mod
@@ -58,7 +57,7 @@ def _on_cluster(scheduler: str, points: list, out: Path, keep_trials: int, share
                 return cluster.run_sweep(points=points, out=out, keep_trials=keep_trials, shared=shared,
                                          on_progress=on_progress)
     except DilicError as err:
-        fail(escape(str(err)))  # e.g. 'dilic[cluster]': no markup
+        fail(str(err))  # e.g. 'dilic[cluster]': fail prints it as it is
     except KeyboardInterrupt:
         fail(f"interrupted; the points done are kept: run the others with "
              f"dilic sweep --resume {out} --scheduler {scheduler}", 130)

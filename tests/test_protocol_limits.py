@@ -132,7 +132,7 @@ def test_a_sender_that_varies_its_refusal_reasons_logs_a_bounded_number_of_lines
     bus = ZenohBus.__new__(ZenohBus)  # the counting alone, without a session
     bus.refused, bus._count_lock = __import__("collections").Counter(), __import__("threading").Lock()
     for v in range(500):
-        bus._decode("k", msgpack.packb({"v": v, "kind": "state"}))
+        bus._decode("k", zenoh.ZBytes(msgpack.packb({"v": v, "kind": "state"})), 1 << 20)
     assert len(bus.refused) == REASONS + 1 and sum(bus.refused.values()) == 500
     assert len([r for r in caplog.records if "refused" in r.getMessage()]) == REASONS + 1
     # and a reason never prints a sender's field in full

@@ -23,6 +23,12 @@ from ..core.law import Profiles
 _EPOCH = (1980, 1, 1, 0, 0, 0)
 
 
+def state_folder() -> Path:
+    """dilic's folder in the user's state folder ($XDG_STATE_HOME, else ~/.local/state):
+    agents' default checkpoints, and where the teams running on a host say where they listen."""
+    return Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state") / "dilic"
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)

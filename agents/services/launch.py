@@ -22,13 +22,15 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from ..config.experiment import Experiment
 from ..core.pacing import DEFAULT_HOLD
 from ..errors import DilicError
 from ..results.folder import ResultsWriter, checkpoint_file
+from ..results.storage import atomic_write_text, state_folder
 from ..transport.bus import Bus
 from ..transport.ports import free_port
 
@@ -116,15 +118,13 @@ def run_team(*, experiment: Experiment, out: Path, join_timeout: float = 60.0, r
 
     sockets = Path(tempfile.mkdtemp(prefix="dilic-")) if lowlatency else None  # the Unix sockets' folder
     procs: list[subprocess.Popen] = []
-    announced: Path | None = None
     try:
         endpoint, zenoh_config, agent_opts = local_team(experiment, sockets)
-        announced = announce_local_team(experiment.name, endpoint)
         say(f"experiment {experiment.name}: coordinator on {endpoint}"
             f"{' (low-latency transport)' if lowlatency else ''}, {len(experiment.agents)} agent processes -> {out}")
         conf = session_config(zenoh_config=zenoh_config, listen=[endpoint], connect=(), mode="peer",
                               lowlatency=lowlatency)
-        with ZenohBus(conf) as bus:
+        with ZenohBus(conf) as bus, announced(experiment.name, endpoint):
             for a in experiment.agents:
                 cmd = [sys.executable, "-m", "dilic.cli.main", "agent", "--id", str(a.id), "--experiment",
                        experiment.name, *agent_opts[a.id], "--join-timeout", str(join_timeout),
@@ -140,8 +140,6 @@ def run_team(*, experiment: Experiment, out: Path, join_timeout: float = 60.0, r
                        record_profile=record_profile)
     finally:
         end_processes(procs)
-        if announced is not None:
-            announced.unlink(missing_ok=True)
         if sockets:
             shutil.rmtree(sockets, ignore_errors=True)
 
@@ -179,23 +177,26 @@ def local_team(exp: Experiment, sockets: Path | None = None) -> tuple[str, Path 
 
 def local_teams_folder() -> Path:
     """Where the teams running on this host say where they listen (the user's state folder)."""
-    base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
-    return base / "dilic" / "local-teams"
+    return state_folder() / "local-teams"
 
 
-def announce_local_team(experiment: str, endpoint: str) -> Path:
-    """Tell this host's `dilic status`, `stop` and `watch` where a team started here listens:
-    a small file, removed when the team ends (:func:`local_team`)."""
+@contextmanager
+def announced(experiment: str, endpoint: str | None) -> Iterator[None]:
+    """While it lasts, this host's `dilic status`, `stop` and `watch` find the team of
+    ``experiment`` at ``endpoint`` (None: nothing is announced): a small file, removed
+    at the end (:func:`find_local_team`)."""
     import json
 
-    folder = local_teams_folder()
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{os.getpid()}.json"
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"experiment": experiment, "endpoint": endpoint, "pid": os.getpid(),
-                               "started": time.time()}))
-    tmp.replace(path)
-    return path
+    if endpoint is None:
+        yield
+        return
+    path = local_teams_folder() / f"{os.getpid()}.json"
+    atomic_write_text(path, json.dumps({"experiment": experiment, "endpoint": endpoint, "pid": os.getpid(),
+                                        "started": time.time()}))
+    try:
+        yield
+    finally:
+        path.unlink(missing_ok=True)
 
 
 def find_local_team(experiment: str | None = None) -> dict | None:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import collections
 import logging
 import math
-import os
 import queue
 import threading
 import time
@@ -29,6 +28,7 @@ from ..config.experiment import Experiment
 from ..core.pacing import DEFAULT_HOLD
 from ..errors import DilicError
 from ..results.folder import ResultsWriter, early_ends
+from ..results.storage import state_folder
 from ..transport.bus import Bus
 from .coordinator import Coordinator, TrialResult
 from .service import AgentService, fetch_config
@@ -92,8 +92,7 @@ class Handshake:
 
 def default_checkpoint(experiment: str, agent: int) -> Path:
     """Where an agent keeps its learned profiles unless told: the user's state folder."""
-    base = Path(os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state")
-    return base / "dilic" / experiment / f"agent-{agent}.npz"
+    return state_folder() / experiment / f"agent-{agent}.npz"
 
 
 def clock_offset(bus: Bus, experiment: str, tries: int = 5) -> tuple[float, float] | None:

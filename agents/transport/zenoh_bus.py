@@ -167,13 +167,7 @@ class ZenohBus(Bus):
 
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
-            try:
-                # the size first, from the payload's length: nothing is copied or decoded before
-                codec.check_size(key, len(sample.payload), min(bound(key), PART_MAX))
-            except ProtocolError as err:
-                self._refuse(key, str(err))
-                return
-            msg = self._decode(key, sample.payload.to_bytes(), parts, key)
+            msg = self._decode(key, sample.payload, min(bound(key), PART_MAX), parts, key)
             if msg is not None:
                 self._deliver(handler, key, msg)
 
@@ -265,12 +259,8 @@ class ZenohBus(Bus):
             try:
                 key, payload = str(query.key_expr), None
                 if query.payload is not None:
-                    try:  # before it is copied or decoded: a status query carries nothing, a stop a few bytes
-                        codec.check_size(key, len(query.payload), codec.query_limit(key))
-                    except ProtocolError as err:
-                        self._refuse(key, str(err))
-                        return
-                    payload = self._decode(key, query.payload.to_bytes())
+                    # a status query carries nothing, a stop a few bytes
+                    payload = self._decode(key, query.payload, codec.query_limit(key))
                     if payload is None:
                         return
                 msg = respond(key, payload)
@@ -290,12 +280,7 @@ class ZenohBus(Bus):
         # consolidation off: the chunks of one reply share its key
         for reply in self.session.get(key, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE, **extra):
             if reply.ok is not None:
-                try:
-                    codec.check_size(key, len(reply.ok.payload), min(bound, PART_MAX))
-                except ProtocolError as err:
-                    self._refuse(key, str(err))
-                    continue
-                msg = self._decode(key, reply.ok.payload.to_bytes(), parts, str(reply.replier_id))
+                msg = self._decode(key, reply.ok.payload, min(bound, PART_MAX), parts, str(reply.replier_id))
                 if msg is not None:
                     return msg
         return None
@@ -313,11 +298,14 @@ class ZenohBus(Bus):
 
     # decoding
 
-    def _decode(self, key: str, payload: bytes, parts: Reassembler | None = None,
+    def _decode(self, key: str, payload: zenoh.ZBytes, limit: int, parts: Reassembler | None = None,
                 source: object = None) -> Message | None:
-        """The message, or None: refused (counted), or its chunks still coming.
-        Without ``parts`` (a query's payload), a chunk is refused."""
+        """The message, or None: refused (counted), or its chunks still coming. Its size
+        is checked against ``limit`` first, from the payload's length: nothing is copied
+        or decoded before. Without ``parts`` (a query's payload), a chunk is refused."""
         try:
+            codec.check_size(key, len(payload), limit)
+            payload = payload.to_bytes()
             if parts is None:
                 msg = decode(payload)
                 if type(msg) is Chunk:
