@@ -36,6 +36,18 @@ ExactOpt = Annotated[bool, typer.Option("--exact-law", help="The paper's law exa
 OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Results folder; default runs/<timestamp>-<name>/.")]
 
 
+def _trial_dtype(value: str) -> str:
+    if value not in ("float32", "float64"):
+        raise typer.BadParameter(f"{value!r}: give float32 (the default) or float64")
+    return value
+
+
+TrialDtypeOpt = Annotated[str, typer.Option(
+    "--trial-dtype", callback=_trial_dtype, help="float32: the trials' time series (trials/) to 6e-8 of each number, 0.5 MB a trial of "
+                          "the paper's; float64: every number exactly as computed, about 5x the size. Metrics "
+                          "are exact either way. A --resume goes on as the run started.")]
+
+
 def fail(message: str, code: int = 2) -> None:
     """Print ``message`` as the error it is (plain text: a fix such as dilic[ros2] keeps its
     brackets) and exit with ``code``."""

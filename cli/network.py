@@ -23,7 +23,7 @@ from dilic.protocol.messages import StopRequest
 from .common import (
     ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, SeedOpt, SetOpt, console, err_console, fail, finish_run,
     ResumeOpt, interrupted, load_experiment, results_folder, resume_writer, terminate_like_ctrl_c, trial_progress,
-    writable_file,
+    TrialDtypeOpt, writable_file,
 )
 
 app = typer.Typer()
@@ -141,14 +141,15 @@ FoxgloveOpt = Annotated[Optional[int], typer.Option(
 
 def _coordinate(exp, out: Path, bus, join_timeout: float, resume=None, command: str = "coordinator",
                plots: bool = True, record: Path | None = None, foxglove: int | None = None,
-               rate: float | None = None, hold: int = DEFAULT_HOLD, record_profile: str = "json") -> None:
+               rate: float | None = None, hold: int = DEFAULT_HOLD, record_profile: str = "json",
+               trial_dtype: str = "float32") -> None:
     """`dilic coordinator`'s run on ``bus``, with its progress bar, then the figures and the summary."""
     done = resume.recorded if resume is not None else 0
     try:
         with trial_progress(exp.iterations, waiting="waiting for agents", done=done) as on_trial:
             launch.coordinate(experiment=exp, bus=bus, out=out, join_timeout=join_timeout, resume=resume,
                               record=record, foxglove=foxglove, rate=rate, hold=hold, on_trial=on_trial, say=_say,
-                              record_profile=record_profile)
+                              record_profile=record_profile, trial_dtype=trial_dtype)
     except launch.RunInterrupted as stop:
         raise _interrupted(stop, command) from None
     finish_run(out, plots)
@@ -173,7 +174,7 @@ def coordinator(
     plots: Annotated[bool, typer.Option(help="Draw the figures at the end.")] = True, record: RecordOpt = None,
     profile: ProfileOpt = "json",
     foxglove: FoxgloveOpt = None, rate: RateOpt = None, paced: PacedOpt = False, hold: HoldOpt = DEFAULT_HOLD,
-    lowlatency: LowLatencyOpt = False,
+    lowlatency: LowLatencyOpt = False, trial_dtype: TrialDtypeOpt = "float32",
 ) -> None:
     """Serve the agents their configuration, run the trials, write the results folder."""
     _logging(verbose, coordinator=True)
@@ -200,7 +201,7 @@ def coordinator(
             launch.announced(exp.name, here):
         try:
             _coordinate(exp, out, bus, join_timeout, resume=writer, plots=plots, record=record, foxglove=foxglove,
-                        rate=rate, hold=hold, record_profile=profile)
+                        rate=rate, hold=hold, record_profile=profile, trial_dtype=trial_dtype)
         except DilicError as err:
             fail(str(err), code=1)
 
@@ -270,6 +271,7 @@ def run(
     lowlatency: Annotated[bool, typer.Option(
         "--lowlatency", help="Zenoh's low-latency transport (QoS off) over Unix sockets in a temporary folder, "
                              "instead of TCP on loopback: faster for a pair (docs/benchmarks.md).")] = False,
+    trial_dtype: TrialDtypeOpt = "float32",
 ) -> None:
     """The coordinator here and one OS process per agent, over Zenoh on loopback
     (or Unix sockets)."""
@@ -292,7 +294,8 @@ def run(
                             done=writer.recorded if writer is not None else 0) as on_trial:
             launch.run_team(experiment=exp, out=out, join_timeout=join_timeout, resume=writer, record=record,
                             foxglove=foxglove, rate=rate, hold=hold, rt_priority=rt_priority, lowlatency=lowlatency,
-                            verbose=verbose, on_trial=on_trial, say=_say, record_profile=profile)
+                            verbose=verbose, on_trial=on_trial, say=_say, record_profile=profile,
+                            trial_dtype=trial_dtype)
     except launch.RunInterrupted as stop:
         raise _interrupted(stop, "run") from None
     except DilicError as err:

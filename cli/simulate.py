@@ -13,7 +13,8 @@ from dilic.agents.services.simulate import ENGINES, simulate as run_simulation
 from dilic.agents.services.team import team_refusal
 
 from .common import (
-    FAILING_EXIT, ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, ResumeOpt, SeedOpt, SetOpt, console,
+    FAILING_EXIT, ConfigArg, DtOpt, ExactOpt, IterationsOpt, OutOpt, ResumeOpt, SeedOpt, SetOpt, TrialDtypeOpt,
+    console,
     fail, finish_run, interrupted, results_folder, load_experiment, resume_writer, show_summary,
     terminate_like_ctrl_c, trial_progress,
 )
@@ -33,7 +34,7 @@ def simulate(
     keep_trials: Annotated[int, typer.Option(
         min=0, help="Keep the time series (trials/*.npz) of every N-th trial, the first and the last among "
                     "them; 0: none. Metrics are kept for every trial.")] = 1,
-    resume: ResumeOpt = None,
+    trial_dtype: TrialDtypeOpt = "float32", resume: ResumeOpt = None,
 ) -> None:
     """Run the experiment with every agent in this process."""
     terminate_like_ctrl_c()
@@ -61,7 +62,7 @@ def simulate(
     try:
         with trial_progress(exp.iterations, done=writer.recorded if writer else 0) as on_trial:
             run_simulation(experiment=exp, out=None if writer else out, on_trial=on_trial, engine=engine,
-                           keep_trials=keep_trials, resume=writer)
+                           keep_trials=keep_trials, trial_dtype=trial_dtype, resume=writer)
     except KeyboardInterrupt:
         done = results_mod.read(out).iterations[-1] if (out / "metrics.csv").exists() else 0
         raise interrupted(out, done, exp.iterations, "simulate") from None

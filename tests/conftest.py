@@ -112,6 +112,20 @@ def simulated_metrics(cli_args: list[str], out) -> str:
     return (out / "metrics.csv").read_text()
 
 
+def as_stored(x) -> np.ndarray:
+    """``x`` as a default trial file keeps it: each number's nearest float32, read back as float64."""
+    return np.asarray(x).astype(np.float32).astype(np.float64)
+
+
+def trial_files(folder) -> dict[str, bytes]:
+    """The trial files of a results folder, by name: compared byte for byte, they are equal
+    exactly when the trials' float64 numbers are (each array's sha256 is in the file).
+    Fails on a folder with none, so that two empty folders are not taken as equal runs."""
+    files = {p.name: p.read_bytes() for p in sorted((folder / "trials").glob("trial-*.zip"))}
+    assert files, f"{folder}: no trials/trial-*.zip"
+    return files
+
+
 def make_test_ca(folder, *names: str, hosts: str = "") -> None:
     """deploy/secure/make-test-ca.sh FOLDER NAMES... (``hosts``: its DILIC_CERT_HOSTS)."""
     import os

@@ -34,7 +34,7 @@ def test_simulate_writes_the_results_folder_and_report_reads_it(tmp_path):
     res = runner.invoke(app, ["simulate", *SHORT, "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert "Impedance error gamma_rms per agent" in res.output
-    for f in ("config.toml", "metrics.csv", "trials/trial-0002.npz", "checkpoints/agent-1.npz",
+    for f in ("config.toml", "metrics.csv", "trials/trial-0002.zip", "checkpoints/agent-1.npz",
               "plots/error_per_iteration.png", "plots/error_per_iteration.pdf", "plots/gamma_agent2.png",
               "plots/torque_agent1.pdf", "plots/trial_lengths.png"):
         assert (out / f).is_file(), f
@@ -202,7 +202,7 @@ def test_keep_trials_keeps_every_nth_trials_series_and_every_trials_metrics(ever
     assert res.exit_code == 0, res.output
     some, everything = tmp_path / "some", tmp_path / "all"
     names = sorted(p.name for p in (some / "trials").glob("*")) if (some / "trials").exists() else []
-    assert names == [f"trial-{k:04d}.npz" for k in kept]
+    assert names == [f"trial-{k:04d}.zip" for k in kept]
     for name in names:
         assert (some / "trials" / name).read_bytes() == (everything / "trials" / name).read_bytes(), name
     assert (some / "metrics.csv").read_bytes() == (everything / "metrics.csv").read_bytes()
@@ -265,7 +265,7 @@ def test_ctrl_c_on_dilic_simulate_says_what_is_recorded_and_resume_finishes_the_
                                                                          "checkpoints")
         for name in ("manifest.jsonl",):  # the journal holds the resume; the rest is the run's
             got.pop(name), want.pop(name)
-        assert got.keys() == want.keys() and "trials/trial-0003.npz" in got
+        assert got.keys() == want.keys() and "trials/trial-0003.zip" in got
         for name in got:
             assert got[name] == want[name], name
         again = runner.invoke(app, ["simulate", "--resume", str(out), "--iterations", "5"])

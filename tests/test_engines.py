@@ -78,7 +78,7 @@ def test_team_and_services_engines_write_the_same_bytes(team, tmp_path):
     simulate(experiment=exp, out=tmp_path / "services", engine="services")
     a, b = files(tmp_path / "team"), files(tmp_path / "services")
     assert a.keys() == b.keys()
-    assert {"metrics.csv", "trials/trial-0001.npz", "checkpoints/agent-2.npz"} <= a.keys()
+    assert {"metrics.csv", "trials/trial-0001.zip", "checkpoints/agent-2.npz"} <= a.keys()
     for name in a:
         assert a[name] == b[name], name
 

@@ -22,7 +22,8 @@ TEAM = ["iterations=2", "dt=0.002", "T=3.0", 'trial_length={kind="fixed"}', "lea
 @pytest.mark.parametrize("k", [1, 2])
 def test_each_agents_gamma_hat_is_its_impedance_error(k, tmp_path):
     log = []
-    simulate(experiment=experiment(*TEAM), out=tmp_path, engine="services", bus=InMemoryBus(log=log))
+    simulate(experiment=experiment(*TEAM), out=tmp_path, engine="services", bus=InMemoryBus(log=log),
+             trial_dtype="float64")  # a leader's estimate is compared with its gamma to 1e-12
     trial = read(tmp_path).trial(k)
     sent = {}
     for _, m in log:

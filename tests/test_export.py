@@ -23,7 +23,8 @@ def exported(tmp_path_factory):
     second one stopped at sample 150, and its .mat."""
     tmp = tmp_path_factory.mktemp("export")
     exp = experiment("iterations=2", "dt=0.002", "T=1.0", 'trial_length={kind="uniform", low=0.5, high=1.0}')
-    simulate(experiment=exp, out=tmp / "run", stop_at=lambda k: 150 if k == 2 else None)
+    # float64 trials: the file's gamma recomputes from its q to rounding (float32 would give 1e-7)
+    simulate(experiment=exp, out=tmp / "run", stop_at=lambda k: 150 if k == 2 else None, trial_dtype="float64")
     write_mat(results.read(tmp / "run"), tmp / "run.mat")
     return exp, tmp
 

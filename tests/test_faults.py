@@ -17,7 +17,7 @@ from dilic.agents.results import read
 
 from dilic.agents.results.folder import trial_file
 
-from .conftest import simulated_metrics
+from .conftest import simulated_metrics, trial_files
 from .procs import free_port, wait_until
 from .teamwatch import TeamWatch, endpoint_of
 
@@ -62,10 +62,6 @@ def test_junk_on_the_real_keys_changes_no_number(procs, tmp_path):
 
 def rows(out):
     return list(csv.DictReader(open(out / "metrics.csv")))
-
-
-def trial_files(folder):
-    return {p.name: p.read_bytes() for p in sorted((folder / "trials").glob("*.npz"))}
 
 
 def test_a_killed_agent_ends_the_trial_early_and_rejoins_from_its_checkpoint(procs, tmp_path):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dilic.agents import config
-from dilic.agents.results.folder import trial_file
+from dilic.agents.results.folder import read
 from dilic.agents.services.simulate import simulate
 
 from .reference_impl import run
@@ -24,6 +24,7 @@ PROFILES = ("alpha", "theta", "sigma", "r")
 def gaps(rows, out, ref) -> dict[str, float]:
     """The largest relative gap of each compared quantity; asserts the lengths agree."""
     worst: dict[str, float] = {}
+    run = read(out)
     for r in rows:
         want, S_k, series = ref[r["iteration"] - 1]
         assert r["samples"] == S_k, r
@@ -31,14 +32,14 @@ def gaps(rows, out, ref) -> dict[str, float]:
         for m in METRICS:
             g = abs(r[m] - want[i - 1][m]) / abs(want[i - 1][m])
             worst[m] = max(worst.get(m, 0.0), g)
-        with np.load(trial_file(out, r["iteration"])) as z:
-            for name in SAMPLED + PROFILES:
-                got, exp = z[f"agent{i}/{name}"], series[i - 1][name]
-                assert got.shape == exp.shape, (r["iteration"], i, name, got.shape, exp.shape)
-                scale = float(np.max(np.abs(exp)))  # 0 for a series that is all zeros (a leader's r)
-                diff = float(np.max(np.abs(got - exp)))
-                g = diff / scale if scale > 0 else (0.0 if diff == 0 else np.inf)
-                worst[name] = max(worst.get(name, 0.0), g)
+        z = run.trial(r["iteration"])
+        for name in SAMPLED + PROFILES:
+            got, exp = z[f"agent{i}/{name}"], series[i - 1][name]
+            assert got.shape == exp.shape, (r["iteration"], i, name, got.shape, exp.shape)
+            scale = float(np.max(np.abs(exp)))  # 0 for a series that is all zeros (a leader's r)
+            diff = float(np.max(np.abs(got - exp)))
+            g = diff / scale if scale > 0 else (0.0 if diff == 0 else np.inf)
+            worst[name] = max(worst.get(name, 0.0), g)
     return worst
 
 
@@ -64,7 +65,7 @@ def drawn_lengths(exp):
 @pytest.mark.parametrize("exact", [False, True], ids=["default", "exact-law"])
 def test_simulation_matches_independent_implementation(exact, tmp_path):
     exp = config.load(None, ["iterations=3", "dt=0.002"], exact=exact)
-    rows = simulate(experiment=exp, out=tmp_path)
+    rows = simulate(experiment=exp, out=tmp_path, trial_dtype="float64")  # the series as computed
     g = exp.gains
     lengths = drawn_lengths(exp)
     assert len(set(lengths)) > 1, "the check should cover trials of different lengths"
@@ -80,7 +81,7 @@ def test_trials_that_end_on_a_safety_stop_match_the_independent_implementation(t
     # agent 2's second joint may not pass 0.78 rad; the paper's reference takes it to about 0.82 rad,
     # so every trial ends when it gets there, for the whole team
     exp = config.load(None, ["iterations=3", "dt=0.002", "agents.2.arm.q_max=[3.0, 0.78]"])
-    rows = simulate(experiment=exp, out=tmp_path)
+    rows = simulate(experiment=exp, out=tmp_path, trial_dtype="float64")  # the series as computed
     g = exp.gains
     ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]], arms=[(1.0, 1.0, 0.5, 0.5, 9.81)] * 2,
               lengths=drawn_lengths(exp), T=12.0, dt=exp.dt, P=lambda k: g.P_at(k, 2, exp.dt)[0],
@@ -102,7 +103,7 @@ def test_a_team_whose_followers_are_one_to_three_hops_from_the_leader_matches_th
                        for i, (o, a) in enumerate(zip(offsets, arms)))
     exp = config.load(None, ["iterations=3", "dt=0.002", "T=3.0", 'trial_length={kind="uniform", low=2.0, high=3.0}',
                              f"agents=[{agents}]", f"edges={[list(e) for e in edges]}", "leaders=[2]"])
-    rows = simulate(experiment=exp, out=tmp_path)
+    rows = simulate(experiment=exp, out=tmp_path, trial_dtype="float64")  # the series as computed
     g = exp.gains
     assert g.estimate and g.hold_start and g.extend and g.normalise  # the default law
     ref = run(N=5, edges=edges, leaders={2}, eps=offsets, arms=[(*a, 9.81) for a in arms], lengths=drawn_lengths(exp),

@@ -118,7 +118,7 @@ def test_an_interrupted_simulation_resumed_writes_the_bytes_of_one_uninterrupted
         simulate(experiment=exp, out=tmp_path / "cut", engine=engine, on_trial=interrupt)
     rows = simulate(experiment=exp, engine=engine, resume=ResultsWriter.resume(tmp_path / "cut"))
     assert [r["iteration"] for r in rows] == [1, 1, 2, 2, 3, 3, 4, 4]
-    for name in ("metrics.csv", "trials/trial-0004.npz", "checkpoints/agent-2.npz"):
+    for name in ("metrics.csv", "trials/trial-0004.zip", "checkpoints/agent-2.npz"):
         assert (tmp_path / "cut" / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
 
 

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from dilic.agents import results
 from dilic.agents.results import metrics_csv, recording
 from dilic.agents.services.simulate import simulate
 from dilic.agents.transport.bus import InMemoryBus
@@ -250,12 +251,12 @@ def test_dilic_run_records_ros2_and_dilic_record_records_its_replay_as_ros2(proc
     # a chunked report was seen lost with either profile: the transport's matter, not this test's)
     args = ["--iterations", "3", "--dt", "0.002", "--set", "T=0.3", "--set",
             'trial_length={kind="uniform", low=0.15, high=0.3}']
-    run = procs.start("run", *args, "--no-plots", "--out", str(tmp_path / "run"),
+    run = procs.start("run", *args, "--no-plots", "--trial-dtype", "float64", "--out", str(tmp_path / "run"),
                       "--record", str(tmp_path / "run.mcap"), "--profile", "ros2", name="run")
     assert procs.wait(run, 180) == 0, procs.log(run)
     exp = config.load(None, cli_overrides(args))
     ns = lambda k, s: round(((k - 1) * exp.samples + s) * exp.dt * 1e9)  # noqa: E731
-    trials = {k: np.load(tmp_path / "run" / "trials" / f"trial-{k:04d}.npz") for k in (1, 2, 3)}
+    trials = {k: results.read(tmp_path / "run").trial(k) for k in (1, 2, 3)}
 
     def same_joint_states(name: str, simulated: bool) -> None:
         for reader in READERS.values():

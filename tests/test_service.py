@@ -12,7 +12,7 @@ from dilic.agents.results import read
 from dilic.agents.services.simulate import simulate
 from dilic.protocol.messages import AgentConfig, AgentState, LeaderSlice
 
-from .conftest import experiment
+from .conftest import as_stored, experiment
 
 
 def _numbers(obj):
@@ -89,7 +89,7 @@ def test_same_seed_same_bytes(tmp_path):
     simulate(experiment=exp, out=tmp_path / "a")
     simulate(experiment=exp, out=tmp_path / "b")
     files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
-    assert {"metrics.csv", "config.toml", "trials/trial-0003.npz", "checkpoints/agent-2.npz"} <= {str(f) for f in files}
+    assert {"metrics.csv", "config.toml", "trials/trial-0003.zip", "checkpoints/agent-2.npz"} <= {str(f) for f in files}
     for f in files:
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
     other = exp.model_copy(update={"seed": 1})
@@ -113,7 +113,9 @@ def test_results_folder_contents(tmp_path):
     np.testing.assert_array_equal(trial["t"], np.arange(S_k) * exp.dt)
     with np.load(tmp_path / "checkpoints" / "agent-1.npz") as z:
         assert int(z["iteration"]) == 2
-        np.testing.assert_array_equal(z["alpha"], trial["agent1/alpha"])
+        # the trial file holds the float32 nearest each number of the profile
+        np.testing.assert_array_equal(as_stored(z["alpha"]), trial["agent1/alpha"])
+        assert not np.array_equal(z["alpha"], trial["agent1/alpha"])  # (and not the number itself)
 
 
 def test_a_restarted_agent_resumes_its_profiles_from_its_checkpoint(tmp_path):
@@ -126,7 +128,7 @@ def test_a_restarted_agent_resumes_its_profiles_from_its_checkpoint(tmp_path):
     a = AgentService(config=agent_slice(exp, 2, run=config_run_id(exp)), bus=bus,
                      checkpoint=tmp_path / "checkpoints" / "agent-2.npz")
     assert a.last_iteration == 2
-    np.testing.assert_array_equal(a.profiles.alpha, read(tmp_path).trial(2)["agent2/alpha"])
+    np.testing.assert_array_equal(as_stored(a.profiles.alpha), read(tmp_path).trial(2)["agent2/alpha"])
 
 
 LIFTED = [f"agents.{i}.arm.{f}={v}" for i in (1, 2) for f, v in
@@ -208,7 +210,7 @@ def test_a_neighbours_first_state_of_a_trial_run_again_is_kept_when_it_comes_bef
     from dilic.protocol import keys
 
     exp = experiment("iterations=2", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
-    simulate(experiment=exp, out=tmp_path, engine="services")
+    simulate(experiment=exp, out=tmp_path, engine="services", trial_dtype="float64")  # compared exactly below
     bus = InMemoryBus()
     co = Coordinator(experiment=exp, bus=bus, run=config_run_id(exp))
     co.serve()

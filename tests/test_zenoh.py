@@ -10,7 +10,7 @@ import pytest
 
 from dilic.protocol import keys
 
-from .conftest import SHORT, cli_overrides, simulated_metrics
+from .conftest import SHORT, cli_overrides, simulated_metrics, trial_files
 from .procs import free_port, wait_until
 
 pytestmark = pytest.mark.integration
@@ -46,10 +46,6 @@ TEAMS = {
                         "--set", "gains.estimate=false", "--set", "gains.hold_start=false",
                         "--set", "gains.eta_theta=0.1", "--set", "gains.eta_sigma=0.1"],
 }
-
-
-def trial_files(folder):
-    return {p.name: p.read_bytes() for p in sorted((folder / "trials").glob("*.npz"))}
 
 
 @pytest.mark.parametrize("team", TEAMS)

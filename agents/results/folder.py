@@ -13,8 +13,11 @@
                          each resume; `dilic coordinator --resume` reads it
     metrics.csv          one row per iteration and agent (columns: metrics.COLUMNS, then
                          metrics.TIMING_COLUMNS in a paced run)
-    trials/trial-KKKK.npz  per trial: t, and per agent q, qd, tau_l, gamma, delta,
-                         tau (executed samples) and the learned profiles after it
+    trials/trial-KKKK.zip  per trial: t, and per agent q, qd, tau_l, gamma, delta,
+                         tau (executed samples) and the learned profiles after it,
+                         float32 unless the run was started with trial_dtype
+                         "float64" (storage.trial_bytes; read with Results.trial;
+                         a folder of an earlier dilic has float64 trial-KKKK.npz)
     checkpoints/agent-I.npz  each agent's own learned profiles (written by the agent)
     plots/               figures as PNG and PDF (dilic.agents.results.plots)
 
@@ -39,10 +42,15 @@ from ..core import ends
 from ..core.metrics import TrialResult
 from ..core.metrics import COLUMNS, TIMING_COLUMNS, columns, sample_times
 from ..errors import ConfigError
-from .storage import Manifest, atomic_write_text, save_npz
+from .storage import TRIAL_DTYPES, Manifest, atomic_write_text, read_trial, save_trial
 
 
 def trial_file(out: Path, iteration: int) -> Path:
+    return out / "trials" / f"trial-{iteration:04d}.zip"
+
+
+def _legacy_trial_file(out: Path, iteration: int) -> Path:
+    """Where a results folder of dilic before trial files were zstd'd kept trial k (float64 .npz)."""
     return out / "trials" / f"trial-{iteration:04d}.npz"
 
 
@@ -67,11 +75,16 @@ class ResultsWriter:
     """Writes a results folder as the trials come in; :meth:`resume` reopens one."""
 
     def __init__(self, out: Path, experiment: Experiment, run: str = "", *, keep_trials: int = 1,
-                 _resumed: list[dict] | None = None) -> None:
+                 trial_dtype: str = "float32", _resumed: list[dict] | None = None) -> None:
         """``keep_trials``: write the time series (trials/) of every keep_trials-th trial,
-        the first and the last among them (1: all, 0: none); metrics are kept for every trial."""
+        the first and the last among them (1: all, 0: none); metrics are kept for every trial.
+        ``trial_dtype``: "float32" (the default: 6e-8 of each number, a quarter of the
+        size) or "float64" (every number exactly as computed) for the trials' float series.
+        Both are kept in the manifest: a resumed run goes on as it started."""
+        if trial_dtype not in TRIAL_DTYPES:
+            raise ConfigError(f"trial dtype {trial_dtype!r}: give one of {', '.join(TRIAL_DTYPES)}")
         self.out, self.exp, self.run = Path(out), experiment, run
-        self.keep_trials = keep_trials
+        self.keep_trials, self.trial_dtype = keep_trials, trial_dtype
         self.manifest = Manifest(self.out / "manifest.jsonl")
         self.rows: list[dict] = []
         if _resumed is not None:
@@ -85,7 +98,8 @@ class ResultsWriter:
         text = experiment.to_toml(self._copy_model_files(experiment))
         atomic_write_text(self.out / "config.toml", text)
         self.manifest.append({"record": "run", "version": MANIFEST_VERSION, "run": run, "experiment": experiment.name,
-                              "iterations": experiment.iterations, "config_sha256": _sha256(text)})
+                              "iterations": experiment.iterations, "config_sha256": _sha256(text),
+                              "keep_trials": keep_trials, "trial_dtype": trial_dtype})
 
     def _copy_model_files(self, experiment: Experiment) -> dict[str, str]:
         """Copy the arms' model files into arms/; their paths -> the copies' names, relative."""
@@ -158,7 +172,9 @@ class ResultsWriter:
                     raise ConfigError(f"{out / 'manifest.jsonl'}: trial {rec['iteration']} follows trial {done}")
                 done = rec["iteration"]
                 rows.extend(rec["rows"])
-        writer = cls(out, exp, head["run"], _resumed=rows)
+        # a run recorded before these were kept: every trial, as float64
+        writer = cls(out, exp, head["run"], keep_trials=head.get("keep_trials", 1),
+                     trial_dtype=head.get("trial_dtype", "float64"), _resumed=rows)
         atomic_write_text(out / "metrics.csv", metrics_csv(rows))
         writer.manifest.append({"record": "resume", "next": done + 1})
         return writer
@@ -186,7 +202,7 @@ class ResultsWriter:
         rows = result.rows(dt)
         k, every = result.iteration, self.keep_trials
         if every > 0 and ((k - 1) % every == 0 or k == self.exp.iterations):
-            save_npz(trial_file(self.out, k), arrays)
+            save_trial(trial_file(self.out, k), arrays, self.trial_dtype, exact={"t"})  # t = s dt exactly
         self.manifest.append({"record": "trial", "iteration": result.iteration, "rows": rows})
         self.rows.extend(rows)
         atomic_write_text(self.out / "metrics.csv", metrics_csv(self.rows))
@@ -228,9 +244,21 @@ class Results:
         rs = [r for r in self.rows if r["agent"] == agent]
         return np.array([r["iteration"] for r in rs]), np.array([r[column] for r in rs])
 
+    def has_trial(self, iteration: int) -> bool:
+        """Whether the folder kept trial ``iteration``'s time series (``--keep-trials``)."""
+        return trial_file(self.out, iteration).exists() or _legacy_trial_file(self.out, iteration).exists()
+
     def trial(self, iteration: int) -> dict[str, np.ndarray]:
-        with np.load(trial_file(self.out, iteration)) as z:
-            return {k: z[k] for k in z.files}
+        """Trial ``iteration``'s arrays: "t", "iteration", "samples_drawn", and per agent
+        "agentI/q", "qd", "tau_l", "tau", "gamma", "delta" (samples x joints), "alpha",
+        "theta", "sigma", "r" (the profiles after the trial) and "base". Float series come
+        as float64 whatever the run stored (``trial_dtype``). FileNotFoundError when the
+        folder did not keep that trial."""
+        path = trial_file(self.out, iteration)
+        if not path.exists() and _legacy_trial_file(self.out, iteration).exists():
+            with np.load(_legacy_trial_file(self.out, iteration)) as z:
+                return {k: z[k] for k in z.files}
+        return read_trial(path)
 
 
 def read(out: str | Path) -> Results:

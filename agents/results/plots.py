@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..core import ends  # noqa: E402
-from .folder import Results, early_ends, read, trial_file  # noqa: E402
+from .folder import Results, early_ends, read  # noqa: E402
 from .storage import atomic_write_bytes  # noqa: E402
 
 # how an early end is drawn, by cause
@@ -71,7 +71,7 @@ def render(results: Results | str | Path) -> list[Path]:
     ax.legend(fontsize=8)
     written += _save(fig, out, "error_per_iteration")
 
-    kept = [k for k in its if trial_file(results.out, k).exists()]
+    kept = [k for k in its if results.has_trial(k)]
     last = kept[-1] if kept else last
     snapshots = [k for k in SNAPSHOTS if k in kept and k != last] + ([last] if kept else [])
     trials = {k: results.trial(k) for k in snapshots}

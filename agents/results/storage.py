@@ -1,18 +1,40 @@
 """Files, written atomically: temp file in the same folder, fsync, rename, fsync folder.
 
 A reader never sees half a file, and a crash leaves either the old file or the
-new one. ``.npz`` archives are written with a fixed timestamp so that the same
-arrays give the same bytes.
+new one. ``.npz`` archives and trial files are written with a fixed timestamp so
+that the same arrays give the same bytes.
+
+A trial file (:func:`trial_bytes`, :func:`read_trial`) is a zip archive, stored
+uncompressed, of ``index.json`` and one member per array. ``index.json`` gives
+each array's name, dtype, shape and codec. A member is one zstd frame of:
+
+- ``zstd``: the array's bytes, little-endian, C order (integers, scalars);
+- ``delta2+shuffle+zstd``: a float array, as the same-width integers its bits
+  are, differenced twice along the first axis (y[0] = x[0], y[n] = x[n] - x[n-1],
+  twice, wrapping), taken column by column (Fortran order: each joint's series
+  in one run), its bytes then grouped by significance (all first bytes, then all
+  second bytes, ...). Exact for the dtype stored: decoding sums twice.
+
+A float array's entry also holds ``sha256``, the digest of its numbers as
+computed (float64, little-endian, C order). Two trial files are then equal byte
+for byte exactly when their float64 numbers are, float32 storage or not: the
+byte-for-byte checks across engines and transports lose nothing.
+
+A smooth series differenced twice is mostly small integers, and zstd packs those
+tightly: a trial of the paper's experiment takes 0.46 MB as float32 where the
+float64 ``.npz`` took 3.0 MB, in 5 ms instead of 190 ms
+(benchmarks/trial_storage.py; docs/benchmarks.md).
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
 import tempfile
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -82,6 +104,91 @@ def npz_bytes(arrays: Mapping[str, np.ndarray], compress: bool = True) -> bytes:
             info.compress_type = method
             z.writestr(info, member.getvalue())
     return buf.getvalue()
+
+
+TRIAL_FORMAT = "dilic.trial"
+TRIAL_VERSION = 1
+TRIAL_DTYPES = ("float32", "float64")  # what a trial's float series may be stored as
+_ZSTD_LEVEL = 3
+_FLOAT_CODEC, _RAW_CODEC = "delta2+shuffle+zstd", "zstd"
+
+
+def _twice_differenced(ints: np.ndarray) -> np.ndarray:
+    out = ints.copy()
+    for _ in range(2):
+        out[1:] = out[1:] - out[:-1]  # integer arithmetic wraps: exactly undone by summing
+    return out
+
+
+def trial_bytes(arrays: Mapping[str, np.ndarray], dtype: str = "float32", exact: Collection[str] = ()) -> bytes:
+    """A trial file holding ``arrays``, every float array stored as ``dtype`` (float32:
+    the nearest float32 of each number, 6e-8 of it at most; float64: exact), but those
+    named in ``exact``, stored as float64 whatever ``dtype``."""
+    import zstandard
+
+    if dtype not in TRIAL_DTYPES:
+        raise ValueError(f"trial dtype {dtype!r}: give one of {', '.join(TRIAL_DTYPES)}")
+    cctx = zstandard.ZstdCompressor(level=_ZSTD_LEVEL, write_checksum=True)
+    index, members = [], []
+    for name, arr in arrays.items():
+        a = np.asarray(arr)
+        spec: dict = {"name": name}
+        if a.dtype.kind == "f":
+            # the digest of the numbers as computed: two files are equal exactly when those are
+            spec["sha256"] = hashlib.sha256(np.ascontiguousarray(a, dtype="<f8")).hexdigest()  # no copy
+            stored = "float64" if name in exact else dtype
+            with np.errstate(over="ignore"):  # past float32's range (a diverging trial): +-inf
+                a = np.array(a, dtype=np.dtype(stored).newbyteorder("<"), order="C")  # 0-d stays 0-d
+            ints = a.view(f"<i{a.itemsize}")
+            y = _twice_differenced(ints) if a.ndim else ints
+            column_major = y.reshape(-1, order="F").view(np.uint8)  # each joint's series together
+            data, codec = column_major.reshape(-1, a.itemsize).T.tobytes(), _FLOAT_CODEC
+        elif a.dtype.kind in "iub":
+            a = np.array(a, dtype=a.dtype.newbyteorder("<"), order="C")
+            data, codec = a.tobytes(), _RAW_CODEC
+        else:
+            raise TypeError(f"trial array {name}: dtype {a.dtype} cannot be stored (numbers only)")
+        index.append({**spec, "dtype": a.dtype.str, "shape": list(a.shape), "codec": codec})
+        members.append((name, cctx.compress(data)))
+    head = {"format": TRIAL_FORMAT, "version": TRIAL_VERSION, "arrays": index}
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as z:
+        for name, data in [("index.json", json.dumps(head, indent=1).encode()), *members]:
+            z.writestr(zipfile.ZipInfo(name if name == "index.json" else f"{name}.zst", date_time=_EPOCH), data)
+    return buf.getvalue()
+
+
+def save_trial(path: str | Path, arrays: Mapping[str, np.ndarray], dtype: str = "float32",
+               exact: Collection[str] = ()) -> None:
+    atomic_write_bytes(path, trial_bytes(arrays, dtype, exact))
+
+
+def read_trial(path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of a trial file; float series as float64 (the float32 stored, widened exactly)."""
+    import zstandard
+
+    dctx = zstandard.ZstdDecompressor()
+    with zipfile.ZipFile(path) as z:
+        head = json.loads(z.read("index.json"))
+        if head.get("format") != TRIAL_FORMAT or head.get("version") != TRIAL_VERSION:
+            raise ValueError(f"{path}: not a version-{TRIAL_VERSION} {TRIAL_FORMAT} file; a newer dilic wrote it?")
+        out = {}
+        for spec in head["arrays"]:
+            dt, shape = np.dtype(spec["dtype"]), tuple(spec["shape"])
+            data = dctx.decompress(z.read(f"{spec['name']}.zst"))
+            if spec["codec"] == _FLOAT_CODEC:
+                y = np.frombuffer(data, np.uint8).reshape(dt.itemsize, -1).T.copy().view(f"<i{dt.itemsize}")
+                y = y.reshape(shape, order="F")
+                if y.ndim:
+                    for _ in range(2):
+                        y = np.cumsum(y, axis=0, dtype=y.dtype)
+                out[spec["name"]] = np.ascontiguousarray(y.view(dt), dtype=np.float64).reshape(shape)
+            elif spec["codec"] == _RAW_CODEC:
+                out[spec["name"]] = np.frombuffer(data, dt).reshape(shape).astype(dt.newbyteorder("="))
+            else:
+                raise ValueError(f"{path}: array {spec['name']} has codec {spec['codec']!r}, which this dilic "
+                                 "cannot read")
+        return out
 
 
 def save_npz(path: str | Path, arrays: Mapping[str, np.ndarray], compress: bool = True) -> None:

@@ -55,13 +55,15 @@ class RunInterrupted(KeyboardInterrupt):
 def coordinate(*, experiment: Experiment, bus: Bus, out: Path, join_timeout: float = 120.0,
                resume: ResultsWriter | None = None, record: Path | None = None, foxglove: int | None = None,
                rate: float | None = None, hold: int = DEFAULT_HOLD,
-               on_trial: Callable | None = None, say: Say = log.info, record_profile: str = "json") -> None:
+               on_trial: Callable | None = None, say: Say = log.info, record_profile: str = "json",
+               trial_dtype: str = "float32") -> None:
     """Coordinate ``experiment``'s team over ``bus`` until its last trial; writes ``out``.
 
     ``record``: an MCAP file of the bus traffic (with the experiment), of the profile
     ``record_profile`` ("json" or "ros2": recording.PROFILES); ``foxglove``: a
     port to serve it live on; ``rate``: samples per second of paced trials (None:
-    unpaced), ``hold`` the periods a late state is waited for; ``on_trial(result,
+    unpaced), ``hold`` the periods a late state is waited for; ``trial_dtype``:
+    the trials' float series (ResultsWriter); ``on_trial(result,
     rows)`` after each trial; ``say`` what a user is told. Raises DilicError when the
     team cannot run (a first run that recorded nothing removes its folder) and
     :class:`RunInterrupted` on Ctrl-C."""
@@ -79,7 +81,8 @@ def coordinate(*, experiment: Experiment, bus: Bus, out: Path, join_timeout: flo
 
             server = FoxgloveServer(foxglove, experiment.name, bus, experiment=experiment)
             say(f"Foxglove: open a connection to ws://127.0.0.1:{server.port}")
-        node = CoordinatorNode(experiment=experiment, bus=bus, out=out, resume=resume, rate=rate, hold=hold)
+        node = CoordinatorNode(experiment=experiment, bus=bus, out=out, resume=resume, rate=rate, hold=hold,
+                               trial_dtype=trial_dtype)
         if node.first > experiment.iterations:
             say(f"{out} already holds all {experiment.iterations} iterations: nothing to resume")
             return
@@ -107,7 +110,7 @@ def run_team(*, experiment: Experiment, out: Path, join_timeout: float = 60.0, r
              record: Path | None = None, foxglove: int | None = None, rate: float | None = None,
              hold: int = DEFAULT_HOLD, rt_priority: int | None = None, lowlatency: bool = False,
              verbose: bool = False, on_trial: Callable | None = None, say: Say = log.info,
-             record_profile: str = "json") -> None:
+             record_profile: str = "json", trial_dtype: str = "float32") -> None:
     """`dilic run`: the coordinator here and one ``dilic agent`` process per agent on
     this host, their sessions as :func:`local_team` opens them (``lowlatency``: Zenoh's
     low-latency transport over Unix sockets in a temporary folder); each agent keeps
@@ -137,7 +140,7 @@ def run_team(*, experiment: Experiment, out: Path, join_timeout: float = 60.0, r
                                               env={**os.environ, PARENT_ENV: str(os.getpid())}))
             coordinate(experiment=experiment, bus=bus, out=out, join_timeout=join_timeout, resume=resume,
                        record=record, foxglove=foxglove, rate=rate, hold=hold, on_trial=on_trial, say=say,
-                       record_profile=record_profile)
+                       record_profile=record_profile, trial_dtype=trial_dtype)
     finally:
         end_processes(procs)
         if sockets:

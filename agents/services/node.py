@@ -187,11 +187,13 @@ class CoordinatorNode:
     """The coordinator's process loop; :meth:`run` drives every trial."""
 
     def __init__(self, *, experiment: Experiment, bus: Bus, out: Path | None = None,
-                 resume: ResultsWriter | None = None, rate: float | None = None, hold: int = DEFAULT_HOLD) -> None:
+                 resume: ResultsWriter | None = None, rate: float | None = None, hold: int = DEFAULT_HOLD,
+                 trial_dtype: str = "float32") -> None:
         """A new run writing to ``out`` (None: no results folder), or, with ``resume``,
         the run of that folder, continued after its last recorded trial. ``rate``:
         pace the trials at this many samples per second (None: as fast as the team
-        can); ``hold``: the periods an agent waits for a neighbour's late state."""
+        can); ``hold``: the periods an agent waits for a neighbour's late state;
+        ``trial_dtype``: the trials' float series (ResultsWriter)."""
         self.exp, self.bus = experiment, bus
         self.rate, self.hold = rate, hold
         if resume is not None:
@@ -199,7 +201,7 @@ class CoordinatorNode:
         else:
             # A fresh identity per run: agents resume a checkpoint only of this run.
             self.run_id = f"{experiment.name}-{uuid.uuid4().hex[:12]}"
-            self.writer = ResultsWriter(out, experiment, self.run_id) if out is not None else None
+            self.writer = ResultsWriter(out, experiment, self.run_id, trial_dtype=trial_dtype) if out is not None else None
         self.first = self.writer.recorded + 1 if self.writer is not None else 1
         # a resumed run goes on with the P its failed trials backed off
         failures = early_ends(self.writer.rows).failures if self.writer is not None else 0

@@ -23,7 +23,7 @@ def simulate(
     on_trial: Callable[[TrialResult, list[dict]], None] | None = None,
     bus: InMemoryBus | None = None, engine: str = "auto",
     stop_at: Callable[[int], int | None] | None = None, keep_trials: int = 1,
-    resume: ResultsWriter | None = None,
+    trial_dtype: str = "float32", resume: ResultsWriter | None = None,
 ) -> list[dict]:
     """Run every iteration of ``experiment``; returns the metrics rows.
 
@@ -34,8 +34,8 @@ def simulate(
     agent service each on the in-memory bus (the code of a distributed run); both
     write the same bytes. ``auto``: the team engine when it can run every arm (the
     paper's two-link arm on its own model), else the services. ``stop_at(k)``: a sample at which to stop trial k (the
-    test form of ``dilic stop --at-sample``), or None. ``keep_trials``: see
-    :class:`ResultsWriter`. ``resume``: the writer of an interrupted run's folder
+    test form of ``dilic stop --at-sample``), or None. ``keep_trials`` and
+    ``trial_dtype``: see :class:`ResultsWriter`. ``resume``: the writer of an interrupted run's folder
     (``ResultsWriter.resume``): the run goes on after its last recorded trial, its
     agents from their checkpoints there; the rows returned are the whole run's.
     """
@@ -49,7 +49,8 @@ def simulate(
         writer, run = resume, resume.run
     else:
         run = config_run_id(experiment)
-        writer = ResultsWriter(out, experiment, run, keep_trials=keep_trials) if out is not None else None
+        writer = ResultsWriter(out, experiment, run, keep_trials=keep_trials,
+                               trial_dtype=trial_dtype) if out is not None else None
     # a resumed run goes on with the P its failed trials backed off, as a resumed coordinator does
     coordinator = Coordinator(experiment=experiment, bus=bus, run=run,
                               failures=early_ends(resume.rows).failures if resume is not None else 0)
