@@ -32,7 +32,7 @@ def simulate(
              "service each on an in-memory bus (the code of a distributed run; any arm). Both write the same "
              "bytes. auto: team when it can run every arm.")] = "auto",
     keep_trials: Annotated[int, typer.Option(
-        min=0, help="Keep the time series (trials/*.npz) of every N-th trial, the first and the last among "
+        min=0, help="Keep the time series (trials/) of every N-th trial, the first and the last among "
                     "them; 0: none. Metrics are kept for every trial.")] = 1,
     trial_dtype: TrialDtypeOpt = "float32", resume: ResumeOpt = None,
 ) -> None:

@@ -21,8 +21,8 @@ for byte exactly when their float64 numbers are, float32 storage or not: the
 byte-for-byte checks across engines and transports lose nothing.
 
 A smooth series differenced twice is mostly small integers, and zstd packs those
-tightly: a trial of the paper's experiment takes 0.46 MB as float32 where the
-float64 ``.npz`` took 3.0 MB, in 5 ms instead of 190 ms
+tightly: a trial of the paper's experiment takes 0.37 MB as float32 where the
+float64 ``.npz`` took 3.0 MB, in 16 ms instead of 174 ms
 (benchmarks/trial_storage.py; docs/benchmarks.md).
 """
 

@@ -131,7 +131,7 @@ def _wanted(worker: Any, key: Any) -> bool:
 
 
 def _pack(folder: Path) -> bytes:
-    """The folder's files as a tar archive, uncompressed (the trials' npz files are already)."""
+    """The folder's files as a tar archive, uncompressed (the trial files are zstd'd already)."""
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w") as tar:
         if folder.is_dir():
