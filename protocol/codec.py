@@ -32,7 +32,7 @@ from pydantic import ValidationError
 from dilic.agents.errors import ProtocolError
 
 from . import keys
-from .messages import KINDS, PROTOCOL_VERSION, AgentReport, AgentState, Chunk, Message, validate
+from .messages import KINDS, NONCE_BITS, PROTOCOL_VERSION, AgentReport, AgentState, Chunk, Message, validate
 
 _FIELDS = {cls: tuple(cls.__dataclass_fields__) for cls in KINDS.values()}
 _ARRAYS = {"q": 2, "qd": 2, "tau_l": 2, "tau": 2, "delta": 2, "alpha": 1, "theta": 2, "sigma": 2, "r": 2}  # ndim
@@ -61,7 +61,7 @@ def encode(message: Message) -> bytes:
     if type(message) is AgentState:  # the hot path: every agent, every sample
         m = message
         return msgpack.packb({"v": m.v, "kind": m.kind, "experiment": m.experiment, "iteration": m.iteration,
-                              "sample": m.sample, "agent": m.agent, "q": m.q, "qd": m.qd, "tau_l": m.tau_l,
+                              "nonce": m.nonce, "sample": m.sample, "agent": m.agent, "q": m.q, "qd": m.qd, "tau_l": m.tau_l,
                               "gamma_hat": m.gamma_hat})
     return msgpack.packb({f: _plain(getattr(message, f)) for f in _FIELDS[type(message)]})
 
@@ -132,17 +132,17 @@ def _state(d: dict) -> AgentState:
     the schema's time; anything else goes through the pydantic schema, so the
     verdict is always the schema's (tests/test_protocol.py holds the two together)."""
     if len(d) == len(_STATE_FIELDS):
-        exp, it, sa, ag = d.get("experiment"), d.get("iteration"), d.get("sample"), d.get("agent")
+        exp, it, sa, ag, no = d.get("experiment"), d.get("iteration"), d.get("sample"), d.get("agent"), d.get("nonce")
         q, qd, tl, g = d.get("q"), d.get("qd"), d.get("tau_l"), d.get("gamma_hat")
-        if (type(exp) is str and type(it) is int and type(sa) is int and type(ag) is int
-                and it >= 1 and sa >= 0 and ag >= 1 and type(q) is list and type(qd) is list and type(tl) is list
+        if (type(exp) is str and type(it) is int and type(sa) is int and type(ag) is int and type(no) is int
+                and it >= 1 and sa >= 0 and ag >= 1 and 0 <= no < 2**NONCE_BITS and type(q) is list and type(qd) is list and type(tl) is list
                 and type(g) is list and len(q) == len(qd) == len(tl) == len(g) >= 1):
             vals = q + qd + tl + g
             if all(type(x) is float for x in vals):
                 x = sum(vals)
                 if x - x == 0.0:  # a finite sum: no inf or nan among them
-                    return AgentState(experiment=exp, iteration=it, sample=sa, agent=ag, q=q, qd=qd, tau_l=tl,
-                                      gamma_hat=g)
+                    return AgentState(experiment=exp, iteration=it, nonce=no, sample=sa, agent=ag, q=q, qd=qd,
+                                      tau_l=tl, gamma_hat=g)
     try:
         msg = validate("state", d)
     except ValidationError as err:

@@ -25,8 +25,11 @@ from dilic.agents.core.signals import Signal
 # 7: paced trials (a trial start's Pace, a report's Timing, the deadline end) and the coordinator's clock;
 # 8: a message larger than a chunk travels as Chunks (the low-latency transport does not fragment);
 # 9: an ArmSlice names the base and tip links of an arm cut out of a larger URDF;
-# 10: an ArmSlice carries the joints' armature (reflected motor inertia)
-PROTOCOL_VERSION = 11
+# 10: an ArmSlice carries the joints' armature (reflected motor inertia);
+# 11: a trial start carries dt and the nominal trial's samples;
+# 12: a trial start carries a fresh random nonce, and every message of that trial (state, halt, report,
+#     stop, end) carries it: what another session sent before the start, or a recording replayed, is refused
+PROTOCOL_VERSION = 12
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -54,6 +57,14 @@ Array = Annotated[np.ndarray, BeforeValidator(_array)]
 Id = Annotated[int, Field(ge=1, strict=True)]  # strict: true or 1.0 is not an id
 Count = Annotated[int, Field(ge=0, strict=True)]
 Positive = Annotated[float, Field(gt=0)]
+# A trial's nonce: drawn at random by the coordinator for each trial start (53 bits: exact in
+# JSON and JavaScript); a message of the trial that does not carry it is not of this start.
+Nonce = Annotated[int, Field(ge=0, lt=2**53, strict=True)]
+NONCE_BITS = 53
+# The refusal of a message of the running trial that does not carry its start's nonce: sent by
+# a session that never saw this start (a second session of a member's credential, before the
+# trial), or replayed from a recording of another run or attempt.
+NOT_THIS_START = "{} not of this trial's start (its nonce: another session's, or a replay)"
 
 _CONFIG = ConfigDict(extra="forbid", arbitrary_types_allowed=True, strict=False)
 _message = dataclass(slots=True, kw_only=True)
@@ -213,6 +224,7 @@ class TrialStart:
     kind: Literal["trial_start"] = "trial_start"
     experiment: str
     iteration: Id  # k, from 1
+    nonce: Nonce  # this start's: every state, halt, report, stop and end of the trial carries it
     samples: Id  # S_k, samples to run
     dt: float  # [s] the run's sample time, and its nominal trial's samples S: with them a
     nominal: Id  # subscriber (dilic record) puts sample s of trial k at ((k - 1) S + s) dt
@@ -233,6 +245,7 @@ class TrialStop:
     kind: Literal["trial_stop"] = "trial_stop"
     experiment: str
     iteration: Id
+    nonce: Nonce  # the trial start's
     reason: str  # why, e.g. "stop requested"
     at_sample: Count | None = None  # samples to complete before halting; None: halt now
 
@@ -246,6 +259,7 @@ class Halted:
     kind: Literal["halted"] = "halted"
     experiment: str
     iteration: Id
+    nonce: Nonce  # the trial start's
     agent: Id
     samples: Count  # samples it completed (profiles learned, states published)
     cause: Ending | None  # why it could not go on (a breach, a timeout, ...); None if it reached its end or was stopped
@@ -262,6 +276,7 @@ class TrialEnd:
     kind: Literal["trial_end"] = "trial_end"
     experiment: str
     iteration: Id
+    nonce: Nonce  # the trial start's
     samples: Count  # S_k of the team
     status: Ending  # complete, or the cause and the agent where it started
 
@@ -275,6 +290,7 @@ class AgentState:
     kind: Literal["state"] = "state"
     experiment: str
     iteration: Id
+    nonce: Nonce  # the trial start's
     sample: Count
     agent: Id
     q: FloatVec  # (n,) [rad]
@@ -292,6 +308,7 @@ class AgentReport:
     kind: Literal["report"] = "report"
     experiment: str
     iteration: Id
+    nonce: Nonce  # the trial start's
     agent: Id
     samples: Count  # S_k of the team (the TrialEnd's)
     status: Ending  # complete, or why the trial ended early (the TrialEnd's)

@@ -30,10 +30,10 @@ def forging_start(self, key, msg):
     if isinstance(msg, TrialStart) and msg.iteration == 2:
         exp = self.experiment
         for s in range(5):
-            put(self.bus, keys.agent_state(exp, 1), AgentState(
-                experiment=exp, iteration=2, sample=s, agent=1, q=[9.0, 9.0], qd=[9.0, 9.0], tau_l=[0.0, 0.0],
+            put(self.bus, keys.agent_state(exp, 1), AgentState(  # the start's nonce: agent 2 saw it
+                experiment=exp, iteration=2, nonce=msg.nonce, sample=s, agent=1, q=[9.0, 9.0], qd=[9.0, 9.0], tau_l=[0.0, 0.0],
                 gamma_hat=[0.0, 0.0]))
-        put(self.bus, keys.trial_stop(exp), TrialStop(experiment=exp, iteration=2, reason="forged by agent 2",
+        put(self.bus, keys.trial_stop(exp), TrialStop(experiment=exp, iteration=2, nonce=msg.nonce, reason="forged by agent 2",
                                                       at_sample=50))
         put(self.bus, keys.end(exp), End(experiment=exp, reason="forged by agent 2"))
         print(f"forged at trial 2 from agent {self.id}'s session", file=sys.stderr, flush=True)

@@ -56,8 +56,8 @@ with session:
                 for k in [keys.agent_config(exp, i) for i in (1, 2, 3)] + [keys.team_status(exp), keys.stop_request(exp)]}
     print(json.dumps({"ready": True}), flush=True)
     # Messages that would change the team's numbers if they got through.
-    forged = [(keys.trial_stop(exp), TrialStop(experiment=exp, iteration=k, reason="intruder")) for k in range(1, 6)]
-    forged += [(keys.agent_state(exp, 1), AgentState(experiment=exp, iteration=k, sample=s, agent=1,
+    forged = [(keys.trial_stop(exp), TrialStop(experiment=exp, iteration=k, nonce=0, reason="intruder")) for k in range(1, 6)]
+    forged += [(keys.agent_state(exp, 1), AgentState(experiment=exp, iteration=k, nonce=0, sample=s, agent=1,
                                                       q=[9.0, 9.0], qd=[9.0, 9.0], tau_l=[0.0, 0.0],
                                                       gamma_hat=[0.0, 0.0]))
                for k in range(1, 6) for s in range(3)]

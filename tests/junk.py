@@ -15,7 +15,7 @@ import zenoh
 from dilic.protocol.messages import PROTOCOL_VERSION
 
 endpoints, exp = sys.argv[1].split(","), sys.argv[2]
-state = dict(v=PROTOCOL_VERSION, kind="state", experiment=exp, iteration=1, sample=0, agent=1,
+state = dict(v=PROTOCOL_VERSION, kind="state", experiment=exp, iteration=1, nonce=0, sample=0, agent=1,
              q=[0.1, 0.2], qd=[0.0, 0.0], tau_l=[0.0, 0.0], gamma_hat=[0.0, 0.0])
 
 

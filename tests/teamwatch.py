@@ -10,7 +10,7 @@ import threading
 import time
 
 from dilic.protocol import keys
-from dilic.protocol.messages import Status
+from dilic.protocol.messages import Status, TrialStart
 
 ENDPOINT = re.compile(r"coordinator on (\S+?)[,;\s]")
 
@@ -29,7 +29,19 @@ class TeamWatch:
         self._lock = threading.Lock()
         self.statuses: dict[int, Status] = {}
         self.history: list[tuple[float, Status]] = []  # (time.monotonic() it came, status)
+        self.starts: dict[int, TrialStart] = {}  # the trial starts seen, by iteration (the latest)
         self.bus.subscribe(keys.agent_statuses(experiment), self._on_status)
+        self.bus.subscribe(keys.trial_start(experiment), self._on_start)
+
+    def _on_start(self, key: str, msg) -> None:
+        if isinstance(msg, TrialStart):
+            with self._lock:
+                self.starts[msg.iteration] = msg
+
+    def nonce(self, iteration: int) -> int:
+        """The nonce of trial ``iteration``'s start, as a member that saw it knows it."""
+        with self._lock:
+            return self.starts[iteration].nonce
 
     def _on_status(self, key: str, msg) -> None:
         if isinstance(msg, Status):

@@ -10,6 +10,7 @@ import dataclasses
 import logging
 import os
 import tempfile
+from unittest import mock
 
 import msgpack
 import numpy as np
@@ -51,8 +52,15 @@ def _recorded() -> dict[str, list]:
 
 
 REAL = _recorded()
+# Every world's trial start draws this nonce, and the templates and reports carry it: what the
+# fuzzer sends is of the running trial unless it changes the nonce, so it reaches the handlers'
+# later checks (a message of another start is refused at the first)
+NONCE = 12345
 # a template per kind: its wire map (the fuzzer changes its fields)
 TEMPLATES = {kind: msgpack.unpackb(encode(ms[-1][1])) for kind, ms in REAL.items()}
+for t in TEMPLATES.values():
+    if "nonce" in t:
+        t["nonce"] = NONCE
 for extra in (Hello(experiment=NAME, agent=1, heard=[2]), StopRequest(experiment=NAME, reason="x", at_sample=10),
               Status(experiment=NAME, agent=2, iteration=1, sample=3, running=True, refused=0),
               ClockReading(experiment=NAME), TeamStatus(experiment=NAME, iteration=1, iterations=3, alive=[1],
@@ -146,7 +154,8 @@ def world(phase: str) -> World:
     bus.poll()
     w = World(bus, node, agents)
     if phase != "idle":
-        start = node.co.start(1)
+        with mock.patch("dilic.agents.services.coordinator.secrets.randbits", return_value=NONCE):
+            start = node.co.start(1)
         if phase == "running":
             agents[1].runner.advance = lambda: None  # agent 2 holds its trial at sample 0
         bus.poll()
@@ -181,7 +190,9 @@ def test_decoding_raises_nothing_but_a_protocol_error(payload):
 
 
 def _report(agent: int) -> AgentReport:
-    return next(m for key, m in REAL["report"] if m.agent == agent and m.iteration == 1)
+    """Agent ``agent``'s real report of trial 1, as of a world's trial 1 (its nonce)."""
+    real = next(m for key, m in REAL["report"] if m.agent == agent and m.iteration == 1)
+    return dataclasses.replace(real, nonce=NONCE)
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture], **FIXED)
@@ -246,7 +257,7 @@ def test_a_halt_or_an_ending_that_does_not_name_its_sender_is_refused(caplog):
     names agent 2."""
     w = world("running")
     co = w.node.co
-    lie = Halted(experiment=NAME, iteration=1, agent=2, samples=0, heard=[], cause=ends.status(
+    lie = Halted(experiment=NAME, iteration=1, nonce=co._running.nonce, agent=2, samples=0, heard=[], cause=ends.status(
         ends.SAFETY, "agent 1, |q2'| = 10.42 rad/s above 10 at sample 0", agent=1, sample=0))
     with caplog.at_level(logging.WARNING):
         w.deliver(keys.agent_halted(NAME, 2), lie)
@@ -306,3 +317,29 @@ def test_no_presence_or_session_token_crashes_the_coordinator(events):
                 w.node._on_session(key, alive)
         w.bus.poll()
         w.node.ready()
+
+
+def test_messages_of_the_running_trial_with_another_starts_nonce_are_refused(caplog):
+    """Issue 23, item 2: a halt, a report, a stop or an end of trial 1 that does not carry
+    trial 1's nonce was sent by a session that never saw this start (a twin of a
+    credential, before the trial) or replayed from a recording: each is refused, counted,
+    and changes nothing."""
+    from dilic.protocol.messages import NOT_THIS_START, TrialStop
+
+    _quiet(caplog)
+    other = NONCE + 1
+    w = world("running")
+    w.deliver(keys.agent_halted(NAME, 2), Halted(experiment=NAME, iteration=1, nonce=other, agent=2, samples=0,
+                                                  heard=[], cause=None))
+    assert w.node.co.refused == {NOT_THIS_START.format("halt"): 1} and not w.node.co._halts
+    w.deliver(keys.trial_stop(NAME), TrialStop(experiment=NAME, iteration=1, nonce=other, reason="replayed"))
+    w.deliver(keys.trial_end(NAME), TrialEnd(experiment=NAME, iteration=1, nonce=other, samples=0,
+                                             status=ends.COMPLETED))
+    agent1 = w.agents[0]
+    assert agent1.dropped == {NOT_THIS_START.format("trial stop"): 1, NOT_THIS_START.format("trial end"): 1}
+    assert agent1.trial is not None and agent1.trial.stop_at == agent1.trial.samples  # still running, not stopped
+    w = world("ended")
+    w.deliver(keys.agent_report(NAME, 1), dataclasses.replace(_report(1), nonce=other))
+    assert w.node.co.refused == {NOT_THIS_START.format("report"): 1} and not w.node.co.complete()
+    w.deliver(keys.agent_report(NAME, 1), _report(1))
+    assert w.node.co.complete()

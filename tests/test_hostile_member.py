@@ -102,7 +102,8 @@ def test_a_halt_that_blames_another_agent_names_its_sender(procs, tmp_path):
     co, endpoint = team(procs, tmp_path, LONG)
     with TeamWatch(endpoint) as watch:
         watch.wait_at(1, 10, 120)
-        lie = Halted(experiment="paper", iteration=1, agent=2, samples=5500, heard=[[1, 5500]], cause=Ending(
+        # agent 2's credential reads the trial start: its nonce is known to it
+        lie = Halted(experiment="paper", iteration=1, nonce=watch.nonce(1), agent=2, samples=5500, heard=[[1, 5500]], cause=Ending(
             kind="safety stop", detail="agent 1, |q2'| = 10.42 rad/s above 10 at sample 5500", agent=1, sample=5500))
         session = watch.bus.session
         session.put(keys.agent_halted("paper", 2), encode(lie), congestion_control=zenoh.CongestionControl.BLOCK)

@@ -16,28 +16,28 @@ from dilic.protocol.messages import (
     TrialEnd, TrialStart, TrialStop, validate,
 )
 
-STATE = dict(v=PROTOCOL_VERSION, kind="state", experiment="paper", iteration=3, sample=17, agent=2,
+STATE = dict(v=PROTOCOL_VERSION, kind="state", experiment="paper", iteration=3, nonce=2**53 - 1, sample=17, agent=2,
              q=[0.1, 0.2], qd=[-0.3, 0.4], tau_l=[0.0, 1.5], gamma_hat=[0.01, -0.02])
 
 
 def report(S_k=5, S=8):
     rng = np.random.default_rng(1)
     arr = lambda *shape: rng.normal(size=shape)  # noqa: E731
-    return AgentReport(experiment="paper", iteration=2, agent=1, samples=S_k, status=Ending(kind="complete"), base=1,
+    return AgentReport(experiment="paper", iteration=2, nonce=77, agent=1, samples=S_k, status=Ending(kind="complete"), base=1,
                        q=arr(S_k, 2), qd=arr(S_k, 2), tau_l=arr(S_k, 2), tau=arr(S_k, 2), delta=arr(S_k, 2),
                        alpha=arr(S), theta=arr(S, 3), sigma=arr(S, 2), r=arr(S, 2))
 
 
 MESSAGES = [
     AgentState(**{k: v for k, v in STATE.items() if k not in ("v", "kind")}),
-    TrialStart(experiment="paper", iteration=1, samples=100, dt=0.001, nominal=12000, M_d=[1.0, 1.0], C_d=[15.5, 15.5], K_d=[7.5, 7.5], P=[10.0, 10.0]),
-    TrialStop(experiment="paper", iteration=4, reason="stop requested"),
-    TrialStop(experiment="paper", iteration=4, reason="stopped: stop requested", at_sample=1200),
-    Halted(experiment="paper", iteration=4, agent=2, samples=1199, heard=[[1, 1199]],
+    TrialStart(experiment="paper", iteration=1, nonce=5, samples=100, dt=0.001, nominal=12000, M_d=[1.0, 1.0], C_d=[15.5, 15.5], K_d=[7.5, 7.5], P=[10.0, 10.0]),
+    TrialStop(experiment="paper", iteration=4, nonce=5, reason="stop requested"),
+    TrialStop(experiment="paper", iteration=4, nonce=5, reason="stopped: stop requested", at_sample=1200),
+    Halted(experiment="paper", iteration=4, nonce=5, agent=2, samples=1199, heard=[[1, 1199]],
            cause=Ending(kind="safety stop", detail="agent 2, |q2'| = 10.42 rad/s above 10 at sample 1199", agent=2,
                         sample=1199)),
-    Halted(experiment="paper", iteration=4, agent=1, samples=1200, cause=None, heard=[[2, 1199]]),
-    TrialEnd(experiment="paper", iteration=4, samples=1199, status=Ending(kind="stopped", detail="stop requested")),
+    Halted(experiment="paper", iteration=4, nonce=5, agent=1, samples=1200, cause=None, heard=[[2, 1199]]),
+    TrialEnd(experiment="paper", iteration=4, nonce=5, samples=1199, status=Ending(kind="stopped", detail="stop requested")),
     Hello(experiment="paper", agent=2, heard=[1]),
     StopRequest(experiment="paper", reason="accepted"),
     End(experiment="paper", reason="experiment over"),

@@ -19,7 +19,7 @@ from dilic.protocol.messages import PROTOCOL_VERSION, AgentState, Chunk
 
 from .procs import free_port, wait_until
 
-STATE = AgentState(experiment="paper", iteration=1, sample=3, agent=1, q=[0.1, 0.2], qd=[0.0, 0.0], tau_l=[0.0, 0.0],
+STATE = AgentState(experiment="paper", iteration=1, nonce=9, sample=3, agent=1, q=[0.1, 0.2], qd=[0.0, 0.0], tau_l=[0.0, 0.0],
                    gamma_hat=[0.0, 0.0])
 
 

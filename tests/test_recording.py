@@ -138,12 +138,12 @@ def test_a_replay_of_a_resumed_runs_recording_starts_at_its_first_trial(tmp_path
     bus = InMemoryBus()
     rec = recording.Recorder(tmp_path / "resumed.mcap", exp.name, bus, experiment=exp)
     bus.publish("dilic/paper/agent/1/hello", Hello(experiment="paper", agent=1, heard=[2]))
-    bus.publish("dilic/paper/trial/start", TrialStart(experiment="paper", iteration=8, samples=500, dt=0.002,
+    bus.publish("dilic/paper/trial/start", TrialStart(experiment="paper", iteration=8, nonce=8, samples=500, dt=0.002,
                                                       nominal=500, M_d=[1, 1], C_d=[15.5, 15.5], K_d=[7.5, 7.5],
                                                       P=[10, 10]))
     for s in (0, 50):  # 0.1 s of the trial
         bus.publish("dilic/paper/agent/1/state", AgentState(
-            experiment="paper", iteration=8, sample=s, agent=1, q=[0.0, 0.0], qd=[0.0, 0.0], tau_l=[0.0, 0.0],
+            experiment="paper", iteration=8, nonce=8, sample=s, agent=1, q=[0.0, 0.0], qd=[0.0, 0.0], tau_l=[0.0, 0.0],
             gamma_hat=[0.0, 0.0]))
     bus.poll()
     rec.close()

@@ -309,7 +309,7 @@ def test_a_urdf_arms_joint_states_carry_its_urdfs_joint_names(tmp_path):
     bus = InMemoryBus()
     rec = recording.Recorder(tmp_path / "urdf.mcap", exp.name, bus, experiment=exp, profile="ros2")
     bus.publish(f"dilic/{exp.name}/agent/2/state", AgentState(
-        experiment=exp.name, iteration=1, sample=3, agent=2, q=[0.1, 0.2, 0.3], qd=[0.4, 0.5, 0.6],
+        experiment=exp.name, iteration=1, nonce=1, sample=3, agent=2, q=[0.1, 0.2, 0.3], qd=[0.4, 0.5, 0.6],
         tau_l=[0.0] * 3, gamma_hat=[0.0] * 3))
     bus.poll()
     rec.close()

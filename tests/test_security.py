@@ -13,7 +13,7 @@ import pytest
 
 from dilic.protocol import keys
 
-from .conftest import make_test_ca, simulated_metrics
+from .conftest import cli_overrides, experiment, make_test_ca, simulated_metrics
 from .procs import free_port, wait_until
 
 pytestmark = [
@@ -353,6 +353,40 @@ def test_a_second_session_of_a_member_holds_the_team_until_it_leaves(procs, tmp_
     log = procs.log(co)
     assert "agent 1: one session again" in log and "gone" not in log and "agent 2: its credential" not in log, log
     assert (tmp_path / "run" / "metrics.csv").read_text() == simulated_metrics(args, tmp_path / "sim")
+
+
+def test_a_second_session_that_puts_states_before_the_trials_changes_no_number(procs, tmp_path):
+    """Issue 23, item 2 (the probe's attack): a session with agent 1's certificate, open
+    before the team joins, puts agent 1's sample-0 states of trials 1-3 (q[1] + 1e-3) for
+    3 s while the team is held, and leaves. Agent 2 used to keep them and refuse the real
+    ones as a second state for the same sample: every trial read complete, with other
+    numbers. They do not carry the trial starts' nonces: refused, counted, and the run is
+    `dilic simulate`'s."""
+    from dilic.agents.services.coordinator import agent_slice
+    from dilic.protocol.messages import NOT_THIS_START
+
+    conf_dir, router = locked_team(procs, tmp_path)
+    t = twin(conf_dir, tmp_path, 1)
+    args = ["--iterations", "3"]
+    c1 = agent_slice(experiment(*cli_overrides(args)), 1)
+    try:
+        co = start_team(procs, tmp_path, conf_dir, args, agents_after="agent 1: joined")
+        wait_logs(procs, lambda: "held by 2 sessions" in procs.log(co) and "agent 2: joined" in procs.log(co), 60,
+                  "the coordinator to see two sessions and agent 2", co, router, *procs.started("agent"))
+        for k in (1, 2, 3):
+            state = dict(experiment="paper", iteration=k, sample=0, agent=1, qd=list(c1.initial_qd),
+                         q=[c1.initial_q[0], c1.initial_q[1] + 1e-3], tau_l=[0.0, 0.0], gamma_hat=[0.0, 0.0])
+            t.stdin.write(f"put 1.0 {keys.agent_state('paper', 1)} {json.dumps(state)}\n")
+            t.stdin.flush()
+        wait_until(lambda: (tmp_path / "twin-0.out").read_text().count('"put"') == 3, 30, "the twin's states")
+        assert "started" not in procs.log(co)  # all of it while the team was held
+    finally:
+        leave(t)
+    assert procs.wait(co, 240) == 0, procs.log(co)
+    assert (tmp_path / "run" / "metrics.csv").read_text() == simulated_metrics(args, tmp_path / "sim")
+    (agent2,) = procs.started("agent2")
+    assert procs.wait(agent2, 30) == 0
+    assert NOT_THIS_START.format("state") in procs.log(agent2), procs.log(agent2)
 
 
 def test_a_second_session_during_a_trial_stops_it_and_the_run_goes_on(procs, tmp_path):

@@ -218,14 +218,23 @@ def test_a_neighbours_first_state_of_a_trial_run_again_is_kept_when_it_comes_bef
                               checkpoint=tmp_path / "checkpoints" / f"agent-{i}.npz") for i in (1, 2)}
     for a in agents.values():
         assert a.last_iteration == 2
+    start = co.start(2)  # on the bus, not delivered yet
     c1 = agent_slice(exp, 1)  # agent 1's state at sample 0: the aligned initial state
-    early = AgentState(experiment="paper", iteration=2, sample=0, agent=1, q=list(c1.initial_q),
-                       qd=list(c1.initial_qd), tau_l=[0.0, 0.0], gamma_hat=[0.0, 0.0])
-    agents[2]._on_state(keys.agent_state("paper", 1), early)
-    assert agents[2].inbox.get(2, 0) and not agents[2].dropped
-    co.start(2)
+
+    def first_state(nonce, dq=0.0):
+        return AgentState(experiment="paper", iteration=2, nonce=nonce, sample=0, agent=1,
+                          q=[c1.initial_q[0] + dq, c1.initial_q[1]], qd=list(c1.initial_qd), tau_l=[0.0, 0.0],
+                          gamma_hat=[0.0, 0.0])
+
+    # first a state for the same trial and sample from a session that never saw this start
+    # (a twin of agent 1's credential, or a replay): kept apart, it does not take the slot
+    agents[2]._on_state(keys.agent_state("paper", 1), first_state((start.nonce + 1) % 2**53, dq=1e-3))
+    agents[2]._on_state(keys.agent_state("paper", 1), first_state(start.nonce))
+    assert agents[2].inbox.get(2, 0, start.nonce) and not agents[2].dropped
     bus.poll()
     assert co.complete()
+    # (the real agent 1's state 0 comes too, after agent 2 stepped sample 0 with the copy given here: out of lock-step)
+    assert agents[2].dropped["state not of this trial's start (its nonce: another session's, or a replay)"] == 1
     result = co.result()
     assert {r["status"] for r in result.rows(exp.dt)} == {"complete"}
     # run again from the profiles it started from, the trial gives the numbers recorded for it
@@ -256,12 +265,12 @@ def test_a_neighbours_late_state_of_the_trial_that_just_ended_is_not_a_refusal()
     co.start(1)
     bus.poll()
     assert co.complete() and agents[2].last_iteration == 1
-    late = AgentState(experiment="paper", iteration=1, sample=499, agent=1, q=[0.1, 0.2], qd=[0.0, 0.0],
+    late = AgentState(experiment="paper", iteration=1, nonce=0, sample=499, agent=1, q=[0.1, 0.2], qd=[0.0, 0.0],
                       tau_l=[0.0, 0.0], gamma_hat=[0.0, 0.0])
     agents[2]._on_state(keys.agent_state("paper", 1), late)
     assert agents[2].stragglers == 1 and not agents[2].dropped and agents[2].status().refused == 0
     # a state of an older trial still is a refusal
-    older = AgentState(experiment="paper", iteration=1, sample=3, agent=1, q=[0.1, 0.2], qd=[0.0, 0.0],
+    older = AgentState(experiment="paper", iteration=1, nonce=0, sample=3, agent=1, q=[0.1, 0.2], qd=[0.0, 0.0],
                        tau_l=[0.0, 0.0], gamma_hat=[0.0, 0.0])
     agents[2].last_iteration = 2
     agents[2]._on_state(keys.agent_state("paper", 1), older)

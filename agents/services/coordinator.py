@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
+import secrets
 from collections import Counter
 from collections.abc import Callable
 
@@ -14,8 +15,8 @@ import numpy as np
 
 from dilic.protocol import keys
 from dilic.protocol.messages import (
-    AgentConfig, AgentReport, ArmSlice, Bounds, End, Ending, Halted, LeaderSlice, Message, NeighbourSlice, Pace, QFilter,
-    TrialEnd, TrialStart, TrialStop,
+    NONCE_BITS, NOT_THIS_START, AgentConfig, AgentReport, ArmSlice, Bounds, End, Ending, Halted, LeaderSlice, Message,
+    NeighbourSlice, Pace, QFilter, TrialEnd, TrialStart, TrialStop,
 )
 
 from ..config import model_files
@@ -199,7 +200,7 @@ class Coordinator:
         e = self.exp
         self._length, S_k = self.draw(k)
         M_d, C_d, K_d = e.impedance.at(k)
-        msg = TrialStart(experiment=e.name, iteration=k, samples=S_k, dt=e.dt, nominal=e.samples, M_d=M_d, C_d=C_d,
+        msg = TrialStart(experiment=e.name, iteration=k, nonce=secrets.randbits(NONCE_BITS), samples=S_k, dt=e.dt, nominal=e.samples, M_d=M_d, C_d=C_d,
                          K_d=K_d, P=self.P_at(k), pace=pace)
         self._reports, self._halts, self._lost, self._causes = {}, {}, {}, []
         self._target, self._stopped, self._end = None, False, None
@@ -234,7 +235,7 @@ class Coordinator:
         self._target = at_sample if at_sample is not None else -1
         run = self._running
         self.bus.publish(keys.trial_stop(self.exp.name), TrialStop(
-            experiment=self.exp.name, iteration=run.iteration, at_sample=at_sample,
+            experiment=self.exp.name, iteration=run.iteration, nonce=run.nonce, at_sample=at_sample,
             reason=_first(self._causes)[2].text if self._causes else "stopped"))
 
     def _on_halted(self, key: str, msg: Message) -> None:
@@ -247,6 +248,8 @@ class Coordinator:
         if run is None or msg.iteration != run.iteration:
             self.stale += 1
             return
+        if msg.nonce != run.nonce:
+            return self.refuse(NOT_THIS_START.format("halt"))
         if msg.samples > run.samples:
             return self.refuse("a halt past the trial's last sample")
         heard = self._neighbours[i]
@@ -261,7 +264,7 @@ class Coordinator:
             self.refuse("a halt whose cause does not name its sender")
             cause = ends.status(ends.ERROR, f"agent {i} halted at sample {msg.samples} giving a cause that does not "
                                 f"name it (refused)", agent=i, sample=msg.samples)
-            msg = Halted(experiment=msg.experiment, iteration=msg.iteration, agent=i, samples=msg.samples,
+            msg = Halted(experiment=msg.experiment, iteration=msg.iteration, nonce=msg.nonce, agent=i, samples=msg.samples,
                          cause=cause, heard=msg.heard)
         self._halts[i] = msg
         if cause is not None and self._end is None:
@@ -291,6 +294,8 @@ class Coordinator:
         if end is None or msg.iteration != end.iteration:
             self.stale += 1
             return
+        if msg.nonce != end.nonce:
+            return self.refuse(NOT_THIS_START.format("report"))
         fault = self._report_fault(i, msg, end)
         if fault is not None:
             return self.refuse(f"a report {fault}")
@@ -349,7 +354,8 @@ class Coordinator:
             else ends.COMPLETED
         if status.kind == ends.COMPLETE and samples < run.samples:  # cannot happen: someone halted early for a reason
             status = ends.status(ends.ERROR, f"the team halted at sample {samples} of {run.samples} without a cause")
-        self._end = TrialEnd(experiment=self.exp.name, iteration=run.iteration, samples=samples, status=status)
+        self._end = TrialEnd(experiment=self.exp.name, iteration=run.iteration, nonce=run.nonce, samples=samples,
+                             status=status)
         self.bus.publish(keys.trial_end(self.exp.name), self._end)
 
     def missing(self) -> list[int]:
@@ -395,7 +401,7 @@ class Coordinator:
         n, empty = self.exp.n, np.zeros((0, self.exp.n))
         p = arms.params(self.slices[i].arm)
         return AgentReport(
-            experiment=self.exp.name, iteration=self._running.iteration, agent=i,
+            experiment=self.exp.name, iteration=self._running.iteration, nonce=self._running.nonce, agent=i,
             samples=0, status=self._end.status, base=self._running.iteration - 1,
             q=empty, qd=empty, tau_l=empty, tau=empty, delta=empty,
             alpha=np.zeros(0), theta=np.zeros((0, p)), sigma=np.zeros((0, n)), r=np.zeros((0, n)),

@@ -46,12 +46,12 @@ def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples:
     return prof
 
 
-def trial_report(c: AgentConfig, *, iteration: int, samples: int, status: Ending, base: int, traj: np.ndarray,
+def trial_report(c: AgentConfig, *, iteration: int, nonce: int, samples: int, status: Ending, base: int, traj: np.ndarray,
                  profiles: Profiles, timing: Timing | None = None) -> AgentReport:
     """The report of one trial: the trajectory ``traj`` (S_k, 5, n) up to ``samples``, and the profiles kept."""
     tr = traj[:samples]
     return AgentReport(
-        experiment=c.experiment, iteration=iteration, agent=c.agent, samples=samples, status=status, base=base,
+        experiment=c.experiment, iteration=iteration, nonce=nonce, agent=c.agent, samples=samples, status=status, base=base,
         q=tr[:, 0].copy(), qd=tr[:, 1].copy(), tau_l=tr[:, 2].copy(), tau=tr[:, 3].copy(), delta=tr[:, 4].copy(),
         **profiles.arrays(), timing=timing,
     )
@@ -62,6 +62,7 @@ class Trial:
     """One trial as this agent runs it."""
 
     iteration: int
+    nonce: int  # its start's: every message of the trial carries it
     samples: int  # S_k requested
     gains: np.ndarray  # (5, n) Lambda, Gamma, K_F, P, input scale
     rates: np.ndarray  # (12,) this trial's rates and bounds
@@ -139,7 +140,7 @@ class TrialRunner:
         X = np.zeros((1 + len(tb.neighbours), 4, tb.n))
         X[0] = tb.x0  # every trial starts from the aligned initial state (A3), tau_l(0) = 0
         self.trial = Trial(
-            iteration=msg.iteration, samples=S_k, base=self.last_iteration,
+            iteration=msg.iteration, nonce=msg.nonce, samples=S_k, base=self.last_iteration,
             gains=tables.gains_array(gains, msg.P, c.input_scale, tb.input_matrix), rates=tables.trial_rates(c, tb, gains, msg.P), ref=tb.ref(gains),
             prev=self.profiles, prof=self.profiles.copy(), X=X, traj=np.zeros((S_k, 5, tb.n)), stop_at=S_k,
         )
@@ -173,8 +174,8 @@ class TrialRunner:
         q, qd, tl, g = t.X[0].tolist()
         t.g2 += sum(map(operator.mul, g, g))  # for the live view: rms gamma_hat of the trial so far (0.2 us)
         self.bus.publish(self._state_key, AgentState(
-            experiment=self.experiment, iteration=t.iteration, sample=t.s, agent=self.id, q=q, qd=qd, tau_l=tl,
-            gamma_hat=g,
+            experiment=self.experiment, iteration=t.iteration, nonce=t.nonce, sample=t.s, agent=self.id, q=q, qd=qd,
+            tau_l=tl, gamma_hat=g,
         ))
 
     def advance(self) -> None:
@@ -185,7 +186,7 @@ class TrialRunner:
         inbox, row, stepper, out, pacer = self.inbox, self._row, self.stepper, self.stepper.out, t.pacer
         m, X = len(self._row), t.X
         while t.s < t.stop_at or (t.probe and t.s == t.stop_at):
-            got = inbox.get(t.iteration, t.s)
+            got = inbox.get(t.iteration, t.s, t.nonce)
             if m and (got is None or len(got) < m):
                 return
             if pacer is not None and not pacer.due(time.monotonic_ns()):
@@ -195,7 +196,7 @@ class TrialRunner:
                 for j, msg in got.items():
                     X[row[j]] = (msg.q, msg.qd, msg.tau_l, msg.gamma_hat)
             cause = stepper.step(t, s)
-            inbox.pop(t.iteration, s)
+            inbox.pop(t.iteration, s, t.nonce)
             t.written = s + 1
             self.progress = time.monotonic()
             if cause is not None:
@@ -226,7 +227,7 @@ class TrialRunner:
         t = self.trial
         t.halted = True
         self.bus.publish(keys.agent_halted(self.experiment, self.id), Halted(
-            experiment=self.experiment, iteration=t.iteration, agent=self.id, samples=t.s, cause=cause,
+            experiment=self.experiment, iteration=t.iteration, nonce=t.nonce, agent=self.id, samples=t.s, cause=cause,
             heard=sorted([j, s] for j, s in t.heard.items()),
         ))
 
@@ -245,5 +246,5 @@ class TrialRunner:
         self.checkpointer.save(c.run, t.iteration, self.profiles, self._before)
         timing = t.pacer.timing(self.clock_offset) if t.pacer is not None else None
         self.bus.publish(keys.agent_report(self.experiment, self.id), trial_report(
-            c, iteration=t.iteration, samples=keep, status=status, base=t.base, traj=t.traj, profiles=self.profiles,
+            c, iteration=t.iteration, nonce=t.nonce, samples=keep, status=status, base=t.base, traj=t.traj, profiles=self.profiles,
             timing=timing))

@@ -22,7 +22,9 @@ from pathlib import Path
 
 from dilic.protocol import keys
 from dilic.protocol.codec import encode
-from dilic.protocol.messages import AgentConfig, AgentState, End, Message, Status, TrialEnd, TrialStart, TrialStop
+from dilic.protocol.messages import (
+    NOT_THIS_START, AgentConfig, AgentState, End, Message, Status, TrialEnd, TrialStart, TrialStop,
+)
 
 from ..core import ends, tables
 from ..core.impedance import split
@@ -55,7 +57,7 @@ def state_limit(experiment: str, n: int) -> int:
     """The largest state a neighbour can send [bytes]: n joints, the largest numbers (a
     state of the paper's arm is about 200 bytes; anything longer is refused undecoded)."""
     top = 2 ** 64 - 1
-    return len(encode(AgentState(experiment=experiment, iteration=top, sample=top, agent=top, q=[0.1] * n,
+    return len(encode(AgentState(experiment=experiment, iteration=top, nonce=top, sample=top, agent=top, q=[0.1] * n,
                                  qd=[0.1] * n, tau_l=[0.1] * n, gamma_hat=[0.1] * n))) + 16
 
 
@@ -139,9 +141,10 @@ class AgentService:
             return
         t = self.trial
         if t is not None:
-            if msg.iteration == t.iteration:
+            if msg.iteration == t.iteration and msg.nonce == t.nonce:
                 return  # a repeat of the running trial's start
-            self.runner.finish(None, ends.status(ends.STOPPED, f"superseded by trial {msg.iteration}"))
+            again = " (started again)" if msg.iteration == t.iteration else ""
+            self.runner.finish(None, ends.status(ends.STOPPED, f"superseded by trial {msg.iteration}{again}"))
         self.runner.begin(msg)
 
     def _start_fault(self, msg: TrialStart) -> str | None:
@@ -166,6 +169,9 @@ class AgentService:
             self._drop("not a trial stop of this experiment")
             return
         t = self.trial
+        if t is not None and msg.iteration == t.iteration and msg.nonce != t.nonce:
+            self._drop(NOT_THIS_START.format("trial stop"))
+            return
         if t is not None and msg.iteration == t.iteration and not t.halted:
             if msg.at_sample is None:
                 t.stop_at, t.probe = min(t.stop_at, t.s), False
@@ -179,6 +185,9 @@ class AgentService:
             return
         t = self.trial
         if t is not None and msg.iteration == t.iteration:
+            if msg.nonce != t.nonce:
+                self._drop(NOT_THIS_START.format("trial end"))
+                return
             if msg.samples > t.samples:
                 self._drop("a trial end past the trial's samples")
                 return
@@ -221,7 +230,7 @@ class AgentService:
 
     def _missing(self, t: Trial) -> str:
         """The neighbours whose state of the sample due has not come, as a list for a status."""
-        got = self.inbox.get(t.iteration, t.s) or {}
+        got = self.inbox.get(t.iteration, t.s, t.nonce) or {}
         return ", ".join(str(j) for j in self.tables.neighbours if j not in got)
 
     def peer_lost(self, agent: int) -> None:

@@ -160,7 +160,8 @@ class TeamEngine:
             if codes[i]:
                 cause = ends.breach(m.config.agent, int(codes[i]), done, m.config.arm, Xn[i, 0], Xn[i, 1])
             self.bus.publish(keys.agent_halted(name, m.config.agent), Halted(
-                experiment=name, iteration=start.iteration, agent=m.config.agent, samples=done, cause=cause, heard=[]))
+                experiment=name, iteration=start.iteration, nonce=start.nonce, agent=m.config.agent, samples=done,
+                cause=cause, heard=[]))
         self._end = None
         self.bus.poll()
         end = self._end
@@ -175,6 +176,7 @@ class TeamEngine:
                 save_checkpoint(m.checkpoint, Checkpoint(iteration=start.iteration, run=c.run, profiles=p,
                                                          before=m.before))
             self.bus.publish(keys.agent_report(name, c.agent), trial_report(
-                c, iteration=start.iteration, samples=end.samples, status=end.status, base=base[i], traj=traj[i],
+                c, iteration=start.iteration, nonce=start.nonce, samples=end.samples, status=end.status, base=base[i],
+                traj=traj[i],
                 profiles=p))
         self.bus.poll()
