@@ -58,9 +58,11 @@ def run(suite: str, name: str, out: Path) -> Path:
     if (folder / "summary.csv").exists():
         return folder
     fixes = [a for f in ["iterations=100", *VARIANTS[name]] for a in ("--fix", f)]
-    cmd = [sys.executable, "-m", "dilic.cli.main", "sweep", str(SUITES[suite][0]), "--set", "dt=0.001,0.002",
-           *fixes, "-j", "2"]
-    cmd += ["--resume", str(folder)] if folder.exists() else ["--out", str(folder)]
+    cmd = [sys.executable, "-m", "dilic.cli.main", "sweep"]
+    if folder.exists():  # the grid is the folder's (sweep.json)
+        cmd += ["--resume", str(folder)]
+    else:
+        cmd += [str(SUITES[suite][0]), "--set", "dt=0.001,0.002", *fixes, "-j", "2", "--out", str(folder)]
     folder.parent.mkdir(parents=True, exist_ok=True)
     subprocess.run(cmd, check=False)
     return folder
