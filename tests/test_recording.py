@@ -189,3 +189,45 @@ def test_a_recorder_waits_for_the_reports_that_arrive_after_the_end(tmp_path):
     assert 0.4 + 0.5 <= waited < 2.5  # the last came at about 0.4 s, then 0.5 s of quiet
     rows = recording.recorded_metrics(tmp_path / "late.mcap")
     assert sorted((r["iteration"], r["agent"]) for r in rows) == [(1, 1), (1, 2)]
+
+
+def test_dilic_replay_publishes_a_recording_to_a_subscriber_on_its_recorded_time_line(procs, tmp_path):
+    """`dilic replay FILE --speed 2` (issue 27 item 11: the command, not only the library):
+    a Zenoh subscriber of the test's own receives every recorded message of the trials, in
+    order, each about (its recorded time - the first trial start's) / 2 after that start."""
+    import threading
+    import time
+
+    from dilic.agents.transport.zenoh_bus import ZenohBus, session_config
+
+    from .procs import free_port, wait_until
+
+    exp = experiment("iterations=2", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
+    bus = InMemoryBus()
+    rec = recording.Recorder(tmp_path / "run.mcap", exp.name, bus, experiment=exp)
+    simulate(experiment=exp, bus=bus, engine="services")
+    rec.close()
+    msgs = list(recording.read(tmp_path / "run.mcap")[1])
+    trial = [(r.key, r.time_ns) for r in msgs if getattr(r.message, "iteration", 0) >= 1]  # from trial 1's start
+    span = (trial[-1][1] - trial[0][1]) / 1e9
+    assert span > 1.9  # two trials of 1 s of simulated time
+    port, got, lock = free_port(), [], threading.Lock()
+
+    def on_message(key, msg):
+        with lock:
+            got.append((key, time.monotonic()))
+
+    with ZenohBus(session_config(listen=[f"tcp/127.0.0.1:{port}"]), delivery="direct") as sub:  # timed on arrival
+        sub.subscribe(f"dilic/{exp.name}/**", on_message)
+        p = procs.start("replay", str(tmp_path / "run.mcap"), "--speed", "2", "--connect", f"tcp/127.0.0.1:{port}",
+                        name="replay")
+        assert procs.wait(p, 60) == 0, procs.log(p)
+        assert f"replayed {len(msgs)} messages" in procs.log(p)
+        wait_until(lambda: sum("hello" not in k for k, _ in list(got)) >= len(trial), 10, "the replayed messages")
+    with lock:
+        arrived = [(k, t) for k, t in got if "hello" not in k]
+    assert [k for k, _ in arrived] == [k for k, _ in trial]  # every one, in the recorded order
+    first = arrived[0][1]
+    for (key, sent), (_, at) in zip(trial, arrived):
+        due = (sent - trial[0][1]) / 1e9 / 2
+        assert due - 0.05 <= at - first <= due + 0.25, (key, due, at - first)

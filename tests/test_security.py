@@ -234,8 +234,8 @@ def test_no_member_certificate_can_serve_as_the_router(procs, tmp_path):
 def test_a_flood_of_idle_connections_leaves_room_for_the_team(procs, tmp_path):
     """300 strangers open a link to the router's TLS port, some starting a handshake, and say
     nothing more: a member's session still opens within 2 s. (On zenoh 1.10 here the default
-    accept settings passed this too; the router's configuration bounds them anyway: idle
-    links are closed after 2 s, 1000 may wait at once.)"""
+    accept settings passed this too; the router's configuration sets accept_timeout 2 s and
+    lets 1000 wait at once; what it does to the links themselves is the next test's.)"""
     import socket
     import time
 
@@ -265,6 +265,66 @@ def test_a_flood_of_idle_connections_leaves_room_for_the_team(procs, tmp_path):
         for s in strangers:
             s.close()
     assert opened < 2.0, f"a member's session took {opened:.2f} s to open"
+
+
+WAIT = 40  # s, for the idle links to be closed
+
+
+def test_the_router_closes_idle_links_and_a_member_gets_in_beside_them(procs, tmp_path):
+    """Issue 27 item 8, the behaviour behind the configuration: strangers' links that say
+    nothing, or start a TLS handshake and stop, are closed by the router (each socket sees
+    the close), and a member's session opens while they wait. Measured here: 200 such
+    links closed after 10-30 s, not the 2 s of the configuration's accept_timeout, which
+    does not bound Zenoh's TLS handshake (10 s; the listener takes them a batch at a time)."""
+    import selectors
+    import socket
+    import time
+
+    import zenoh
+
+    certs = tmp_path / "certs"
+    make_test_ca(certs, *TEAM)
+    port = free_port()
+    conf_dir = lockdown(procs, tmp_path, "--certs", str(certs), "--endpoint", f"tls/localhost:{port}")
+    r = procs.start("router", "--zenoh-config", str(conf_dir / "router.json5"), name="router")
+    wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
+    sel, opened_at, closed_after, started = selectors.DefaultSelector(), {}, {}, set()
+    try:
+        for k in range(200):
+            s = socket.create_connection(("127.0.0.1", port), timeout=5)
+            if k % 2:
+                s.sendall(b"\x16\x03\x01\x02\x00")  # the start of a TLS ClientHello, never finished
+                started.add(s)
+            s.setblocking(False)
+            sel.register(s, selectors.EVENT_READ)
+            opened_at[s] = time.monotonic()
+        t0 = time.monotonic()
+        session = zenoh.open(zenoh.Config.from_file(str(conf_dir / "operator.json5")))
+        opened = time.monotonic() - t0
+        session.close()
+        deadline = time.monotonic() + WAIT
+        while len(closed_after) < len(opened_at) and time.monotonic() < deadline:
+            for key, _ in sel.select(timeout=0.1):
+                s = key.fileobj
+                try:
+                    data = s.recv(4096)
+                except ConnectionError:
+                    data = b""
+                if not data:  # the router closed it (anything else it sent is an alert before the close)
+                    closed_after[s] = time.monotonic() - opened_at[s]
+                    sel.unregister(s)
+    finally:
+        for s in opened_at:
+            s.close()
+    assert opened < 2.0, f"a member's session took {opened:.2f} s to open beside 200 idle links"
+    def seen(kind):
+        closed = sorted(t for s, t in closed_after.items() if (s in started) == kind)
+        left = sum(1 for s in opened_at if (s in started) == kind and s not in closed_after)
+        return (f"{len(closed)} closed after {closed[0]:.1f}-{closed[-1]:.1f} s" if closed else "none closed") + \
+            f", {left} open after {WAIT} s"
+
+    what = f"silent links: {seen(False)}; links with a handshake begun: {seen(True)}"
+    assert len(closed_after) == len(opened_at), what  # none is held for good
 
 
 def test_dilic_router_listens_only_where_it_is_told(procs):
