@@ -7,9 +7,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install octave run test bench clean
+.PHONY: install octave nftables run test bench clean
 
-install: $(STAMP) octave
+install: $(STAMP) octave nftables
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "dilic needs Python >= 3.11; set PYTHON=python3.11")'
@@ -29,6 +29,18 @@ octave:
 	  else \
 	    echo "note: GNU Octave is not installed; the MATLAB export's test (tests/test_export.py) needs it:" \
 	         "apt-get install --no-install-recommends octave as root, or make test DILIC_ALLOW_SKIP=Octave"; \
+	  fi; }
+
+# nftables (a Debian package): the firewall rule of docs/reliability.md against a handshake
+# flood, tested in network namespaces (tests/test_netns.py); installed as octave is.
+nftables:
+	@command -v nft >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing nftables for the firewall rule's test (apt-get)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends nftables >/dev/null; \
+	  else \
+	    echo "note: nftables is not installed; the firewall rule's test (tests/test_netns.py) needs it:" \
+	         "apt-get install --no-install-recommends nftables as root, or make test DILIC_ALLOW_SKIP=nftables"; \
 	  fi; }
 
 run: install

@@ -9,7 +9,8 @@ from dilic.agents import config
 # Silent skips. Under DILIC_NO_SKIP=1 (set by `make test`, so CI runs with it) a test that skips
 # fails instead, with its reason: every skip in this suite guards a promised feature (the arms
 # extra's Pinocchio and MuJoCo, recordings, the live view, the cluster extra, openssl for the
-# lockdown, network namespaces for the test across hosts, GNU Octave for the MATLAB export),
+# lockdown, network namespaces for the tests across hosts, nftables for the firewall rule's test,
+# GNU Octave for the MATLAB export),
 # and `make install` or CI provides what each needs. ALLOWED_SKIPS names, by a piece of its
 # reason, a skip that may stay one: none here. The network-namespace test needs root, and CI
 # runs as root (uid 0), so it is not optional there. A machine that lacks something on purpose

@@ -73,3 +73,38 @@ class Hosts:
             subprocess.run(["ip", "netns", "pids", ns], capture_output=True)
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
         self._made.clear()
+
+
+# Run with `python -c` on a host: a stranger's flood of failed TLS handshakes (RATE a second
+# for SECONDS: connect, the first bytes of a ClientHello, close; prints how many), and a
+# member's session opened and closed (prints the seconds it took, or "fail SECONDS ERROR").
+FLOOD = """
+import socket, sys, time
+host, port, rate, seconds = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+n, t0 = 0, time.monotonic()
+while time.monotonic() - t0 < seconds:
+    try:
+        s = socket.create_connection((host, port), timeout=1)
+        s.sendall(b"\\x16\\x03\\x01\\x02\\x00\\x01")
+        s.close()
+        n += 1
+    except OSError:
+        pass
+    time.sleep(max(0.0, t0 + n / rate - time.monotonic()))
+print(n)
+"""
+OPEN = """
+import sys, time, zenoh
+t0 = time.monotonic()
+try:
+    s = zenoh.open(zenoh.Config.from_file(sys.argv[1]))
+    s.close()
+    print(f"{time.monotonic() - t0:.3f}")
+except Exception as err:
+    print(f"fail {time.monotonic() - t0:.3f} {type(err).__name__}")
+"""
+# The firewall rule of docs/reliability.md, in nft's words: on the router's host, new
+# connections to its port past 2 a second (a burst of 4) from one source address are dropped.
+NFT_RULES = ["add table inet dilic", "add chain inet dilic input {{ type filter hook input priority 0; }}",
+             "add rule inet dilic input tcp dport {port} ct state new "
+             "meter strangers {{ ip saddr limit rate over 2/second burst 4 packets }} drop"]

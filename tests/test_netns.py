@@ -66,3 +66,69 @@ def test_agents_on_separate_hosts(hosts, procs, tmp_path, mode):
     for a in agents:
         assert procs.wait(a, 30) == 0, procs.log(a)
     assert (out / "metrics.csv").read_text() == simulated_metrics(args, tmp_path / "sim")
+
+
+@pytest.fixture
+def flood_hosts():
+    if REASON:
+        pytest.skip(f"no network namespaces here: {REASON}")
+    h = Hosts(["router", "stranger", "member"], net=8)
+    yield h
+    h.close()
+
+
+def test_a_rate_limit_per_source_keeps_a_handshake_flood_from_holding_members_out(flood_hosts, procs, tmp_path):
+    """Issue 23 item 1: a stranger with no credential opens 50 TLS connections a second to
+    the router (the first bytes of a handshake, then close). Zenoh's TLS listener pauses
+    100 ms after each failed handshake, so without a limit a member's new session does not
+    open within 2 s while the flood lasts. With docs/reliability.md's nft rule on the
+    router's host (2 new connections a second per source, a burst of 4), it opens within
+    2 s, every time, during the flood and right after it."""
+    import subprocess
+    import sys
+    import time
+
+    from .netns import FLOOD, NFT_RULES, OPEN
+
+    if shutil.which("nft") is None:
+        pytest.skip("nftables (nft) is needed for the rule: apt-get install nftables (make install does, as root)")
+    hosts, port = flood_hosts, 7447
+    router = hosts.addr["router"]
+    certs, conf = tmp_path / "certs", tmp_path / "lockdown"
+    make_test_ca(certs, "router", "coordinator", "operator", "agent-1", "agent-2", hosts=router)
+    p = procs.start("lockdown", "--certs", str(certs), "--out", str(conf), "--endpoint", f"tls/{router}:{port}",
+                    name="lockdown")
+    assert procs.wait(p, 60) == 0, procs.log(p)
+    r = procs.start("router", "--zenoh-config", str(conf / "router.json5"), name="router", prefix=hosts.prefix("router"))
+    from .procs import wait_until
+
+    wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
+
+    def opens(during: float) -> list[str]:
+        """A member's session opened every 0.5 s for ``during`` s while 50 connections a second come."""
+        flood = subprocess.Popen([*hosts.prefix("stranger"), sys.executable, "-c", FLOOD, router, str(port), "50",
+                                  str(during)], stdout=subprocess.PIPE, text=True)
+        got, t0 = [], time.monotonic()  # each: the seconds zenoh.open took in a fresh process
+        try:
+            time.sleep(1.0)  # the flood under way
+            while time.monotonic() - t0 < during + 3:  # and 3 s after it
+                out = subprocess.run([*hosts.prefix("member"), sys.executable, "-c", OPEN, str(conf / "operator.json5")],
+                                     capture_output=True, text=True, timeout=60).stdout.strip()
+                got.append(out)
+                time.sleep(0.5)
+        finally:
+            flood.communicate(timeout=60)
+        return got
+
+    def slow(outs: list[str]) -> list[str]:
+        return [o for o in outs if o.startswith("fail") or float(o) >= 2.0]
+
+    unprotected = opens(6.0)
+    assert slow(unprotected), f"the flood did not hold a member out: {unprotected} (the test cannot tell the rule's effect)"
+    wait_until(lambda: subprocess.run([*hosts.prefix("member"), sys.executable, "-c", OPEN, str(conf / "operator.json5")],
+                                      capture_output=True, text=True, timeout=60).stdout.strip() < "1", 40,
+               "the router to recover from the flood")  # a time below 1 s, not "fail ..."
+    for rule in NFT_RULES:
+        subprocess.run([*hosts.prefix("router"), "nft", rule.format(port=port)], check=True)
+    protected = opens(6.0)
+    assert len(protected) >= 4 and not slow(protected), (protected, unprotected)
