@@ -304,3 +304,38 @@ def test_an_agent_gone_after_the_trial_ended_but_before_its_report_leaves_a_tria
         "lost: agent 1's report never came (its process ended after the trial ended at sample 500)"}
     assert math.isnan(next(r for r in rows if r["agent"] == 1)["gamma_rms"])
     assert early_ends(rows).statuses == {1: rows[0]["status"]}
+
+
+def test_an_agent_sends_its_report_again_while_no_trial_starts_and_the_coordinator_takes_one():
+    """A report lost on the way (seen under load: a chunk of it did not come within 10 s)
+    held the coordinator for good, since it starts no trial before it has every report.
+    An agent whose report got no next trial start sends it again, after 5 s, then 10, 20,
+    up to a minute; the coordinator takes the first that comes and ignores a repeat."""
+    from dilic.agents.services.coordinator import Coordinator
+    from dilic.agents.services.service import AgentService, fetch_config
+
+    exp = experiment("iterations=2", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
+    bus = InMemoryBus()
+    co = Coordinator(experiment=exp, bus=bus)
+    co.serve()
+    agents = {i: AgentService(config=fetch_config(bus, "paper", i, 0.0), bus=bus) for i in (1, 2)}
+    co.start(1)
+    bus.poll()
+    assert co.complete()
+    co._reports.pop(2)  # agent 2's report lost on the way
+    assert not co.complete()
+    now = agents[2].runner.reported_at
+    assert not agents[2].resend_report(now + 4.9)  # not yet
+    assert agents[2].resend_report(now + 5.0)
+    bus.poll()
+    assert co.complete() and co.repeats == 0 and not co.refused
+    assert not agents[2].resend_report(now + 5.0 + 9.9) and agents[2].resend_report(now + 15.0)  # then after 10 s
+    bus.poll()
+    assert co.repeats == 1 and not co.refused  # a repeat of a report it has: ignored, not a refusal
+    result = co.result()
+    assert {r["status"] for r in result.rows(exp.dt)} == {"complete"}
+    co.start(2)
+    bus.poll()
+    # trial 2 ran: its report is the one kept now, and sent again on the first delay
+    assert agents[2].runner.report.iteration == 2 and agents[2].runner.resends == 0
+    assert not agents[2].resend_report(agents[2].runner.reported_at + 4.9)

@@ -133,6 +133,7 @@ class Coordinator:
         self.slices = {i: agent_slice(experiment, i, run=run) for i in self.ids}  # served by serve()
         self.refused: Counter[str] = Counter()  # members' messages refused, by reason
         self.stale = 0  # halts and reports of a trial no longer running (expected after an early end)
+        self.repeats = 0  # reports an agent sent again while no trial started (the first one stands)
         self._p = {i: arms.params(c.arm) for i, c in self.slices.items()}  # p, theta's length, per agent
         self._neighbours = {i: {j for j, _ in experiment.graph.neighbours(i)} for i in self.ids}
         bus.subscribe(keys.agents_halted(experiment.name), self._on_halted)
@@ -299,8 +300,9 @@ class Coordinator:
         fault = self._report_fault(i, msg, end)
         if fault is not None:
             return self.refuse(f"a report {fault}")
-        if i in self._reports:
-            return self.refuse("a second report of the same trial")
+        if i in self._reports:  # its agent sent it again (no trial started since): the first one stands
+            self.repeats += 1
+            return
         self._reports[i] = msg
 
     def _report_fault(self, i: int, rep: AgentReport, end: TrialEnd) -> str | None:

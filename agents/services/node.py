@@ -164,6 +164,7 @@ def run_agent(
             now = time.monotonic()
             shake.tick(now)
             svc.check_watchdog(now, watchdog)
+            svc.resend_report(now)
             if now >= next_status:  # for `dilic status`, through the coordinator
                 next_status = now + STATUS_PERIOD
                 bus.publish(status_key, svc.status())

@@ -107,6 +107,10 @@ class TrialRunner:
         self._warned = 0  # monotonic time [ns] of the last warning of a missed period (one a second)
         self.tick = 0  # monotonic time [ns] of the pacing loop's last look at a paced trial
         self._warm = False  # the compiled step has run once in this process
+        # the last trial's report, kept until the next trial starts: sent again while no start
+        # comes (a report lost on the way holds the coordinator, which waits for every one)
+        self.report: AgentReport | None = None
+        self.reported_at, self.resends = 0.0, 0
         self._row = {j: 1 + k for k, j in enumerate(tb.neighbours)}  # the neighbours' rows of X
         self._state_key = keys.agent_state(self.experiment, self.id)
         saved = checkpointer.resume(c)
@@ -133,6 +137,7 @@ class TrialRunner:
             log.warning("agent %d: trial %d starts from the profiles of trial %d (no checkpoint of this run after it)",
                         self.id, msg.iteration, self.last_iteration)
         self.unconfirmed = False
+        self.report = None
         self._before = self.profiles
         gains = split(msg.M_d, msg.C_d, msg.K_d)
         S_k = min(msg.samples, c.samples)
@@ -245,6 +250,7 @@ class TrialRunner:
         self.last_iteration = t.iteration
         self.checkpointer.save(c.run, t.iteration, self.profiles, self._before)
         timing = t.pacer.timing(self.clock_offset) if t.pacer is not None else None
-        self.bus.publish(keys.agent_report(self.experiment, self.id), trial_report(
-            c, iteration=t.iteration, nonce=t.nonce, samples=keep, status=status, base=t.base, traj=t.traj, profiles=self.profiles,
-            timing=timing))
+        self.report = trial_report(c, iteration=t.iteration, nonce=t.nonce, samples=keep, status=status, base=t.base,
+                                   traj=t.traj, profiles=self.profiles, timing=timing)
+        self.bus.publish(keys.agent_report(self.experiment, self.id), self.report)
+        self.reported_at, self.resends = time.monotonic(), 0

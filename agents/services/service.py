@@ -233,6 +233,22 @@ class AgentService:
         got = self.inbox.get(t.iteration, t.s, t.nonce) or {}
         return ", ".join(str(j) for j in self.tables.neighbours if j not in got)
 
+    def resend_report(self, now: float, after: float = 5.0) -> bool:
+        """Between trials: publish the last trial's report again when no trial has started
+        for ``after`` s since it was sent, then after twice as long, up to a minute (the
+        coordinator starts no trial before it has every report, so a report lost on the way
+        would hold the team for good). True if sent again."""
+        r = self.runner
+        if self.trial is not None or self.ended or r.report is None:
+            return False
+        if now - r.reported_at < min(after * 2 ** r.resends, 60.0):
+            return False
+        self.bus.publish(keys.agent_report(self.experiment, self.id), r.report)
+        r.reported_at, r.resends = now, r.resends + 1
+        log.info("agent %d: no trial started %.0f s after trial %d's report: sent it again", self.id,
+                 min(after * 2 ** (r.resends - 1), 60.0), r.report.iteration)
+        return True
+
     def peer_lost(self, agent: int) -> None:
         """A neighbour's process is gone: the running trial stops here."""
         t = self.trial

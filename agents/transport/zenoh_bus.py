@@ -7,6 +7,13 @@ hand-off to another thread cost about a third of a lock-step
 watchdog, status, starting trials) holds the same lock. A payload that does not
 decode is counted and logged once per reason, never handed on.
 
+What a thread publishes while it holds the lock goes out when it lets go of it,
+in order (:class:`PublishingLock`). A put can block inside Zenoh on what another
+of Zenoh's callback threads holds while it waits for the lock; putting under the
+lock deadlocked a coordinator that way (under load, on the low-latency
+transport: one callback thread in a put of a trial end, holding the lock, the
+other waiting for the lock, the team held for good).
+
 A message larger than one chunk (32 KiB, less when the configuration's batch is
 smaller) is put, or replied, as chunks in order and joined by the receiver
 (protocol.codec): Zenoh's low-latency transport does not fragment.
@@ -109,6 +116,41 @@ def zenoh_words(err: Exception) -> str:
     return re.sub(r"\s+at \S+\.rs:\d+\.?", "", text).strip()
 
 
+class PublishingLock:
+    """A re-entrant lock whose holder's publications are sent once it lets go: ``send``
+    runs, in order, for what :meth:`defer` got while the lock was held, after the
+    outermost release (on the thread that held it)."""
+
+    def __init__(self, send: Callable[[str, bytes], None]) -> None:
+        self._lock = threading.RLock()
+        self._local = threading.local()
+        self._send = send
+
+    def __enter__(self) -> PublishingLock:
+        self._lock.acquire()
+        depth = getattr(self._local, "depth", 0)
+        if depth == 0:
+            self._local.outbox = []
+        self._local.depth = depth + 1
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._local.depth -= 1
+        out: list = []
+        if self._local.depth == 0:
+            out, self._local.outbox = self._local.outbox, []
+        self._lock.release()
+        for key, part in out:
+            self._send(key, part)
+
+    def held(self) -> bool:
+        """Whether this thread holds the lock."""
+        return getattr(self._local, "depth", 0) > 0
+
+    def defer(self, key: str, part: bytes) -> None:
+        self._local.outbox.append((key, part))
+
+
 class ZenohBus(Bus):
     """A :class:`Bus` over one Zenoh session."""
 
@@ -136,13 +178,14 @@ class ZenohBus(Bus):
                 if time.monotonic() >= deadline:
                     raise TransportError(f"could not open a zenoh session: {err}") from None
                 time.sleep(0.25)
-        self.lock = threading.RLock()  # held while a handler runs; hold it to touch the services
+        self.lock = PublishingLock(self._put)  # held while a handler runs; hold it to touch the services
         self._activity = threading.Event()  # set after each delivery: wakes poll()
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()  # queue delivery only
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list = []  # subscribers, queryables, tokens: undeclared on close
         self.refused: Counter[str] = Counter()  # payloads that did not decode, by reason
         self._count_lock = threading.Lock()
+        self._pub_lock = threading.Lock()  # declaring a key's publisher
         self._joiners: list[Reassembler] = []  # every subscription's, swept for messages that stopped coming
         self._swept = time.monotonic()
         self._closed = False
@@ -150,14 +193,24 @@ class ZenohBus(Bus):
     # Bus
 
     def publish(self, key: str, message: Message) -> None:
+        parts = chunks(encode(message), next(self._ids), self.chunk)  # a per-sample state: itself
+        for part in parts:
+            if self.lock.held():
+                self.lock.defer(key, part)  # sent when the lock is let go (PublishingLock)
+            else:
+                self._put(key, part)
+
+    def _put(self, key: str, part: bytes) -> None:
         pub = self._publishers.get(key)
         if pub is None:
-            # express: sent at once, not held back for batching (every message here waits on another)
-            pub = self._publishers[key] = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
-                express=True)
-        for part in chunks(encode(message), next(self._ids), self.chunk):  # a per-sample state: itself
-            pub.put(part)
+            with self._pub_lock:  # two threads may send on a new key at once (outside the bus's lock)
+                pub = self._publishers.get(key)
+                if pub is None:
+                    # express: sent at once, not held back for batching (every message here waits on another)
+                    pub = self._publishers[key] = self.session.declare_publisher(
+                        key, congestion_control=zenoh.CongestionControl.BLOCK,
+                        reliability=zenoh.Reliability.RELIABLE, express=True)
+        pub.put(part)
 
     def subscribe(self, pattern: str, handler: Handler, limit: int | None = None) -> None:
         """``limit``: the largest message taken [bytes] (default: its kind's, ``codec.limit``)."""
