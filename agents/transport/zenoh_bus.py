@@ -8,7 +8,7 @@ watchdog, status, starting trials) holds the same lock. A payload that does not
 decode is counted and logged once per reason, never handed on.
 
 What a thread publishes while it holds the lock goes out when it lets go of it,
-in order (:class:`PublishingLock`). A put can block inside Zenoh on what another
+in the order of the lock's holders (:class:`PublishingLock`). A put can block inside Zenoh on what another
 of Zenoh's callback threads holds while it waits for the lock; putting under the
 lock deadlocked a coordinator that way (under load, on the low-latency
 transport: one callback thread in a put of a trial end, holding the lock, the
@@ -28,6 +28,7 @@ have a budget and a timeout (``codec.Reassembler``).
 
 from __future__ import annotations
 
+import collections
 import itertools
 import json
 import logging
@@ -117,38 +118,54 @@ def zenoh_words(err: Exception) -> str:
 
 
 class PublishingLock:
-    """A re-entrant lock whose holder's publications are sent once it lets go: ``send``
-    runs, in order, for what :meth:`defer` got while the lock was held, after the
-    outermost release (on the thread that held it)."""
+    """A re-entrant lock whose holders' publications go out once let go. :meth:`post`
+    queues a part (in the order the lock was held, one queue for every thread); it is
+    sent at once when the caller does not hold the lock, else at its outermost release.
+    One thread sends at a time, in queue order, and never waits for another: a thread
+    that finds another sending leaves its parts to it (a Zenoh callback thread that
+    waited there could hold what the sender's put waits on)."""
 
     def __init__(self, send: Callable[[str, bytes], None]) -> None:
         self._lock = threading.RLock()
         self._local = threading.local()
         self._send = send
+        self._queue: collections.deque = collections.deque()
+        self._sending = threading.Lock()
 
     def __enter__(self) -> PublishingLock:
         self._lock.acquire()
-        depth = getattr(self._local, "depth", 0)
-        if depth == 0:
-            self._local.outbox = []
-        self._local.depth = depth + 1
+        self._local.depth = getattr(self._local, "depth", 0) + 1
         return self
 
     def __exit__(self, *exc) -> None:
         self._local.depth -= 1
-        out: list = []
-        if self._local.depth == 0:
-            out, self._local.outbox = self._local.outbox, []
+        outer = self._local.depth == 0
         self._lock.release()
-        for key, part in out:
-            self._send(key, part)
+        if outer:
+            self._flush()
 
     def held(self) -> bool:
         """Whether this thread holds the lock."""
         return getattr(self._local, "depth", 0) > 0
 
-    def defer(self, key: str, part: bytes) -> None:
-        self._local.outbox.append((key, part))
+    def post(self, key: str, part: bytes) -> None:
+        self._queue.append((key, part))
+        if not self.held():
+            self._flush()
+
+    def _flush(self) -> None:
+        while self._queue:
+            if not self._sending.acquire(blocking=False):
+                return  # another thread is sending: it sends these too
+            try:
+                while True:
+                    try:
+                        key, part = self._queue.popleft()
+                    except IndexError:
+                        break
+                    self._send(key, part)
+            finally:
+                self._sending.release()
 
 
 class ZenohBus(Bus):
@@ -193,12 +210,8 @@ class ZenohBus(Bus):
     # Bus
 
     def publish(self, key: str, message: Message) -> None:
-        parts = chunks(encode(message), next(self._ids), self.chunk)  # a per-sample state: itself
-        for part in parts:
-            if self.lock.held():
-                self.lock.defer(key, part)  # sent when the lock is let go (PublishingLock)
-            else:
-                self._put(key, part)
+        for part in chunks(encode(message), next(self._ids), self.chunk):  # a per-sample state: itself
+            self.lock.post(key, part)  # sent in order, once the lock is let go (PublishingLock)
 
     def _put(self, key: str, part: bytes) -> None:
         pub = self._publishers.get(key)
