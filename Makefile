@@ -19,29 +19,28 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test,arms,live,cluster,ros2]'
 	@touch $(STAMP)
 
-# GNU Octave (a Debian package, about 40 s to install with apt-get update): installed when
-# missing and we are root with apt-get; otherwise a note says how, or how to run without it.
-octave:
-	@command -v octave-cli >/dev/null 2>&1 || { \
-	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
-	    echo "installing GNU Octave for the MATLAB export's test (apt-get, about 40 s)"; \
-	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends octave >/dev/null; \
-	  else \
-	    echo "note: GNU Octave is not installed; the MATLAB export's test (tests/test_export.py) needs it:" \
-	         "apt-get install --no-install-recommends octave as root, or make test DILIC_ALLOW_SKIP=Octave"; \
-	  fi; }
+# A Debian package a test needs, installed when its command is missing and we are root with
+# apt-get; otherwise a note says how, or how to run without it:
+# $(call debian,COMMAND,PACKAGE,WHAT NEEDS IT,REASON FOR DILIC_ALLOW_SKIP)
+define debian
+@command -v $(1) >/dev/null 2>&1 || { \
+  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+    echo "installing $(2) for $(3) (apt-get)"; \
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(2) >/dev/null; \
+  else \
+    echo "note: $(2) is not installed; $(3) needs it:" \
+         "apt-get install --no-install-recommends $(2) as root, or make test DILIC_ALLOW_SKIP=$(4)"; \
+  fi; }
+endef
 
-# nftables (a Debian package): the firewall rule of docs/reliability.md against a handshake
-# flood, tested in network namespaces (tests/test_netns.py); installed as octave is.
+# GNU Octave (about 40 s to install with apt-get update): the MATLAB export's test.
+octave:
+	$(call debian,octave-cli,octave,the MATLAB export's test (tests/test_export.py),Octave)
+
+# nftables: the firewall rule of docs/reliability.md against a handshake flood, tested in
+# network namespaces.
 nftables:
-	@command -v nft >/dev/null 2>&1 || { \
-	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
-	    echo "installing nftables for the firewall rule's test (apt-get)"; \
-	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends nftables >/dev/null; \
-	  else \
-	    echo "note: nftables is not installed; the firewall rule's test (tests/test_netns.py) needs it:" \
-	         "apt-get install --no-install-recommends nftables as root, or make test DILIC_ALLOW_SKIP=nftables"; \
-	  fi; }
+	$(call debian,nft,nftables,the firewall rule's test (tests/test_netns.py),nftables)
 
 run: install
 	$(BIN)/dilic simulate $(ARGS)

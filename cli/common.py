@@ -37,7 +37,9 @@ OutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Results fol
 
 
 def _trial_dtype(value: str) -> str:
-    if value not in ("float32", "float64"):
+    from dilic.agents.results.storage import TRIAL_DTYPES
+
+    if value not in TRIAL_DTYPES:
         raise typer.BadParameter(f"{value!r}: give float32 (the default) or float64")
     return value
 

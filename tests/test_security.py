@@ -231,12 +231,23 @@ def test_no_member_certificate_can_serve_as_the_router(procs, tmp_path):
     assert code != 0 and "no coordinator of experiment 'paper' answered" in log, log
 
 
+def stranger_links(port: int, n: int):
+    """n links to the router from a stranger: the even ones say nothing, the odd ones start a
+    TLS handshake and stop. Yields each socket as it is opened."""
+    import socket
+
+    for k in range(n):
+        s = socket.create_connection(("127.0.0.1", port), timeout=5)
+        if k % 2:
+            s.sendall(b"\x16\x03\x01\x02\x00")  # the start of a TLS ClientHello, never finished
+        yield s
+
+
 def test_a_flood_of_idle_connections_leaves_room_for_the_team(procs, tmp_path):
     """300 strangers open a link to the router's TLS port, some starting a handshake, and say
     nothing more: a member's session still opens within 2 s. (On zenoh 1.10 here the default
     accept settings passed this too; the router's configuration sets accept_timeout 2 s and
     lets 1000 wait at once; what it does to the links themselves is the next test's.)"""
-    import socket
     import time
 
     import zenoh
@@ -252,11 +263,8 @@ def test_a_flood_of_idle_connections_leaves_room_for_the_team(procs, tmp_path):
     wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
     strangers = []
     try:
-        for k in range(300):
-            s = socket.create_connection(("127.0.0.1", port), timeout=5)
-            if k % 2:
-                s.sendall(b"\x16\x03\x01\x02\x00")  # the start of a TLS ClientHello, never finished
-            strangers.append(s)
+        for s in stranger_links(port, 300):
+            strangers.append(s)  # each closed at the end, even if a later one fails
         t0 = time.monotonic()
         session = zenoh.open(zenoh.Config.from_file(str(conf_dir / "operator.json5")))
         opened = time.monotonic() - t0
@@ -277,23 +285,17 @@ def test_the_router_closes_idle_links_and_a_member_gets_in_beside_them(procs, tm
     links closed after 10-30 s, not the 2 s of the configuration's accept_timeout, which
     does not bound Zenoh's TLS handshake (10 s; the listener takes them a batch at a time)."""
     import selectors
-    import socket
     import time
 
     import zenoh
 
-    certs = tmp_path / "certs"
-    make_test_ca(certs, *TEAM)
-    port = free_port()
-    conf_dir = lockdown(procs, tmp_path, "--certs", str(certs), "--endpoint", f"tls/localhost:{port}")
-    r = procs.start("router", "--zenoh-config", str(conf_dir / "router.json5"), name="router")
-    wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
+    conf_dir, _ = locked_team(procs, tmp_path)
+    endpoint = json.loads((conf_dir / "router.json5").read_text())["listen"]["endpoints"][0]
+    port = int(endpoint.rsplit(":", 1)[1])
     sel, opened_at, closed_after, started = selectors.DefaultSelector(), {}, {}, set()
     try:
-        for k in range(200):
-            s = socket.create_connection(("127.0.0.1", port), timeout=5)
+        for k, s in enumerate(stranger_links(port, 200)):
             if k % 2:
-                s.sendall(b"\x16\x03\x01\x02\x00")  # the start of a TLS ClientHello, never finished
                 started.add(s)
             s.setblocking(False)
             sel.register(s, selectors.EVENT_READ)

@@ -250,21 +250,30 @@ def test_a_neighbours_first_state_of_a_trial_run_again_is_kept_when_it_comes_bef
         np.testing.assert_array_equal(a.gamma, trial[f"agent{i}/gamma"], err_msg=(i, "gamma"))
 
 
-def test_a_neighbours_late_state_of_the_trial_that_just_ended_is_not_a_refusal():
-    # Over a network a neighbour's last states of a trial that ended early here can still
-    # arrive: expected, counted apart, and not shown as refused (issue 11's "reads like an error")
+def pair_after_trial_1(iterations: int):
+    """The paper's pair in memory (1 s trials at 2 ms): a coordinator and both agents on one
+    bus, trial 1 run through. Returns (experiment, bus, coordinator, agents by id)."""
     from dilic.agents.services.coordinator import Coordinator
     from dilic.agents.services.service import AgentService, fetch_config
-    from dilic.protocol import keys
 
-    exp = experiment("iterations=1", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
+    exp = experiment(f"iterations={iterations}", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
     bus = InMemoryBus()
     co = Coordinator(experiment=exp, bus=bus)
     co.serve()
     agents = {i: AgentService(config=fetch_config(bus, "paper", i, 0.0), bus=bus) for i in (1, 2)}
     co.start(1)
     bus.poll()
-    assert co.complete() and agents[2].last_iteration == 1
+    assert co.complete()
+    return exp, bus, co, agents
+
+
+def test_a_neighbours_late_state_of_the_trial_that_just_ended_is_not_a_refusal():
+    # Over a network a neighbour's last states of a trial that ended early here can still
+    # arrive: expected, counted apart, and not shown as refused (issue 11's "reads like an error")
+    from dilic.protocol import keys
+
+    exp, bus, co, agents = pair_after_trial_1(iterations=1)
+    assert agents[2].last_iteration == 1
     late = AgentState(experiment="paper", iteration=1, nonce=0, sample=499, agent=1, q=[0.1, 0.2], qd=[0.0, 0.0],
                       tau_l=[0.0, 0.0], gamma_hat=[0.0, 0.0])
     agents[2]._on_state(keys.agent_state("paper", 1), late)
@@ -311,17 +320,7 @@ def test_an_agent_sends_its_report_again_while_no_trial_starts_and_the_coordinat
     held the coordinator for good, since it starts no trial before it has every report.
     An agent whose report got no next trial start sends it again, after 5 s, then 10, 20,
     up to a minute; the coordinator takes the first that comes and ignores a repeat."""
-    from dilic.agents.services.coordinator import Coordinator
-    from dilic.agents.services.service import AgentService, fetch_config
-
-    exp = experiment("iterations=2", "dt=0.002", "T=1.0", 'trial_length={kind="fixed"}')
-    bus = InMemoryBus()
-    co = Coordinator(experiment=exp, bus=bus)
-    co.serve()
-    agents = {i: AgentService(config=fetch_config(bus, "paper", i, 0.0), bus=bus) for i in (1, 2)}
-    co.start(1)
-    bus.poll()
-    assert co.complete()
+    exp, bus, co, agents = pair_after_trial_1(iterations=2)
     co._reports.pop(2)  # agent 2's report lost on the way
     assert not co.complete()
     now = agents[2].runner.reported_at

@@ -241,12 +241,13 @@ class AgentService:
         r = self.runner
         if self.trial is not None or self.ended or r.report is None:
             return False
-        if now - r.reported_at < min(after * 2 ** r.resends, 60.0):
+        wait = min(after * 2 ** r.resends, 60.0)
+        if now - r.reported_at < wait:
             return False
         self.bus.publish(keys.agent_report(self.experiment, self.id), r.report)
         r.reported_at, r.resends = now, r.resends + 1
-        log.info("agent %d: no trial started %.0f s after trial %d's report: sent it again", self.id,
-                 min(after * 2 ** (r.resends - 1), 60.0), r.report.iteration)
+        log.info("agent %d: no trial started %.0f s after trial %d's report: sent it again", self.id, wait,
+                 r.report.iteration)
         return True
 
     def peer_lost(self, agent: int) -> None:
