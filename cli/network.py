@@ -17,7 +17,7 @@ from rich.table import Table
 from dilic.agents.core.pacing import DEFAULT_HOLD
 from dilic.agents.errors import DilicError
 from dilic.agents.services import launch
-from dilic.protocol import keys
+from dilic.protocol import access, keys
 from dilic.protocol.messages import StopRequest
 
 from .common import (
@@ -457,20 +457,45 @@ def router(
     if not listen and zenoh_config is None and not os.environ.get("ZENOH_CONFIG"):
         fail("give --listen ENDPOINT, the address the team reaches, e.g. --listen tcp/10.0.0.2:7447 "
              "(tcp/0.0.0.0:7447 opens every interface), or --zenoh-config FILE")
-    from dilic.agents.transport.zenoh_bus import SessionTokens
+    from dilic.agents.services.node import SessionNotes
+    from dilic.agents.transport.zenoh_bus import SessionTokens, session_config
 
     with _graceful() as stop, _bus(zenoh_config, listen, connect, "router") as bus:
-        sessions = SessionTokens(bus)
+        roles = _roles(session_config(zenoh_config=zenoh_config))
+        sessions, notes = SessionTokens(bus), SessionNotes()
         console.print(f"router listening on {listen or bus.listening()}; Ctrl-C to stop")
         try:
             while not stop.wait(0.05):
                 for who in sessions.poll():
                     held = sessions.sessions(who)
-                    if len(held) > 1:
-                        err_console.print(f"warning: {who} has {len(held)} sessions ({', '.join(held)}): its "
-                                          "credential is in use by another process", highlight=False)
+                    if held and roles is not None and who not in roles:
+                        if notes.due(who):
+                            err_console.print(
+                                f"warning: {who} has {len(held)} session{'s' * (len(held) > 1)} ({notes.zids(held)}): a certificate "
+                                "with no role in the team's access list. It can read and write nothing, but each "
+                                "of its sessions takes one of the router's (at most "
+                                f"{access.MAX_SESSIONS}): revoke it, and bound sessions per source address with "
+                                "the firewall (docs/reliability.md)", highlight=False)
+                    elif len(held) > 1:
+                        if notes.due(who):
+                            err_console.print(f"warning: {who} has {len(held)} sessions ({notes.zids(held)}): its "
+                                              "credential is in use by another process", highlight=False)
+                    else:
+                        notes.clear(who)
         finally:
             sessions.close()
+
+
+def _roles(conf) -> set[str] | None:
+    """The identities the router's access list gives a role (its subjects' certificate
+    names and user names), or None when it holds no access list."""
+    import json
+
+    acl = json.loads(conf.get_json("access_control"))
+    if not acl.get("enabled"):
+        return None
+    return {name for s in acl.get("subjects") or []
+            for name in (s.get("cert_common_names") or []) + (s.get("usernames") or [])}
 
 
 @app.command()

@@ -143,7 +143,12 @@ def router_config(*, listen: list[str], acl: dict, tls: dict | None, credentials
     # Strangers who open a link and then say nothing are dropped after 2 s (Zenoh's
     # default: 10 s), and up to 1000 of them may wait at once (default: 100), so that
     # a flood of idle connections leaves room for the team (docs/reliability.md).
-    transport: dict = {"unicast": {"accept_timeout": ACCEPT_TIMEOUT_MS, "accept_pending": ACCEPT_PENDING}}
+    # Sessions: at most MAX_SESSIONS at once (Zenoh's default, said here), and shared
+    # memory off: its extension takes a counter of a fixed pool per session, and 351
+    # sessions of a certificate with no role took them all, holding everyone else out.
+    transport: dict = {"unicast": {"accept_timeout": ACCEPT_TIMEOUT_MS, "accept_pending": ACCEPT_PENDING,
+                                   "max_sessions": MAX_SESSIONS},
+                       "shared_memory": {"enabled": False}}
     if tls is not None:
         transport["link"] = {"tls": tls}
     if credentials_file is not None:
@@ -154,6 +159,7 @@ def router_config(*, listen: list[str], acl: dict, tls: dict | None, credentials
 
 ACCEPT_TIMEOUT_MS = 2000  # a link that has not completed its handshake within this is closed
 ACCEPT_PENDING = 1000  # links in their handshake at once
+MAX_SESSIONS = 1000  # sessions open at the router at once, the team's and anyone else's
 
 
 def client_config(*, connect: list[str], tls: dict | None, user: str | None = None,

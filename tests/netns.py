@@ -103,8 +103,28 @@ try:
 except Exception as err:
     print(f"fail {time.monotonic() - t0:.3f} {type(err).__name__}")
 """
+# Sessions held open (run with `python -c`, on a host or not): CONFIG N opens N sessions,
+# prints how many opened and how many failed, and holds them until its stdin closes.
+HOLD = """
+import sys, zenoh
+conf, n = zenoh.Config.from_file(sys.argv[1]), int(sys.argv[2])
+held, failed = [], 0
+for _ in range(n):
+    try:
+        held.append(zenoh.open(conf))
+    except Exception:
+        failed += 1
+print(len(held), failed, flush=True)
+sys.stdin.read()
+"""
 # The firewall rule of docs/reliability.md, in nft's words: on the router's host, new
 # connections to its port past 2 a second (a burst of 4) from one source address are dropped.
 NFT_RULES = ["add table inet dilic", "add chain inet dilic input {{ type filter hook input priority 0; }}",
              "add rule inet dilic input tcp dport {port} ct state new "
              "meter strangers {{ ip saddr limit rate over 2/second burst 4 packets }} drop"]
+# The second rule of docs/reliability.md: at most {most} connections open at once to the
+# router's port from one source address (each session is one), the rest refused at once.
+NFT_SESSION_RULES = ["add table inet dilic", "add chain inet dilic input {{ type filter hook input priority 0; }}",
+                     "add set inet dilic sessions {{ type ipv4_addr; size 65535; flags dynamic; }}",
+                     "add rule inet dilic input tcp dport {port} ct state new "
+                     "add @sessions {{ ip saddr ct count over {most} }} reject with tcp reset"]

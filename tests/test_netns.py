@@ -132,3 +132,67 @@ def test_a_rate_limit_per_source_keeps_a_handshake_flood_from_holding_members_ou
         subprocess.run([*hosts.prefix("router"), "nft", rule.format(port=port)], check=True)
     protected = opens(6.0)
     assert len(protected) >= 4 and not slow(protected), (protected, unprotected)
+
+
+def test_a_bound_per_source_keeps_a_credentials_sessions_from_filling_the_router(flood_hosts, procs, tmp_path):
+    """Issue 23 item 6: Zenoh bounds the sessions of a router (max_sessions), not those of
+    one credential, and any certificate of the team's CA opens sessions, a roleless one
+    too. Here the router's bound is lowered to 50: a stranger with a roleless certificate
+    opens 60 sessions from one address and fills it, and a member's session is refused.
+    With docs/reliability.md's second rule on the router's host (16 connections open at
+    once per source address), the stranger gets 16 and the member gets in."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from .netns import HOLD, NFT_SESSION_RULES, OPEN
+    from .procs import wait_until
+
+    if shutil.which("nft") is None:
+        pytest.skip("nftables (nft) is needed for the rule: apt-get install nftables (make install does, as root)")
+    hosts, port = flood_hosts, 7447
+    router = hosts.addr["router"]
+    certs, conf = tmp_path / "certs", tmp_path / "lockdown"
+    make_test_ca(certs, "router", "coordinator", "operator", "agent-1", "agent-2", "agent-3", hosts=router)
+    p = procs.start("lockdown", "--certs", str(certs), "--out", str(conf), "--endpoint", f"tls/{router}:{port}",
+                    name="lockdown")
+    assert procs.wait(p, 60) == 0, procs.log(p)
+    rc = json.loads((conf / "router.json5").read_text())
+    rc["transport"]["unicast"]["max_sessions"] = 50
+    (conf / "router.json5").write_text(json.dumps(rc))
+    rogue = json.loads((conf / "agent-1.json5").read_text())
+    tls = rogue["transport"]["link"]["tls"]
+    tls["connect_certificate"], tls["connect_private_key"] = str(certs / "agent-3.pem"), str(certs / "agent-3.key")
+    (tmp_path / "rogue.json5").write_text(json.dumps(rogue))
+
+    def attempt(n: int) -> tuple[list[str], str]:
+        """(opened, failed) of the stranger's 60 sessions, and a member's zenoh.open beside them."""
+        r = procs.start("router", "--zenoh-config", str(conf / "router.json5"), name=f"router{n}",
+                        prefix=hosts.prefix("router"))
+        wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
+        holder = subprocess.Popen([*hosts.prefix("stranger"), sys.executable, "-c", HOLD, str(tmp_path / "rogue.json5"),
+                                   "60"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        try:
+            held = holder.stdout.readline().split()
+            member = subprocess.run([*hosts.prefix("member"), sys.executable, "-c", OPEN, str(conf / "operator.json5")],
+                                    capture_output=True, text=True, timeout=60).stdout.strip()
+        finally:
+            holder.stdin.close()
+            try:
+                holder.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                holder.kill()
+                holder.wait()
+            os.killpg(r.pid, signal.SIGTERM)
+            r.wait(timeout=30)
+        return held, member
+
+    held, member = attempt(0)
+    assert held == ["50", "10"] and member.startswith("fail"), (held, member)  # the threat, without the rule
+    for rule in NFT_SESSION_RULES:
+        subprocess.run([*hosts.prefix("router"), "nft", rule.format(port=port, most=16)], check=True)
+    held, member = attempt(1)
+    assert held == ["16", "44"], held
+    assert not member.startswith("fail") and float(member) < 2.0, member

@@ -258,7 +258,8 @@ def test_a_flood_of_idle_connections_leaves_room_for_the_team(procs, tmp_path):
     conf_dir = lockdown(procs, tmp_path, "--certs", str(certs), "--endpoint", f"tls/localhost:{port}")
     router = json.loads((conf_dir / "router.json5").read_text())
     assert router["listen"]["endpoints"] == [f"tls/localhost:{port}"]  # only the address it is given
-    assert router["transport"]["unicast"] == {"accept_timeout": 2000, "accept_pending": 1000}
+    assert router["transport"]["unicast"] == {"accept_timeout": 2000, "accept_pending": 1000, "max_sessions": 1000}
+    assert router["transport"]["shared_memory"] == {"enabled": False}
     r = procs.start("router", "--zenoh-config", str(conf_dir / "router.json5"), name="router")
     wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
     strangers = []
@@ -273,6 +274,48 @@ def test_a_flood_of_idle_connections_leaves_room_for_the_team(procs, tmp_path):
         for s in strangers:
             s.close()
     assert opened < 2.0, f"a member's session took {opened:.2f} s to open"
+
+
+def test_sessions_of_a_certificate_with_no_role_leave_room_for_the_team(procs, tmp_path):
+    """Issue 23 item 6: 400 sessions opened with a valid certificate that has no role
+    (agent-3's, of the team's CA). With Zenoh's shared memory on, the router refused every
+    session after the 351st (each took a counter of a fixed pool), the team's too, and
+    warned once per session (561 lines here). Now a member's session opens within 2 s beside
+    them, and the router names the roleless certificate once per 10 s."""
+    from .netns import HOLD, OPEN
+
+    certs = tmp_path / "certs"
+    make_test_ca(certs, *TEAM, "agent-3")
+    conf_dir = lockdown(procs, tmp_path, "--certs", str(certs), "--endpoint", f"tls/localhost:{free_port()}")
+    r = procs.start("router", "--zenoh-config", str(conf_dir / "router.json5"), name="router")
+    wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
+
+    def roleless(conf):
+        tls = conf["transport"]["link"]["tls"]
+        tls["connect_certificate"], tls["connect_private_key"] = str(certs / "agent-3.pem"), str(certs / "agent-3.key")
+
+    rogue = client(conf_dir, "agent-1", tmp_path, roleless)
+    holders = [subprocess.Popen([sys.executable, "-c", HOLD, str(rogue), "100"], stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, text=True) for _ in range(4)]
+    try:
+        held = [h.stdout.readline().split() for h in holders]
+        assert sum(int(h[0]) for h in held if h) == 400, held
+        opened = {name: subprocess.run([sys.executable, "-c", OPEN, str(conf_dir / f"{name}.json5")],
+                                       capture_output=True, text=True, timeout=60).stdout.strip()
+                  for name in ("operator", "agent-1")}
+    finally:
+        for h in holders:
+            h.stdin.close()
+        for h in holders:
+            try:
+                h.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                h.kill()
+                h.wait()
+    assert all(not o.startswith("fail") and float(o) < 2.0 for o in opened.values()), opened
+    warned = [line for line in procs.log(r).splitlines() if line.startswith("warning: agent-3")]
+    assert 1 <= len(warned) <= 2, f"{len(warned)} warnings of agent-3's sessions"
+    assert "no role in the team's access list" in warned[0] and "and " in warned[0], warned[0]
 
 
 WAIT = 40  # s, for the idle links to be closed
@@ -515,7 +558,9 @@ def test_a_twin_of_the_coordinators_credential_stops_the_trial_and_holds_the_nex
     import csv
 
     conf_dir, router = locked_team(procs, tmp_path)
-    co = start_team(procs, tmp_path, conf_dir, ["--iterations", "4"])
+    # trials of up to 30 s simulated (about 10 s here): the twin, a process of its own that
+    # took up to 4.6 s to be seen under load, comes while trial 2 runs
+    co = start_team(procs, tmp_path, conf_dir, ["--iterations", "4", "--set", "T=30.0"])
     wait_logs(procs, lambda: "trial 2: started" in procs.log(co), 120, "trial 2", co, *procs.started("agent"))
     t = twin(conf_dir, tmp_path, None)
     try:

@@ -37,6 +37,33 @@ log = logging.getLogger(__name__)
 
 SESSION_NOTE = 10.0  # s between warnings of one credential's sessions (a flood changes them hundreds of times)
 
+
+class SessionNotes:
+    """Warnings of the sessions a credential holds at the router, for the coordinator's
+    log and `dilic router`'s: at most one per ``every`` s for each credential (a flood of
+    sessions changes the count hundreds of times), the Zenoh ids cut to the first four."""
+
+    def __init__(self, every: float = SESSION_NOTE) -> None:
+        self.every = every
+        self._at: dict[str, float] = {}  # identity: when its sessions were last warned of
+
+    def due(self, who: str) -> bool:
+        """Whether a warning of ``who``'s sessions may be given now (it is then counted as given)."""
+        now = time.monotonic()
+        if now - self._at.get(who, -math.inf) < self.every:
+            return False
+        self._at[who] = now
+        return True
+
+    def clear(self, who: str) -> None:
+        """``who`` is back to what needs no warning: its next warning comes at once."""
+        self._at.pop(who, None)
+
+    @staticmethod
+    def zids(held) -> str:
+        held = sorted(held)
+        return ", ".join(held[:4]) + (f", and {len(held) - 4} more" if len(held) > 4 else "")
+
 HELLO_PERIOD = 0.05  # s between hellos while the handshake runs
 DEFAULT_WATCHDOG = 1.0  # s without a steppable sample before a trial is ended
 STATUS_PERIOD = 0.5  # s between an agent's status messages
@@ -211,7 +238,7 @@ class CoordinatorNode:
             self.writer.write_models(self.co.models())
         self.alive: set[int] = set()  # agents whose token is up
         self.sessions: dict[str, set[str]] = {}  # identity: its sessions at the router (a locked-down team)
-        self._session_noted: dict[str, float] = {}  # identity: when its sessions were last warned of
+        self._session_notes = SessionNotes()
         self._stops: queue.SimpleQueue[tuple[str, int | None]] = queue.SimpleQueue()  # (reason, at_sample)
         self.statuses: dict[int, Status] = {}
         self.history: collections.deque[TrialLine] = collections.deque(maxlen=HISTORY)  # for dilic watch
@@ -299,12 +326,7 @@ class CoordinatorNode:
         return self.alive - set(self.doubled())
 
     def _session_warning(self, who: str, text: str, *args) -> None:
-        """A warning of ``who``'s sessions, at most one per SESSION_NOTE s for each
-        credential (a flood of sessions changes the count hundreds of times), the
-        Zenoh ids cut to the first four."""
-        now = time.monotonic()
-        if now - self._session_noted.get(who, -math.inf) >= SESSION_NOTE:
-            self._session_noted[who] = now
+        if self._session_notes.due(who):
             log.warning(text, *args)
 
     def _on_session(self, key: str, alive: bool) -> None:
@@ -318,7 +340,7 @@ class CoordinatorNode:
         if len(held) == before:
             return
         i = next((i for i in self.co.ids if access.agent_name(i) == who), None)
-        zids = ", ".join(sorted(held)[:4]) + (f", and {len(held) - 4} more" if len(held) > 4 else "")
+        zids = SessionNotes.zids(held)
         if who == "coordinator":
             if len(held) > 1:
                 self._session_warning(who, "the coordinator's credential is held by %d sessions at the router (%s): "
@@ -327,7 +349,7 @@ class CoordinatorNode:
                 self.co.stop(f"the coordinator's credential is held by {len(held)} sessions at the router")
             elif before > 1:
                 log.info("the coordinator's credential: one session again")
-                self._session_noted.pop(who, None)
+                self._session_notes.clear(who)
             return
         if i is None:
             return
@@ -339,7 +361,7 @@ class CoordinatorNode:
             self.co.stop(f"agent {i}'s credential is held by {len(held)} sessions at the router")
         elif before > 1:
             log.info("agent %d: one session again", i)
-            self._session_noted.pop(who, None)
+            self._session_notes.clear(who)
 
     def wait_for_agents(self, timeout: float) -> None:
         ids = set(self.co.ids)

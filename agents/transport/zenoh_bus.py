@@ -96,6 +96,11 @@ def session_config(
             # dilic never sends a message of more than a chunk: a larger one is junk, and
             # Zenoh would hold up to 1 GiB of its fragments before handing it to us
             conf.insert_json5("transport/link/rx/max_message_size", str(RX_MAX))
+        if json.loads(conf.get_json("transport/shared_memory/enabled")) is True:  # Zenoh's default
+            # dilic sends no shared-memory buffers, and each transport with the extension on
+            # takes one of a fixed pool of counters: 351 sessions of anyone who may open one
+            # (a certificate of no role) used them all, and every later session was refused
+            conf.insert_json5("transport/shared_memory/enabled", "false")
         if lowlatency:
             conf.insert_json5("transport/unicast/lowlatency", "true")
             conf.insert_json5("transport/unicast/qos/enabled", "false")
