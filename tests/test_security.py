@@ -305,13 +305,7 @@ def test_sessions_of_a_certificate_with_no_role_leave_room_for_the_team(procs, t
                   for name in ("operator", "agent-1")}
     finally:
         for h in holders:
-            h.stdin.close()
-        for h in holders:
-            try:
-                h.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                h.kill()
-                h.wait()
+            leave(h)
     assert all(not o.startswith("fail") and float(o) < 2.0 for o in opened.values()), opened
     warned = [line for line in procs.log(r).splitlines() if line.startswith("warning: agent-3")]
     assert 1 <= len(warned) <= 2, f"{len(warned)} warnings of agent-3's sessions"
