@@ -333,6 +333,11 @@ def test_an_agent_sends_its_report_again_while_no_trial_starts_and_the_coordinat
     assert co.repeats == 1 and not co.refused  # a repeat of a report it has: ignored, not a refusal
     result = co.result()
     assert {r["status"] for r in result.rows(exp.dt)} == {"complete"}
+    # the result is taken and the next trial waits (for an agent that restarts, say): a
+    # repeat that comes now is one too (it raised in the coordinator's handler before)
+    assert agents[1].resend_report(agents[1].runner.reported_at + 5.0)
+    bus.poll()
+    assert co.repeats == 2 and not co.refused
     co.start(2)
     bus.poll()
     # trial 2 ran: its report is the one kept now, and sent again on the first delay

@@ -297,6 +297,9 @@ class Coordinator:
             return
         if msg.nonce != end.nonce:
             return self.refuse(NOT_THIS_START.format("report"))
+        if self._running is None:  # the trial's result is taken (the next waits): its agent sent it again
+            self.repeats += 1
+            return
         fault = self._report_fault(i, msg, end)
         if fault is not None:
             return self.refuse(f"a report {fault}")
