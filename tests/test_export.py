@@ -48,6 +48,29 @@ def test_the_mat_holds_the_experiment_as_doubles_and_a_time_for_every_series(exp
     assert type(x["agent2"]["base"]) is float  # scalars load as Python floats, int64 as int
 
 
+def test_every_series_has_its_unit_and_meaning_and_the_speeds_are_the_angles_rate(exported):
+    """Issue 27 item 11, the export's units: every field of a trial and of an agent in it
+    has an entry in `units` (or is a count) and one in `meaning`; and what the units
+    claim holds where the file alone can show it: q' in rad/s is the rate of q in rad over
+    t in s (a central difference of the 2 ms samples, to 1 %), and gamma, delta and tau_l
+    add up as speeds (the Octave test recomputes gamma from them)."""
+    from scipy.io import loadmat
+
+    _, tmp = exported
+    m = loadmat(tmp / "run.mat", simplify_cells=True)
+    units, meaning = m["units"], m["meaning"]
+    counts = {"iteration", "samples_drawn", "base"}  # numbers of trials or samples: no unit
+    trial = m["trials"]["k0001"]
+    fields = {f for f in trial if not f.startswith("agent")} | set(trial["agent1"])
+    assert fields - counts <= set(units), sorted(fields - counts - set(units))
+    assert fields <= set(meaning), sorted(fields - set(meaning))
+    assert (units["q"], units["qd"], units["t"], units["gamma"], units["delta"]) == \
+        ("rad", "rad/s", "s", "rad/s", "rad/s")
+    t, a = trial["t"], trial["agent2"]
+    rate = (a["q"][2:] - a["q"][:-2]) / (t[2:] - t[:-2])[:, None]
+    np.testing.assert_allclose(rate, a["qd"][1:-1], rtol=0.01, atol=0.01 * np.abs(a["qd"]).max())
+
+
 def test_octave_reads_every_field_as_a_double_and_recomputes_gamma_from_the_file(exported):
     """GNU Octave, the MATLAB a test can run: every number of the file is a double (its
     int64 arithmetic rounds: int64(1889) * 0.001 is 2), each trial's and each profile's

@@ -174,6 +174,39 @@ def test_user_password_keeps_out_wrong_and_missing_credentials(procs, tmp_path):
     assert not missing["opened"] and not wrong["opened"] and not unknown["opened"]
 
 
+@pytest.mark.parametrize("auth", ["password", "both"])
+def test_passwords_over_tls_and_both_credentials_keep_out_whoever_lacks_one(procs, tmp_path, auth):
+    """Issue 27 item 11: `--auth password` over TLS, and `--auth both` (a certificate and a
+    password each). The team runs as `dilic simulate` does (run_team); a wrong password
+    and an unknown user do not get in, and with both, neither does a right password
+    without a certificate of the team nor a certificate without its password."""
+    certs = tmp_path / "certs"
+    make_test_ca(certs, *TEAM)
+    conf_dir = lockdown(procs, tmp_path, "--auth", auth, "--certs", str(certs), "--endpoint",
+                        f"tls/localhost:{free_port()}")
+    member = json.loads((conf_dir / "agent-1.json5").read_text())
+    assert member["transport"]["auth"]["usrpwd"]["user"] == "agent-1"
+    assert ("connect_certificate" in member["transport"]["link"]["tls"]) == (auth == "both")
+
+    def edit(**usrpwd):
+        def apply(conf):
+            if usrpwd.pop("no_cert", False):
+                for k in ("connect_certificate", "connect_private_key"):
+                    conf["transport"]["link"]["tls"].pop(k)
+            if usrpwd.pop("no_password", False):
+                conf["transport"].pop("auth")
+            conf["transport"].get("auth", {}).get("usrpwd", {}).update(usrpwd)
+        return apply
+
+    confs = [client(conf_dir, "agent-1", tmp_path, edit(password="not-the-password")),
+             client(conf_dir, "agent-1", tmp_path, edit(user="mallory"))]
+    if auth == "both":
+        confs += [client(conf_dir, "agent-1", tmp_path, edit(no_cert=True)),
+                  client(conf_dir, "agent-1", tmp_path, edit(no_password=True))]
+    results = run_team(procs, tmp_path, conf_dir, ["--iterations", "1", "--dt", "0.002"], confs)
+    assert not any(r["opened"] for r in results), results
+
+
 def test_lockdown_refuses_what_it_cannot_secure(procs, tmp_path):
     p = procs.start("lockdown", "--out", str(tmp_path / "a"), "--endpoint", "tcp/127.0.0.1:7447", name="plain")
     assert procs.wait(p, 30) == 2
