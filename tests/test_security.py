@@ -277,10 +277,11 @@ def stranger_links(port: int, n: int):
 
 
 def test_a_flood_of_idle_connections_leaves_room_for_the_team(procs, tmp_path):
-    """300 strangers open a link to the router's TLS port, some starting a handshake, and say
-    nothing more: a member's session still opens within 2 s. (On zenoh 1.10 here the default
-    accept settings passed this too; the router's configuration sets accept_timeout 2 s and
-    lets 1000 wait at once; what it does to the links themselves is the next test's.)"""
+    """1500 strangers open a link to the router's TLS port, some starting a handshake, and
+    say nothing more, more than the 1000 the router lets wait at once: a member's session
+    still opens within 2 s. (On zenoh 1.10 here the default accept settings passed this
+    too, at 1000; the router's configuration sets accept_timeout 2 s and lets 1000 wait at
+    once; what it does to the links themselves is the next test's.)"""
     import time
 
     import zenoh
@@ -297,7 +298,7 @@ def test_a_flood_of_idle_connections_leaves_room_for_the_team(procs, tmp_path):
     wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
     strangers = []
     try:
-        for s in stranger_links(port, 300):
+        for s in stranger_links(port, 1500):
             strangers.append(s)  # each closed at the end, even if a later one fails
         t0 = time.monotonic()
         session = zenoh.open(zenoh.Config.from_file(str(conf_dir / "operator.json5")))
