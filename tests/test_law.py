@@ -174,9 +174,9 @@ def test_the_compiled_filtfilt_gives_scipys_bits(case):
     b, a = butter(2, 2 * f_q * dt)
     S, m = int(rng.integers(31, 5000)), int(rng.integers(1, 9))
     X = rng.normal(size=(S, m)) * float(rng.choice([1e-6, 1.0, 1e4]))
-    out = np.empty_like(X)
-    kernels.filtfilt_columns(b, a, lfilter_zi(b, a), X, out)
-    np.testing.assert_array_equal(out.view(np.int64), filtfilt(b, a, X, axis=0).view(np.int64))
+    want = filtfilt(b, a, X, axis=0)
+    kernels.filtfilt_columns(b, a, lfilter_zi(b, a), X)  # in place
+    np.testing.assert_array_equal(X.view(np.int64), want.view(np.int64))
 
 
 def test_hold_start_gives_sample_0_the_profiles_of_sample_1():

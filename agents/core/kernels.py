@@ -394,45 +394,48 @@ def team_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains, rate
 
 
 @njit(inline="always", **_JIT)
-def _lfilter_pass(b, a, zi, src, dst, forward, z0, z1):
-    """One pass of scipy's lfilter (direct form II transposed, 2nd order) down the rows of
-    ``src`` into ``dst``, forward or backward, from the initial state ``zi`` scaled by the
-    first row it reads; the columns' recurrences interleaved."""
-    L, m = src.shape
-    b0, b1, b2, a1, a2 = b[0], b[1], b[2], a[1], a[2]
-    k0 = 0 if forward else L - 1
-    for c in range(m):
-        z0[c] = zi[0] * src[k0, c]
-        z1[c] = zi[1] * src[k0, c]
-    for i in range(L):
-        k = i if forward else L - 1 - i
-        for c in range(m):
-            xn = src[k, c]
-            yn = z0[c] + b0 * xn
-            z0[c] = z1[c] + xn * b1 - yn * a1
-            z1[c] = xn * b2 - yn * a2
-            dst[k, c] = yn
+def _df2t(xn, c, z0, z1, b0, b1, b2, a1, a2):
+    """One step of scipy's lfilter (direct form II transposed, 2nd order) on column c."""
+    yn = z0[c] + b0 * xn
+    z0[c] = z1[c] + xn * b1 - yn * a1
+    z1[c] = xn * b2 - yn * a2
+    return yn
 
 
 @njit(**_JIT)
-def filtfilt_columns(b, a, zi, X, out):
-    """``scipy.signal.filtfilt(b, a, X, axis=0)`` for a 2nd-order filter (len(b) = len(a) = 3,
-    a[0] = 1), with its defaults (odd padding of 9 samples, initial states ``zi`` from
-    ``lfilter_zi`` scaled by the first value of each pass), the same bits: the same
-    direct-form-II-transposed steps as scipy's lfilter, the columns' recurrences
-    interleaved. X and out (S, m), S > 9 (section 5b's Q-filter)."""
+def filtfilt_columns(b, a, zi, X):
+    """``X[:] = scipy.signal.filtfilt(b, a, X, axis=0)`` for a 2nd-order filter (len(b) =
+    len(a) = 3, a[0] = 1), with its defaults (odd padding of 9 samples, initial states
+    ``zi`` from ``lfilter_zi`` scaled by the first value of each pass), the same bits:
+    the same direct-form-II-transposed steps as scipy's lfilter, the columns'
+    recurrences interleaved. In place on X (S, m), S > 9 (section 5b's Q-filter); the
+    padded sequence is read from X as it goes, and the backward pass writes X."""
     S, m = X.shape
     n = 9
     L = S + 2 * n
-    ext = np.empty((L, m))
-    y = np.empty((L, m))
+    y = np.empty((L, m))  # the forward pass over the padded sequence
     z0 = np.empty(m)
     z1 = np.empty(m)
-    for c in range(m):  # odd extension at both ends, as scipy's odd_ext
-        for i in range(n):
-            ext[i, c] = 2 * X[0, c] - X[n - i, c]
-            ext[n + S + i, c] = 2 * X[S - 1, c] - X[S - 2 - i, c]
-    ext[n:n + S] = X
-    _lfilter_pass(b, a, zi, ext, y, True, z0, z1)
-    _lfilter_pass(b, a, zi, y, ext, False, z0, z1)  # backward: the reversed sequence, forward, reversed back
-    out[:] = ext[n:n + S]
+    b0, b1, b2, a1, a2 = b[0], b[1], b[2], a[1], a[2]
+    for c in range(m):
+        x0 = 2 * X[0, c] - X[n, c]  # the padded sequence's first value
+        z0[c] = zi[0] * x0
+        z1[c] = zi[1] * x0
+    for k in range(n):  # odd extension before the start, as scipy's odd_ext
+        for c in range(m):
+            y[k, c] = _df2t(2 * X[0, c] - X[n - k, c], c, z0, z1, b0, b1, b2, a1, a2)
+    for k in range(S):
+        for c in range(m):
+            y[n + k, c] = _df2t(X[k, c], c, z0, z1, b0, b1, b2, a1, a2)
+    for k in range(n):  # and after the end
+        for c in range(m):
+            y[n + S + k, c] = _df2t(2 * X[S - 1, c] - X[S - 2 - k, c], c, z0, z1, b0, b1, b2, a1, a2)
+    for c in range(m):  # backward: the reversed sequence, forward, reversed back
+        z0[c] = zi[0] * y[L - 1, c]
+        z1[c] = zi[1] * y[L - 1, c]
+    for k in range(L - 1, n + S - 1, -1):  # the padding after the end
+        for c in range(m):
+            _df2t(y[k, c], c, z0, z1, b0, b1, b2, a1, a2)
+    for k in range(n + S - 1, n - 1, -1):  # the trial's samples; the padding before them is not needed
+        for c in range(m):
+            X[k - n, c] = _df2t(y[k, c], c, z0, z1, b0, b1, b2, a1, a2)

@@ -102,11 +102,8 @@ def q_filter(profiles: Profiles, executed: int, f_q: float, dt: float) -> None:
     from . import kernels
 
     b, a, zi = _design(f_q, dt)
-    arrays = list(profiles.arrays().values())
-    cols = [x[:executed].reshape(executed, -1) for x in arrays]
-    out = np.empty((executed, sum(c.shape[1] for c in cols)))
-    kernels.filtfilt_columns(b, a, zi, np.concatenate(cols, axis=1), out)
-    k = 0
-    for x, c in zip(arrays, cols):
-        x[:executed] = out[:, k:k + c.shape[1]].reshape(x[:executed].shape)
-        k += c.shape[1]
+    for x in profiles.arrays().values():
+        cols = x[:executed].reshape(executed, -1)  # a view: the filter writes the profile itself
+        if not np.may_share_memory(cols, x):
+            raise ValueError("q_filter: a profile that is not C-contiguous")
+        kernels.filtfilt_columns(b, a, zi, cols)
