@@ -54,6 +54,7 @@ RECOVERY = 300.0  # s after the flood ended: a step not done by then ends the le
 
 class GaveUp(Exception):
     pass
+
 DILIC = [sys.executable, "-m", "dilic.cli.main"]
 HOSTS = ["router", "coord", "a1", "a2", "op", "stranger"]
 
@@ -185,6 +186,8 @@ def run_lever(lever: str, hosts: Hosts, work: Path, rate: float, sim: str) -> di
         co.wait(timeout=300)
     except GaveUp as why:
         res["gave up"] = str(why)
+    except (RuntimeError, subprocess.TimeoutExpired) as why:  # a step that is not measured timed out
+        res["gave up"] = str(why).splitlines()[0]
     finally:
         for f in floods:
             f.kill()

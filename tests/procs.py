@@ -21,6 +21,15 @@ def wait_until(cond: Callable[[], bool], timeout: float, what: str = "condition"
         time.sleep(0.02)
 
 
+def read_line(p: subprocess.Popen, timeout: float, what: str) -> str:
+    """The next line ``p`` prints on its stdout (a text pipe), waiting at most ``timeout`` s."""
+    import select
+
+    if not select.select([p.stdout], [], [], timeout)[0]:
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+    return p.stdout.readline()
+
+
 class Procs:
     """Starts `dilic ...` processes and always ends them (and their children)."""
 

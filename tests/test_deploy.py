@@ -34,6 +34,22 @@ def test_the_low_latency_example_sets_what_dilic_run_lowlatency_sets(tmp_path):
     assert example.get_json("scouting/gossip/autoconnect").replace(" ", "") == '{"peer":[]}'  # links by hand
 
 
+def test_shared_memory_is_off_unless_the_users_own_configuration_sets_it(tmp_path, monkeypatch):
+    # dilic sends none, and each session with it on took a counter of a fixed pool at the
+    # router (351 of them held everyone out); a file that names it keeps what it says
+    monkeypatch.delenv("ZENOH_CONFIG", raising=False)
+    assert session_config().get_json("transport/shared_memory/enabled") == "false"
+    assert session_config(mode="router").get_json("transport/shared_memory/enabled") == "false"
+    own = tmp_path / "own.json5"
+    own.write_text('{transport: {shared_memory: {enabled: true}}}')
+    assert session_config(zenoh_config=own).get_json("transport/shared_memory/enabled") == "true"
+    monkeypatch.setenv("ZENOH_CONFIG", str(own))
+    assert session_config().get_json("transport/shared_memory/enabled") == "true"
+    other = tmp_path / "other.json5"
+    other.write_text('{mode: "peer"}')
+    assert session_config(zenoh_config=other).get_json("transport/shared_memory/enabled") == "false"
+
+
 def test_bad_zenoh_config_is_refused(tmp_path):
     from dilic.agents.errors import ConfigError
 

@@ -148,7 +148,7 @@ def test_a_bound_per_source_keeps_a_credentials_sessions_from_filling_the_router
     import sys
 
     from .netns import HOLD, NFT_SESSION_RULES, OPEN
-    from .procs import wait_until
+    from .procs import read_line, wait_until
 
     if shutil.which("nft") is None:
         pytest.skip("nftables (nft) is needed for the rule: apt-get install nftables (make install does, as root)")
@@ -175,7 +175,7 @@ def test_a_bound_per_source_keeps_a_credentials_sessions_from_filling_the_router
         holder = subprocess.Popen([*hosts.prefix("stranger"), sys.executable, "-c", HOLD, str(tmp_path / "rogue.json5"),
                                    "60"], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         try:
-            held = holder.stdout.readline().split()
+            held = read_line(holder, 120, "the stranger's sessions to open").split()
             member = subprocess.run([*hosts.prefix("member"), sys.executable, "-c", OPEN, str(conf / "operator.json5")],
                                     capture_output=True, text=True, timeout=60).stdout.strip()
         finally:

@@ -282,10 +282,16 @@ def test_a_flood_of_idle_connections_leaves_room_for_the_team(procs, tmp_path):
     still opens within 2 s. (On zenoh 1.10 here the default accept settings passed this
     too, at 1000; the router's configuration sets accept_timeout 2 s and lets 1000 wait at
     once; what it does to the links themselves is the next test's.)"""
+    import resource
     import time
 
     import zenoh
 
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft != resource.RLIM_INFINITY and soft < 4096:  # 1500 links here and at the router (it inherits it)
+        if hard != resource.RLIM_INFINITY and hard < 4096:
+            pytest.skip(f"1500 links need more open files than this process may have ({hard}): raise ulimit -n")
+        resource.setrlimit(resource.RLIMIT_NOFILE, (4096, hard))
     certs = tmp_path / "certs"
     make_test_ca(certs, *TEAM)
     port = free_port()
@@ -316,23 +322,30 @@ def test_sessions_of_a_certificate_with_no_role_leave_room_for_the_team(procs, t
     session after the 351st (each took a counter of a fixed pool), the team's too, and
     warned once per session (561 lines here). Now a member's session opens within 2 s beside
     them, and the router names the roleless certificate once per 10 s."""
+    import re
+    import time
+
     from .netns import HOLD, OPEN
+    from .procs import read_line
 
     certs = tmp_path / "certs"
     make_test_ca(certs, *TEAM, "agent-3")
     conf_dir = lockdown(procs, tmp_path, "--certs", str(certs), "--endpoint", f"tls/localhost:{free_port()}")
     r = procs.start("router", "--zenoh-config", str(conf_dir / "router.json5"), name="router")
     wait_until(lambda: "router listening" in procs.log(r), 30, "the router to listen")
+    t0 = time.monotonic()
 
     def roleless(conf):
         tls = conf["transport"]["link"]["tls"]
         tls["connect_certificate"], tls["connect_private_key"] = str(certs / "agent-3.pem"), str(certs / "agent-3.key")
 
     rogue = client(conf_dir, "agent-1", tmp_path, roleless)
-    holders = [subprocess.Popen([sys.executable, "-c", HOLD, str(rogue), "100"], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, text=True) for _ in range(4)]
+    holders = []
     try:
-        held = [h.stdout.readline().split() for h in holders]
+        for _ in range(4):
+            holders.append(subprocess.Popen([sys.executable, "-c", HOLD, str(rogue), "100"], stdin=subprocess.PIPE,
+                                            stdout=subprocess.PIPE, text=True))
+        held = [read_line(h, 120, "the roleless sessions to open").split() for h in holders]
         assert sum(int(h[0]) for h in held if h) == 400, held
         opened = {name: subprocess.run([sys.executable, "-c", OPEN, str(conf_dir / f"{name}.json5")],
                                        capture_output=True, text=True, timeout=60).stdout.strip()
@@ -340,10 +353,13 @@ def test_sessions_of_a_certificate_with_no_role_leave_room_for_the_team(procs, t
     finally:
         for h in holders:
             leave(h)
+    elapsed = time.monotonic() - t0
     assert all(not o.startswith("fail") and float(o) < 2.0 for o in opened.values()), opened
     warned = [line for line in procs.log(r).splitlines() if line.startswith("warning: agent-3")]
-    assert 1 <= len(warned) <= 2, f"{len(warned)} warnings of agent-3's sessions"
-    assert "no role in the team's access list" in warned[0] and "and " in warned[0], warned[0]
+    # once when the first session comes, then at most once per 10 s (not once per session)
+    assert 1 <= len(warned) <= 1 + int(elapsed // 10), f"{len(warned)} warnings of agent-3's sessions in {elapsed:.0f} s"
+    assert re.match(r"warning: agent-3 has \d+ sessions? \(", warned[0]), warned[0]
+    assert "no role in the team's access list" in warned[0], warned[0]
 
 
 WAIT = 40  # s, for the idle links to be closed

@@ -104,6 +104,8 @@ def q_filter(profiles: Profiles, executed: int, f_q: float, dt: float) -> None:
     b, a, zi = _design(f_q, dt)
     for x in profiles.arrays().values():
         cols = x[:executed].reshape(executed, -1)  # a view: the filter writes the profile itself
+        if cols.size == 0:
+            continue
         if not np.may_share_memory(cols, x):
-            raise ValueError("q_filter: a profile that is not C-contiguous")
+            raise ValueError("q_filter: a profile whose samples are not rows of one array (reshape would copy)")
         kernels.filtfilt_columns(b, a, zi, cols)

@@ -29,40 +29,11 @@ from ..core.pacing import DEFAULT_HOLD
 from ..errors import DilicError
 from ..results.folder import ResultsWriter, early_ends
 from ..results.storage import state_folder
-from ..transport.bus import Bus
+from ..transport.bus import Bus, SessionNotes
 from .coordinator import Coordinator, TrialResult
 from .service import AgentService, fetch_config
 
 log = logging.getLogger(__name__)
-
-SESSION_NOTE = 10.0  # s between warnings of one credential's sessions (a flood changes them hundreds of times)
-
-
-class SessionNotes:
-    """Warnings of the sessions a credential holds at the router, for the coordinator's
-    log and `dilic router`'s: at most one per ``every`` s for each credential (a flood of
-    sessions changes the count hundreds of times), the Zenoh ids cut to the first four."""
-
-    def __init__(self, every: float = SESSION_NOTE) -> None:
-        self.every = every
-        self._at: dict[str, float] = {}  # identity: when its sessions were last warned of
-
-    def due(self, who: str) -> bool:
-        """Whether a warning of ``who``'s sessions may be given now (it is then counted as given)."""
-        now = time.monotonic()
-        if now - self._at.get(who, -math.inf) < self.every:
-            return False
-        self._at[who] = now
-        return True
-
-    def clear(self, who: str) -> None:
-        """``who`` is back to what needs no warning: its next warning comes at once."""
-        self._at.pop(who, None)
-
-    @staticmethod
-    def zids(held) -> str:
-        held = sorted(held)
-        return ", ".join(held[:4]) + (f", and {len(held) - 4} more" if len(held) > 4 else "")
 
 HELLO_PERIOD = 0.05  # s between hellos while the handshake runs
 DEFAULT_WATCHDOG = 1.0  # s without a steppable sample before a trial is ended

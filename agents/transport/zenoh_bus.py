@@ -96,7 +96,7 @@ def session_config(
             # dilic never sends a message of more than a chunk: a larger one is junk, and
             # Zenoh would hold up to 1 GiB of its fragments before handing it to us
             conf.insert_json5("transport/link/rx/max_message_size", str(RX_MAX))
-        if json.loads(conf.get_json("transport/shared_memory/enabled")) is True:  # Zenoh's default
+        if not _says(zenoh_config, "shared_memory") and json.loads(conf.get_json("transport/shared_memory/enabled")):
             # dilic sends no shared-memory buffers, and each transport with the extension on
             # takes one of a fixed pool of counters: 351 sessions of anyone who may open one
             # (a certificate of no role) used them all, and every later session was refused
@@ -110,6 +110,16 @@ def session_config(
         where = f"--zenoh-config {zenoh_config}" if zenoh_config is not None else "zenoh configuration"
         raise ConfigError(f"{where}: {zenoh_words(err)}") from None
     return conf
+
+
+def _says(zenoh_config: str | Path | None, setting: str) -> bool:
+    """Whether the user's own configuration (the file, else ZENOH_CONFIG's) names ``setting``:
+    what it sets is theirs, even where it is Zenoh's default."""
+    path = zenoh_config if zenoh_config is not None else os.environ.get("ZENOH_CONFIG")
+    try:
+        return path is not None and setting in Path(path).read_text()
+    except OSError:
+        return False
 
 
 def zenoh_words(err: Exception) -> str:
