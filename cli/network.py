@@ -457,7 +457,7 @@ def router(
     if not listen and zenoh_config is None and not os.environ.get("ZENOH_CONFIG"):
         fail("give --listen ENDPOINT, the address the team reaches, e.g. --listen tcp/10.0.0.2:7447 "
              "(tcp/0.0.0.0:7447 opens every interface), or --zenoh-config FILE")
-    from dilic.agents.services.node import SessionNotes
+    from dilic.agents.transport.bus import SessionNotes
     from dilic.agents.transport.zenoh_bus import SessionTokens, session_config
 
     with _graceful() as stop, _bus(zenoh_config, listen, connect, "router") as bus:
@@ -509,7 +509,6 @@ def record(
 ) -> None:
     """Record a running team's bus traffic to MCAP, from a subscriber of its own."""
     from dilic.agents.results.recording import Recorder
-    from dilic.protocol.messages import End
 
     writable_file("--out", out)
     _check_profile("--out", out, profile)
@@ -518,28 +517,94 @@ def record(
             rec = Recorder(out, experiment, bus, profile=profile)
         except DilicError as err:
             fail(str(err))
-        ended = []
-        bus.subscribe(keys.end(experiment), lambda key, msg: ended.append(msg) if isinstance(msg, End) else None)
         console.print(f"recording dilic/{experiment}/** to {out}, on the team's simulated time from the first "
                       "trial start (it carries dt)")
-        # A coordinator that answers a query sent after the subscriptions has them (one
-        # link, in order): from then on nothing it sends is missed. One that does not
-        # answer yet (a recorder started before the team) gets them when it comes.
-        reached = time.monotonic() + 3.0
-        while time.monotonic() < reached and not stop.is_set():
-            if bus.request(keys.team_status(experiment), timeout=0.5) is not None:
-                console.print(f"the coordinator of '{experiment}' is reached: its messages are recorded from now on")
-                break
-        deadline = None if duration is None else time.monotonic() + duration
-        while not stop.is_set() and not ended and (deadline is None or time.monotonic() < deadline):
-            bus.idle(0.05)
-        if ended and not stop.is_set():
-            # the end comes on the coordinator's link, the agents' last reports on their
-            # own: they were sent before it, but may arrive after it. Record until quiet.
-            rec.until_quiet(bus, stop=stop)
-        with bus.lock:
-            rec.close()
+        _follow(bus, rec, experiment, stop, duration, "recorded")
     console.print(f"recorded {rec.messages} messages to {out}")
+
+
+def _follow(bus, rec, experiment: str, stop: threading.Event, duration: float | None, done: str) -> None:
+    """Feed ``rec`` (a Recorder subscribed to the team) until the experiment's end and
+    quiet, ``duration`` s, or ``stop``; then close it."""
+    from dilic.protocol.messages import End
+
+    ended = []
+    bus.subscribe(keys.end(experiment), lambda key, msg: ended.append(msg) if isinstance(msg, End) else None)
+    # A coordinator that answers a query sent after the subscriptions has them (one
+    # link, in order): from then on nothing it sends is missed. One that does not
+    # answer yet (a recorder started before the team) gets them when it comes.
+    reached = time.monotonic() + 3.0
+    while time.monotonic() < reached and not stop.is_set():
+        if bus.request(keys.team_status(experiment), timeout=0.5) is not None:
+            console.print(f"the coordinator of '{experiment}' is reached: its messages are {done} from now on")
+            break
+    deadline = None if duration is None else time.monotonic() + duration
+    while not stop.is_set() and not ended and (deadline is None or time.monotonic() < deadline):
+        bus.idle(0.05)
+    if ended and not stop.is_set():
+        # the end comes on the coordinator's link, the agents' last reports on their
+        # own: they were sent before it, but may arrive after it. Follow until quiet.
+        rec.until_quiet(bus, stop=stop)
+    with bus.lock:
+        rec.close()
+
+
+@app.command("ros2")
+def ros2(
+    config: Annotated[Optional[Path], typer.Argument(
+        help="The team's experiment TOML, with the coordinator's options below: then each trial's metrics too "
+             "(and a URDF arm's joint names). Omitted, with no option: states and events only.")] = None,
+    iterations: IterationsOpt = None, dt: DtOpt = None, seed: SeedOpt = None, set_: SetOpt = None,
+    exact_law: ExactOpt = False,
+    experiment: ExperimentOpt = "paper", listen: ListenOpt = None, connect: ConnectOpt = None,
+    zenoh_config: ZenohConfigOpt = None, mode: ModeOpt = None,
+    duration: Annotated[Optional[float], typer.Option(help="Stop after this many seconds; default: at the "
+                                                           "experiment's end, or Ctrl-C.")] = None,
+    depth: Annotated[int, typer.Option(min=1, help="Messages each topic keeps for subscribers that come late "
+                                                   "(transient local).")] = 10000,
+) -> None:
+    """Publish a running team to ROS 2 (rclpy), beside it: each agent's state as
+    sensor_msgs/JointState on /dilic/<experiment>/agent_<i>/joint_states, stamped with
+    the team's simulated time; every message as std_msgs/String (JSON), each trial's
+    metrics. The ROS 2 domain is the environment's (ROS_DOMAIN_ID)."""
+    from dilic.agents.results import ros2_bridge
+    from dilic.agents.results.recording import Recorder, check_profile
+    from dilic.protocol.messages import TrialStart
+
+    exp = None
+    if config is not None or set_ or iterations is not None or dt is not None or seed is not None or exact_law:
+        exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
+        experiment = exp.name
+
+    try:
+        check_profile("ros2")  # rosbags: the profile's messages
+        ros_node = ros2_bridge.node(f"dilic_{experiment}".replace("-", "_"))
+    except DilicError as err:
+        fail(str(err))
+    pubs, wrong = ros2_bridge.Publishers(ros_node, depth), []
+    try:
+        with _graceful() as stop, _bus(zenoh_config, listen, connect, mode) as bus:
+            if exp is not None:  # the metrics are the team's only if its trials are this experiment's
+                def check(key, msg):
+                    if isinstance(msg, TrialStart) and (msg.dt, msg.nominal) != (exp.dt, exp.samples):
+                        err_console.print(
+                            f"error: the team's trial {msg.iteration} has dt = {msg.dt:g} s and {msg.nominal} "
+                            f"samples, the experiment given {exp.dt:g} s and {exp.samples}: give the coordinator's "
+                            "experiment and options (or none, for states and events only)", highlight=False)
+                        wrong.append(msg)
+                        stop.set()
+                bus.subscribe(keys.trial_start(experiment), check)
+            rec = Recorder(None, experiment, bus, experiment=exp, profile="ros2", sink=pubs)
+            console.print(f"publishing dilic/{experiment}/** to ROS 2 (node /{ros_node.get_name()}), on the "
+                          "team's simulated time" + (", with each trial's metrics" if exp is not None else
+                                                     " from the first trial start (no experiment: no metrics)"))
+            _follow(bus, rec, experiment, stop, duration, "published")
+        pubs.close()
+    finally:
+        ros_node.destroy_node()
+    if wrong:
+        raise typer.Exit(2)
+    console.print(f"published {pubs.published} ROS 2 messages of {rec.messages} dilic messages")
 
 
 @app.command()

@@ -196,24 +196,31 @@ class Recorder:
     trial start at all, the wall clock. ``profile``: "json"
     (the default) or "ros2" (:mod:`.ros2_profile`)."""
 
-    def __init__(self, path: str | Path, name: str, bus: Bus, experiment: Experiment | None = None,
-                 profile: str = "json") -> None:
-        from mcap.writer import Writer
-
+    def __init__(self, path: str | Path | None, name: str, bus: Bus, experiment: Experiment | None = None,
+                 profile: str = "json", sink=None) -> None:
         check_profile(profile)  # before the file is made
-        self.path, self.messages, self.received = Path(path), 0, 0  # written, and come
-        try:
-            self._file = open(self.path, "wb")
-        except OSError as err:
-            raise DilicError(f"--record {path}: cannot write it ({err.strerror})") from None
-        self._writer = Writer(self._file)
-        self._writer.start(profile="" if profile == "json" else profile,
-                           library=f"dilic (protocol {PROTOCOL_VERSION})")
-        self._ros2 = None
-        if profile == "ros2":
+        self.messages, self.received = 0, 0  # written, and come
+        self._ros2 = self._writer = self._file = None
+        if sink is not None:  # no file: the ros2 profile's messages go to the sink (`dilic ros2`)
             from .ros2_profile import Ros2Channels
 
-            self._ros2 = Ros2Channels(self._writer, experiment)
+            self.path = None
+            self._ros2 = Ros2Channels(sink, experiment)
+        else:
+            from mcap.writer import Writer
+
+            self.path = Path(path)
+            try:
+                self._file = open(self.path, "wb")
+            except OSError as err:
+                raise DilicError(f"--record {path}: cannot write it ({err.strerror})") from None
+            self._writer = Writer(self._file)
+            self._writer.start(profile="" if profile == "json" else profile,
+                               library=f"dilic (protocol {PROTOCOL_VERSION})")
+            if profile == "ros2":
+                from .ros2_profile import McapSink, Ros2Channels
+
+                self._ros2 = Ros2Channels(McapSink(self._writer), experiment)
         self.clock: SimulatedTime | None = None
         # Without the experiment (a plain `dilic record`), the first trial start tells dt
         # and S: the messages before it wait here, then go out on the simulated time too.
@@ -223,15 +230,17 @@ class Recorder:
         self._channels: dict[str, int] = {}
         self._closed = False
         if experiment is not None:
-            self._writer.add_metadata(EXPERIMENT_METADATA, {"toml": experiment.to_toml(),
-                                                            "protocol": str(PROTOCOL_VERSION)})
+            self._metadata(EXPERIMENT_METADATA, {"toml": experiment.to_toml(), "protocol": str(PROTOCOL_VERSION)})
             self._on_time(SimulatedTime(experiment.dt, experiment.samples))
         bus.subscribe(f"dilic/{name}/**", self._on_message)
 
+    def _metadata(self, name: str, data: dict[str, str]) -> None:
+        if self._writer is not None:  # a file's; a sink has none
+            self._writer.add_metadata(name, data)
+
     def _on_time(self, clock: SimulatedTime) -> None:
         self.clock = clock
-        self._writer.add_metadata(TIME_METADATA, {"clock": "simulated", "dt": repr(clock.dt),
-                                                  "samples": str(clock.samples)})
+        self._metadata(TIME_METADATA, {"clock": "simulated", "dt": repr(clock.dt), "samples": str(clock.samples)})
 
     def _on_message(self, key: str, msg: Message) -> None:
         if self._closed:
@@ -247,7 +256,7 @@ class Recorder:
                 self._waiting.append((key, msg, time.time_ns()))
                 return
             else:  # no trial start in all this: the wall clock, from here on
-                self._writer.add_metadata(TIME_METADATA, {"clock": "wall"})
+                self._metadata(TIME_METADATA, {"clock": "wall"})
                 waiting, self._waiting = self._waiting, None
                 for k, m, t in waiting:
                     self._write(k, m, t)
@@ -285,15 +294,16 @@ class Recorder:
     def close(self) -> None:
         if not self._closed:
             if self._waiting is not None:  # no trial start came: the wall clock the messages came at
-                self._writer.add_metadata(TIME_METADATA, {"clock": "wall"})
+                self._metadata(TIME_METADATA, {"clock": "wall"})
                 waiting, self._waiting = self._waiting, None
                 for k, m, t in waiting:
                     self._write(k, m, t)
             self._closed = True
             if self._ros2 is not None:
                 self._ros2.close(time.time_ns() if self.clock is None else self.clock.now, self.messages)
-            self._writer.finish()
-            self._file.close()
+            if self._writer is not None:
+                self._writer.finish()
+                self._file.close()
 
 
 @dataclass

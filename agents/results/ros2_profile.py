@@ -113,33 +113,42 @@ def _plain(value):
     return value
 
 
-class Ros2Channels:
-    """The ros2 profile's schemas, channels and messages on an ``mcap.writer.Writer``
-    that was started with profile ``ros2``."""
+class McapSink:
+    """Where the ros2 profile's messages go in a recording: ros2msg schemas, channels and
+    CDR messages on an ``mcap.writer.Writer`` that was started with profile ``ros2``."""
 
-    def __init__(self, writer, experiment: Experiment | None) -> None:
-        self.store, self.writer, self.exp = typestore(), writer, experiment
+    def __init__(self, writer) -> None:
+        self.writer = writer
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._names: dict[int, list[str]] = {}  # agent -> joint names
-        self._reports: dict[int, dict[int, AgentReport]] = {}  # trial -> agent -> report, until all came
-        self.extra = 0  # messages written besides the dilic ones (joint states, metrics)
 
-    def _channel(self, ros_topic: str, msgtype: str, metadata: dict[str, str] | None = None) -> int:
+    def write(self, store, ros_topic: str, msgtype: str, msg, time_ns: int, sequence: int,
+              metadata: dict[str, str] | None = None) -> None:
         if msgtype not in self._schemas:
-            text, _ = self.store.generate_msgdef(msgtype, ros_version=2)
+            text, _ = store.generate_msgdef(msgtype, ros_version=2)
             self._schemas[msgtype] = self.writer.register_schema(name=msgtype, encoding="ros2msg",
                                                                  data=text.encode())
         if ros_topic not in self._channels:
             self._channels[ros_topic] = self.writer.register_channel(
                 topic=ros_topic, message_encoding="cdr", schema_id=self._schemas[msgtype], metadata=metadata or {})
-        return self._channels[ros_topic]
+        self.writer.add_message(channel_id=self._channels[ros_topic], log_time=time_ns, publish_time=time_ns,
+                                data=bytes(store.serialize_cdr(msg, msgtype)), sequence=sequence)
+
+
+class Ros2Channels:
+    """The ros2 profile's messages of the dilic messages that come (:meth:`add`), into a
+    ``sink``: a :class:`McapSink` (a recording) or a ROS 2 publisher set
+    (``ros2_bridge.Publishers``: the team live in ROS 2 tools)."""
+
+    def __init__(self, sink, experiment: Experiment | None) -> None:
+        self.store, self.sink, self.exp = typestore(), sink, experiment
+        self._names: dict[int, list[str]] = {}  # agent -> joint names
+        self._reports: dict[int, dict[int, AgentReport]] = {}  # trial -> agent -> report, until all came
+        self.extra = 0  # messages written besides the dilic ones (joint states, metrics)
 
     def _write(self, ros_topic: str, msgtype: str, msg, time_ns: int, sequence: int,
                metadata: dict[str, str] | None = None) -> None:
-        self.writer.add_message(channel_id=self._channel(ros_topic, msgtype, metadata), log_time=time_ns,
-                                publish_time=time_ns, data=bytes(self.store.serialize_cdr(msg, msgtype)),
-                                sequence=sequence)
+        self.sink.write(self.store, ros_topic, msgtype, msg, time_ns, sequence, metadata)
 
     def _string(self, text: str):
         return self.store.types[STRING](data=text)

@@ -1,0 +1,82 @@
+"""`dilic ros2`: the team live in ROS 2 tools (issue 21 item 2). A ROS 2 node of its
+own, in a process of its own (tests/ros2_listener.py, rclpy), receives what the bridge
+publishes beside a running team: each agent's JointState for every sample, in order,
+on the team's simulated time, with the run's numbers; and each trial's metrics."""
+
+from __future__ import annotations
+
+import json
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dilic.agents import results
+
+from .conftest import SHORT
+from .procs import free_port, read_line, wait_until
+
+pytestmark = pytest.mark.integration
+
+LISTENER = Path(__file__).parent / "ros2_listener.py"
+
+
+def test_a_ros2_node_receives_the_teams_joint_states_and_metrics_in_order(procs, tmp_path, monkeypatch):
+    pytest.importorskip("rclpy", reason="the ros2 extra (ROS 2 Kilted's rclpy wheels): make install installs it")
+    # a domain of this test's own, discovery on this host only
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(1, 100)))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    topics = [f"/dilic/paper/agent_{i}/joint_states=sensor_msgs/msg/JointState" for i in (1, 2)]
+    topics += ["/dilic/paper/agent_2/metrics/gamma_rms=std_msgs/msg/Float64",
+               "/dilic/paper/trial/start=std_msgs/msg/String"]
+    got = tmp_path / "got.jsonl"
+    listener = subprocess.Popen([sys.executable, str(LISTENER), str(got), *topics], stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, text=True)
+    try:
+        assert read_line(listener, 60, "the ROS 2 listener").strip() == "ready"
+        port = free_port()
+        args = ["--iterations", "2", "--dt", "0.002", *SHORT]
+        co = procs.start("coordinator", *args, "--no-plots", "--trial-dtype", "float64", "--listen",
+                         f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "run"), name="coordinator")
+        # with the coordinator's experiment: the metrics too
+        bridge = procs.start("ros2", *args, "--connect", f"tcp/127.0.0.1:{port}", name="bridge")
+        wait_until(lambda: "the coordinator of 'paper' is reached" in procs.log(bridge), 30,
+                   "the bridge to reach the team")
+        agents = [procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
+                              "--listen", f"tcp/127.0.0.1:{free_port()}", name=f"agent{i}") for i in (1, 2)]
+        assert procs.wait(co, 180) == 0, procs.log(co)
+        # it ends at the experiment's end, once the listener has acknowledged every message
+        assert procs.wait(bridge, 60) == 0, procs.log(bridge)
+        for a in agents:
+            procs.wait(a, 20)
+    finally:
+        listener.stdin.close()
+        try:
+            listener.wait(timeout=30)
+        finally:
+            if listener.poll() is None:
+                listener.kill()
+                listener.wait()
+    lines = [json.loads(line) for line in got.read_text().splitlines()]
+    run = results.read(tmp_path / "run")
+    dt, S = run.experiment.dt, run.experiment.samples
+    for i in (1, 2):
+        states = [m for m in lines if m["topic"] == f"/dilic/paper/agent_{i}/joint_states"]
+        stamps = [m["header"]["stamp"]["sec"] * 10**9 + m["header"]["stamp"]["nanosec"] for m in states]
+        assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps), f"agent {i}: not in order"
+        assert {tuple(m["name"]) for m in states} == {("joint1", "joint2")}
+        want_q, want_t = [], []
+        for k in (1, 2):
+            q = run.trial(k)[f"agent{i}/q"]
+            want_q.append(q)
+            want_t.append(np.round(((k - 1) * S + np.arange(len(q))) * dt * 1e9).astype(np.int64))
+        np.testing.assert_array_equal(np.array([m["position"] for m in states]), np.concatenate(want_q))
+        np.testing.assert_array_equal(np.array(stamps), np.concatenate(want_t))
+    rms = [m["data"] for m in lines if m["topic"] == "/dilic/paper/agent_2/metrics/gamma_rms"]
+    rows = [r for r in run.rows if r["agent"] == 2]
+    assert rms == [float(r["gamma_rms"]) for r in rows]
+    starts = [json.loads(m["data"]) for m in lines if m["topic"] == "/dilic/paper/trial/start"]
+    assert [s["iteration"] for s in starts] == [1, 2]
