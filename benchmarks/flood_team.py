@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import shutil
 import signal
 import subprocess
 import sys
@@ -45,7 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from tests.conftest import make_test_ca, simulated_metrics  # noqa: E402
-from tests.netns import FLOOD, NFT_RULES, NFT_SESSION_RULES, Hosts, why_not  # noqa: E402
+from tests.netns import FLOOD, NFT_RULES, NFT_SESSION_RULES, Hosts, why_not_levers  # noqa: E402
 
 PORT = 7447
 WITHIN = 30.0  # s: a measured step that takes longer is reported as not done
@@ -203,12 +202,10 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--levers", default="quiet,none,nft")
     args = ap.parse_args()
-    problem = why_not()
-    if problem:
-        sys.exit(f"cannot run: {problem}")
     levers = args.levers.split(",")
-    if "nft" in levers and shutil.which("nft") is None:
-        sys.exit("cannot run the nft lever: nftables is not installed (apt-get install nftables)")
+    problem = why_not_levers(levers)
+    if problem:
+        sys.exit(problem)
     work = Path(tempfile.mkdtemp(prefix="dilic-flood-team-"))
     sim = simulated_metrics(["--iterations", "3"], work / "sim")
     hosts = Hosts(HOSTS, net=10)

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import statistics
 import subprocess
 import sys
@@ -35,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from tests.conftest import make_test_ca  # noqa: E402
-from tests.netns import FLOOD, NFT_RULES, OPEN, Hosts, why_not  # noqa: E402
+from tests.netns import FLOOD, NFT_RULES, OPEN, Hosts, why_not_levers  # noqa: E402
 
 PORT, SECOND = 7447, 7448
 
@@ -111,12 +110,10 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--levers", default="none,port,nft")
     args = ap.parse_args()
-    problem = why_not()
-    if problem:
-        sys.exit(f"cannot run: {problem}")
     levers = args.levers.split(",")
-    if "nft" in levers and shutil.which("nft") is None:
-        sys.exit("cannot run the nft lever: nftables is not installed (apt-get install nftables)")
+    problem = why_not_levers(levers)
+    if problem:
+        sys.exit(problem)
     work = Path(tempfile.mkdtemp(prefix="dilic-flood-"))
     hosts = Hosts(["router", "stranger", "member"], net=9)
     try:

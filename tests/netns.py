@@ -31,6 +31,16 @@ def why_not() -> str | None:
     return None
 
 
+def why_not_levers(levers: list[str]) -> str | None:
+    """Why a benchmark of ``levers`` cannot run here (namespaces, or nft for the "nft" lever), or None."""
+    problem = why_not()
+    if problem:
+        return f"cannot run: {problem}"
+    if "nft" in levers and shutil.which("nft") is None:
+        return "cannot run the nft lever: nftables is not installed (apt-get install nftables)"
+    return None
+
+
 class Hosts:
     """``Hosts(["c", "a1"])``: namespaces with addresses 10.199.N.1, .2, ... in that order."""
 
