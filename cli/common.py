@@ -146,7 +146,7 @@ def show_early_ends(early: results_mod.EarlyEnds) -> None:
         console.print(f"every one of the {early.trials} trials ran its full drawn length")
         return
     kinds = ", ".join(f"{k} {n}" for k, n in early.by_kind.items())
-    style = "bold red" if early.failing else "yellow"
+    style = "bold red" if early.failing or early.erring else "yellow"
     console.print(f"[{style}]early ends: {len(early.statuses)} of {early.trials} trials[/] ({kinds})", highlight=False)
     if early.failing:
         k, text = early.first_failure()
@@ -154,6 +154,11 @@ def show_early_ends(early: results_mod.EarlyEnds) -> None:
             f"[bold red]warning:[/] {early.failures} of {early.trials} trials ({100 * early.failures / early.trials:.0f} %) "
             f"ended on a safety stop or a divergence, the first at k = {k}: {text}. The law is not learning on this "
             "team and sample time: see docs/learning.md (a smaller dt, or the gains).", highlight=False)
+    if early.erring:
+        k, text = early.first_error()
+        err_console.print(
+            f"[bold red]warning:[/] {early.errors} of {early.trials} trials ({100 * early.errors / early.trials:.0f} %) "
+            f"ended as errors of an agent's code or robot, the first at k = {k}: {text}", highlight=False)
 
 
 def timing_table(timing: list[results_mod.AgentTiming]) -> Table:
@@ -171,8 +176,8 @@ def timing_table(timing: list[results_mod.AgentTiming]) -> Table:
 
 def show_summary(res: results_mod.Results) -> bool:
     """What ended early, the periods of a paced run, the learning; returns whether the
-    run failed: too many trials ended on safety stops or divergence, or a paced run
-    missed too many periods."""
+    run failed: too many trials ended on safety stops or divergence, or as errors (an
+    agent's code or robot failing), or a paced run missed too many periods."""
     early = results_mod.early_ends(res.rows)
     show_early_ends(early)
     timing = results_mod.timing(res.rows)
@@ -185,7 +190,7 @@ def show_summary(res: results_mod.Results) -> bool:
     if timing:
         console.print(timing_table(timing))
     console.print(summary_table(results_mod.summarise(res.rows), early.trials - len(early.statuses), early.trials))
-    return early.failing or bool(late)
+    return early.failing or early.erring or bool(late)
 
 
 def finish_run(out: Path, plots: bool = True) -> None:

@@ -38,7 +38,7 @@ def check(
     if not dry_run:
         return
     if not preflight.dry_runnable(exp):
-        typer.echo("trial 1 not dry-run: an adapter plant is another program's")
+        typer.echo("trial 1 not dry-run: an adapter's or a ROS 2 plant is another program's (a robot)")
         return
     first = preflight.first_trial(exp)
     if not first.failed:

@@ -29,7 +29,7 @@ from dilic.agents.core.signals import Signal
 # 11: a trial start carries dt and the nominal trial's samples;
 # 12: a trial start carries a fresh random nonce, and every message of that trial (state, halt, report,
 #     stop, end) carries it: what another session sent before the start, or a recording replayed, is refused
-PROTOCOL_VERSION = 12
+PROTOCOL_VERSION = 13
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -108,13 +108,29 @@ class QFilter:
 
 
 @_message
+class Ros2Slice:
+    """plant = "ros2": the robot's namespace and topics (docs/plants.md)."""
+
+    __pydantic_config__ = _CONFIG
+    namespace: str  # "": none
+    command: str  # std_msgs/Float64MultiArray: the torque [N m], in the arm's joint order
+    state: str  # sensor_msgs/JointState: q [rad] and q' [rad/s], matched by joint name
+    start: str  # sensor_msgs/JointState: each trial's start state, published by the agent
+    timeout: float  # [s] for the robot's state after a command
+    start_timeout: float  # [s] for the robot to reach the start
+    start_tolerance: float  # [rad]
+    reliability: Literal["reliable", "best_effort"]
+    use_sim_time: bool
+
+
+@_message
 class ArmSlice:
     """An agent's arm: the controller's model and the plant, with the model files'
     text (an agent on another host needs no copy of them)."""
 
     __pydantic_config__ = _CONFIG
     model: Literal["two_link", "urdf"]
-    plant: Literal["model", "mujoco", "adapter"]
+    plant: Literal["model", "mujoco", "adapter", "ros2"]
     q_min: FloatVec  # joint limits (n,) [rad]: beyond them, a safety stop
     q_max: FloatVec
     qd_max: FloatVec  # (n,) [rad/s]
@@ -133,6 +149,7 @@ class ArmSlice:
     column_scale: FloatVec = field(default_factory=list)  # urdf:: the law's regressor is Psi[:, columns] / column_scale
     mjcf: str = ""  # mujoco: the MJCF file's text
     adapter: str = ""  # adapter: "module:factory", imported on the agent's host
+    ros2: Ros2Slice | None = None  # ros2: where the robot is
 
 
 @_message

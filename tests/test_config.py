@@ -100,8 +100,14 @@ def test_file_loading(tmp_path):
     ("agents.1.arm.qd_max=[10.0]", "qd_max", "give 2"),
     ("agents.2.arm.qd_max=[10.0, 0.0]", "qd_max", "give speed limits > 0"),
     ("agents.2.arm.q_max=[0.1, 3.0]", "agents.2: joint 1 starts at", "widen agents.2.arm.q_min/q_max/qd_max"),
+    ('reference={joints=[{offset=0.1}]}', "reference.joints", "give 2"),
+    ('arm.ros2={namespace="/arm1"}', "ros2", 'set plant = "ros2" or remove it'),
+    ('arm.plant="ros2"', "", ""),  # the defaults: accepted
 ])
 def test_bad_config_is_refused_naming_field_and_fix(override, field, fix):
+    if not field:
+        config.load(None, [override])
+        return
     with pytest.raises(ConfigError) as info:
         config.load(None, [override])
     assert field in str(info.value) and fix in str(info.value)
@@ -215,3 +221,30 @@ def test_a_bad_value_is_refused_in_dilics_words_not_pydantics():
         with pytest.raises(ConfigError) as err:
             config.load(None, [override])
         assert str(err.value) == f"invalid configuration:\n  {line}", (override, str(err.value))
+
+
+@pytest.mark.parametrize("ros2, words", [
+    ('{namespace="arm1"}', 'ros2.namespace = \'arm1\': give an absolute ROS 2 name, e.g. "/arm1"'),
+    ('{command="effort controller/commands"}', "ros2.command = 'effort controller/commands' is not a ROS 2 topic"),
+    ('{state="joint_states//x"}', "is not a ROS 2 topic name"),
+    ('{start="2nd/start"}', "none led by a digit"),
+    ('{state="effort_controller/commands"}', "command, state and start must be three topics"),
+    ('{timeout=0}', "timeout"),
+    ('{reliability="sometimes"}', "reliability"),
+])
+def test_a_ros2_plants_topics_are_checked_before_anything_starts(ros2, words):
+    with pytest.raises(ConfigError) as info:
+        config.load(None, ['arm.plant="ros2"', f"arm.ros2={ros2}"])
+    assert words in str(info.value), str(info.value)
+
+
+def test_an_agents_own_ros2_table_keeps_the_teams_other_fields(tmp_path):
+    path = tmp_path / "team.toml"
+    path.write_text('[arm]\nplant = "ros2"\n[arm.ros2]\ntimeout = 0.25\nstate = "robot/joint_states"\n'
+                    '[[agents]]\nid = 1\noffset = [0.1, 0.1]\n[agents.arm.ros2]\nnamespace = "/arm1"\n'
+                    '[[agents]]\nid = 2\noffset = [0.2, 0.2]\n')
+    e = config.load(path)
+    one, two = e.arm_of(1).ros2, e.arm_of(2).ros2
+    assert (one.namespace, one.timeout, one.state) == ("/arm1", 0.25, "robot/joint_states")
+    assert (two.namespace, two.timeout, two.state) == ("", 0.25, "robot/joint_states")
+    assert one.command == "effort_controller/commands"

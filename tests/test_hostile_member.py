@@ -113,4 +113,6 @@ def test_a_halt_that_blames_another_agent_names_its_sender(procs, tmp_path):
     assert status[1] == "error: agent 2 halted at sample 5500 giving a cause that does not name it (refused)", status
     assert "agent 1" not in status[1]
     assert "refused a message (a halt whose cause does not name its sender)" in procs.log(co)
-    assert code == 0, procs.log(co)  # no trial failed (a safety stop would say 3)
+    # no trial failed on the law's account, but one of two ended as an error: the exit says so
+    assert code == 3, procs.log(co)
+    assert "1 of 2 trials (50 %) ended as errors of an agent's code or robot, the first at k = 1" in procs.log(co)

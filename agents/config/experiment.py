@@ -35,6 +35,47 @@ FILE_FIELDS = ("joints", "base", "tip", "friction", "armature", "mjcf", "q_min",
 TWO_LINK_DEFAULTS = {"m": 1.0, "l": 1.0, "lc": 0.5, "I": 0.5, "g": 9.81}  # the paper's arm (ALGORITHM.md 2)
 
 
+# A ROS 2 name (docs.ros.org, "Topic and Service name mapping"): relative or absolute,
+# of letters, digits, underscores and slashes, no empty token, no token led by a digit.
+_ROS_NAME = re.compile(r"/?(?:[A-Za-z_][A-Za-z0-9_]*)(?:/[A-Za-z_][A-Za-z0-9_]*)*")
+
+
+class Ros2Topics(Strict):
+    """plant = "ros2": where the robot is (docs/plants.md, "A robot behind ROS 2")."""
+
+    # the robot's namespace ("": none); the topics below are relative to it unless they
+    # start with "/"
+    namespace: str = ""
+    # std_msgs/Float64MultiArray, the torque [N m] in the arm's joint order (ros2_control's
+    # effort_controllers/JointGroupEffortController, a forward command controller)
+    command: str = "effort_controller/commands"
+    # sensor_msgs/JointState, q and q' matched by joint name (joint_state_broadcaster)
+    state: str = "joint_states"
+    # sensor_msgs/JointState the agent publishes at each trial's start: the start q and q'
+    # the robot must be taken to (a lab's node, or a simulator's reset)
+    start: str = "dilic/start"
+    timeout: float = Field(default=1.0, gt=0)  # [s] for the robot's state after each command
+    start_timeout: float = Field(default=30.0, gt=0)  # [s] for the robot to reach the start
+    start_tolerance: float = Field(default=1e-3, gt=0)  # [rad] the start is reached within it
+    reliability: Literal["reliable", "best_effort"] = "reliable"  # the QoS of all three topics
+    use_sim_time: bool = False  # the node's clock: the robot's /clock (a simulator's)
+
+    @model_validator(mode="after")
+    def _names(self) -> Ros2Topics:
+        if self.namespace and not (self.namespace.startswith("/") and _ROS_NAME.fullmatch(self.namespace)):
+            raise ValueError(f"ros2.namespace = {self.namespace!r}: give an absolute ROS 2 name, e.g. \"/arm1\" "
+                             f"(letters, digits, _ and /), or \"\" for none")
+        for fld in ("command", "state", "start"):
+            v = getattr(self, fld)
+            if not _ROS_NAME.fullmatch(v):
+                raise ValueError(f"ros2.{fld} = {v!r} is not a ROS 2 topic name: letters, digits, _ and /, no "
+                                 f"empty part and none led by a digit (e.g. \"effort_controller/commands\")")
+        if len({self.command.lstrip("/"), self.state.lstrip("/"), self.start.lstrip("/")}) < 3:
+            raise ValueError(f"ros2: command, state and start must be three topics (got {self.command!r}, "
+                             f"{self.state!r}, {self.start!r})")
+        return self
+
+
 class Arm(Strict):
     """One arm: the controller's model of it and the plant that runs it (docs/plants.md)."""
 
@@ -76,9 +117,12 @@ class Arm(Strict):
     # with joints of the model's names, in the same order;
     # or "adapter", your own (a hardware arm): adapter = "module:factory", imported
     # on the agent's host (docs/plants.md says what it must implement).
-    plant: Literal["model", "mujoco", "adapter"] = "model"
+    # "ros2": a robot behind ROS 2 (ros2_control's effort controller and joint states,
+    # or a simulator behind them), on the topics of ros2 (omitted: its defaults).
+    plant: Literal["model", "mujoco", "adapter", "ros2"] = "model"
     mjcf: str | None = None
     adapter: str | None = None
+    ros2: Ros2Topics | None = None
     # Joint limits: a state beyond them ends the trial for the team, as a safety
     # stop (the paper's runs stay below 1 rad and 1 rad/s). Omitted: the URDF's
     # limits for a urdf arm; -pi, pi and 10 rad/s for the two-link arm.
@@ -140,6 +184,11 @@ class Arm(Strict):
                                  f"e.g. adapter = \"my_lab.panda:connect\"")
         elif self.adapter is not None:
             raise ValueError("adapter is for plant = \"adapter\"; set plant = \"adapter\" or remove it")
+        if self.plant == "ros2":
+            if self.ros2 is None:
+                object.__setattr__(self, "ros2", Ros2Topics())
+        elif self.ros2 is not None:
+            raise ValueError("ros2 is for plant = \"ros2\"; set plant = \"ros2\" or remove it")
         for fld, default in zip(("q_min", "q_max", "qd_max"), defaults):
             v = getattr(self, fld)
             if v is None:
@@ -375,6 +424,8 @@ class Experiment(Strict):
                     merged = {**{k: v for k, v in team.items() if k not in FILE_FIELDS}, **own}
                 else:
                     merged = {**team, **own}
+                if isinstance(own.get("ros2"), dict) and isinstance(team.get("ros2"), dict) and merged is not own:
+                    merged["ros2"] = {**team["ros2"], **own["ros2"]}  # e.g. an agent's own namespace alone
                 a = {**a, "arm": merged}
             agents.append(a)
         return {**data, "agents": agents}
@@ -465,6 +516,8 @@ def _check_experiment(e: Experiment) -> None:
         if len(v) != n:
             raise ValueError(f"{field} has {len(v)} entries; the arms have n = {n} joints, give {n}")
 
+    for fld in ("reference", "interaction_force", "disturbance"):  # before the start, which needs them
+        length(f"{fld}.joints", getattr(e, fld).joints)
     q0, q0d = e.reference.value(0.0, 0), e.reference.value(0.0, 1)
     for idx, a in enumerate(e.agents):
         length(f"agents.{a.id}.offset", a.offset)
@@ -481,8 +534,6 @@ def _check_experiment(e: Experiment) -> None:
             sig = getattr(a, fld)
             if sig is not None:
                 length(f"agents.{a.id}.{fld}.joints", sig.joints)
-    for fld in ("reference", "interaction_force", "disturbance"):
-        length(f"{fld}.joints", getattr(e, fld).joints)
     for fld in ("M_d", "C_d", "K_d"):
         term = getattr(e.impedance, fld)
         length(f"impedance.{fld}.value", term.value)

@@ -325,6 +325,20 @@ class EarlyEnds:
     def first_failure(self) -> tuple[int, str] | None:
         return next(((k, t) for k, t in sorted(self.statuses.items()) if ends.kind_of(t) in ends.FAILURES), None)
 
+    @property
+    def errors(self) -> int:
+        """Trials ended by an agent's own code or its robot failing (``error``: a driver,
+        a robot behind ROS 2 that did not answer)."""
+        return sum(1 for t in self.statuses.values() if ends.kind_of(t) == ends.ERROR)
+
+    @property
+    def erring(self) -> bool:
+        """More than 10 % of the trials ended as errors: the run did not do what was asked."""
+        return self.errors > 0.1 * self.trials
+
+    def first_error(self) -> tuple[int, str] | None:
+        return next(((k, t) for k, t in sorted(self.statuses.items()) if ends.kind_of(t) == ends.ERROR), None)
+
 
 @dataclass
 class AgentTiming:

@@ -16,7 +16,7 @@ import numpy as np
 from dilic.protocol import keys
 from dilic.protocol.messages import (
     NONCE_BITS, NOT_THIS_START, AgentConfig, AgentReport, ArmSlice, Bounds, End, Ending, Halted, LeaderSlice, Message,
-    NeighbourSlice, Pace, QFilter, TrialEnd, TrialStart, TrialStop,
+    NeighbourSlice, Pace, QFilter, Ros2Slice, TrialEnd, TrialStart, TrialStop,
 )
 
 from ..config import model_files
@@ -56,6 +56,7 @@ def arm_slice(arm: Arm) -> ArmSlice:
         **two_link, urdf=urdf, joints=arm.joints, base=arm.base or "", tip=arm.tip or "",
         friction=arm.friction or "", armature=arm.armature or [], columns=columns,
         mjcf=model_files.read(arm.mjcf, "arm.mjcf") if arm.plant == "mujoco" else "", adapter=arm.adapter or "",
+        ros2=Ros2Slice(**arm.ros2.model_dump()) if arm.ros2 is not None else None,
     )
 
 

@@ -38,8 +38,8 @@ class FirstTrial:
 
 
 def dry_runnable(exp: Experiment) -> bool:
-    """Every plant can run here: an adapter plant is another program's (a robot)."""
-    return all(exp.arm_of(a.id).plant != "adapter" for a in exp.agents)
+    """Every plant can run here: an adapter's or a ROS 2 plant is another program's (a robot)."""
+    return all(exp.arm_of(a.id).plant not in ("adapter", "ros2") for a in exp.agents)
 
 
 def first_trial(exp: Experiment) -> FirstTrial:

@@ -24,6 +24,10 @@ class Stepper:
     def __init__(self, c: AgentConfig, tb: tables.AgentTables) -> None:
         self.agent, self.arm, self.tables = c.agent, c.arm, tb
         self.model, self.plant = arms.build(c.arm, c.dt, tb.tab)
+        if c.arm.plant == "ros2":  # the transport's: a robot behind ROS 2
+            from ..transport.ros2_plant import Ros2Plant
+
+            self.plant = Ros2Plant(c.arm.ros2, self.model.joints, c.dt, c.agent)
         self.fused = c.arm.model == "two_link" and c.arm.plant == "model"
         n, m = tb.n, len(tb.neighbours)
         self.nbr = np.arange(1, 1 + m, dtype=np.int64)  # the neighbours' rows of X

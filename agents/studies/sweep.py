@@ -302,10 +302,13 @@ def _finish(out: Path, name: str, folder: Path, code: int, seconds: float) -> Ou
     if code == FAILING_EXIT:
         log.unlink(missing_ok=True)
         early = early_ends(read(folder).rows)
-        k, first = early.first_failure()
-        return Outcome(name=name, status="failing", seconds=seconds,
-                       reason=f"{early.failures} of {early.trials} trials ended on a safety stop or divergence "
-                              f"(first at k = {k}: {first})")
+        if early.failing or not early.erring:
+            k, first = early.first_failure() or (0, "")
+            reason = f"{early.failures} of {early.trials} trials ended on a safety stop or divergence"
+        else:
+            k, first = early.first_error()
+            reason = f"{early.errors} of {early.trials} trials ended as errors"
+        return Outcome(name=name, status="failing", seconds=seconds, reason=f"{reason} (first at k = {k}: {first})")
     if code < 0:
         return Outcome(name=name, status="killed", reason=f"killed by signal {signal.Signals(-code).name}",
                        seconds=seconds)
