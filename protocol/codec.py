@@ -62,7 +62,7 @@ def encode(message: Message) -> bytes:
         m = message
         return msgpack.packb({"v": m.v, "kind": m.kind, "experiment": m.experiment, "iteration": m.iteration,
                               "nonce": m.nonce, "sample": m.sample, "agent": m.agent, "q": m.q, "qd": m.qd, "tau_l": m.tau_l,
-                              "gamma_hat": m.gamma_hat})
+                              "gamma_hat": m.gamma_hat, "tau": m.tau})
     return msgpack.packb({f: _plain(getattr(message, f)) for f in _FIELDS[type(message)]})
 
 
@@ -133,16 +133,17 @@ def _state(d: dict) -> AgentState:
     verdict is always the schema's (tests/test_protocol.py holds the two together)."""
     if len(d) == len(_STATE_FIELDS):
         exp, it, sa, ag, no = d.get("experiment"), d.get("iteration"), d.get("sample"), d.get("agent"), d.get("nonce")
-        q, qd, tl, g = d.get("q"), d.get("qd"), d.get("tau_l"), d.get("gamma_hat")
+        q, qd, tl, g, tau = d.get("q"), d.get("qd"), d.get("tau_l"), d.get("gamma_hat"), d.get("tau")
         if (type(exp) is str and type(it) is int and type(sa) is int and type(ag) is int and type(no) is int
                 and it >= 1 and sa >= 0 and ag >= 1 and 0 <= no < 2**NONCE_BITS and type(q) is list and type(qd) is list and type(tl) is list
-                and type(g) is list and len(q) == len(qd) == len(tl) == len(g) >= 1):
-            vals = q + qd + tl + g
+                and type(g) is list and type(tau) is list and len(q) == len(qd) == len(tl) == len(g) >= 1
+                and len(tau) in (0, len(q))):
+            vals = q + qd + tl + g + tau
             if all(type(x) is float for x in vals):
                 x = sum(vals)
                 if x - x == 0.0:  # a finite sum: no inf or nan among them
                     return AgentState(experiment=exp, iteration=it, nonce=no, sample=sa, agent=ag, q=q, qd=qd,
-                                      tau_l=tl, gamma_hat=g)
+                                      tau_l=tl, gamma_hat=g, tau=tau)
     try:
         msg = validate("state", d)
     except ValidationError as err:
@@ -158,6 +159,8 @@ def _check_shapes(msg: Message) -> None:
         if not len(msg.q) == len(msg.qd) == len(msg.tau_l) == len(msg.gamma_hat) >= 1:
             raise ProtocolError(f"state: q, qd, tau_l, gamma_hat have lengths {len(msg.q)}, {len(msg.qd)}, "
                                 f"{len(msg.tau_l)}, {len(msg.gamma_hat)}")
+        if len(msg.tau) not in (0, len(msg.q)):
+            raise ProtocolError(f"state: tau has {len(msg.tau)} entries; give {len(msg.q)} (or none, at sample 0)")
     elif isinstance(msg, AgentReport):
         for name, ndim in _ARRAYS.items():
             if getattr(msg, name).ndim != ndim:

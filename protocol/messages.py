@@ -314,6 +314,9 @@ class AgentState:
     qd: FloatVec  # (n,) [rad/s]
     tau_l: FloatVec  # (n,) filter state [rad/s]: gamma = e' + Lambda e + tau_l
     gamma_hat: FloatVec  # (n,) the sender's estimate of its impedance error at the previous sample [rad/s]
+    # (n,) the torque [N m] of the previous sample, held over [t_{s-1}, t_s) and so the effort
+    # at this state; [] at sample 0. For tools (ROS 2's JointState effort): the law reads none.
+    tau: FloatVec = field(default_factory=list)
 
 
 @_message

@@ -17,7 +17,7 @@ from dilic.protocol.messages import (
 )
 
 STATE = dict(v=PROTOCOL_VERSION, kind="state", experiment="paper", iteration=3, nonce=2**53 - 1, sample=17, agent=2,
-             q=[0.1, 0.2], qd=[-0.3, 0.4], tau_l=[0.0, 1.5], gamma_hat=[0.01, -0.02])
+             q=[0.1, 0.2], qd=[-0.3, 0.4], tau_l=[0.0, 1.5], gamma_hat=[0.01, -0.02], tau=[2.5, -0.5])
 
 
 def report(S_k=5, S=8):
@@ -77,6 +77,8 @@ def pack(**changes):
     (pack(q=[float("nan"), 0.0]), "non-finite"),
     (pack(qd=[float("inf"), 0.0]), "non-finite"),
     (pack(tau_l="zero"), "expected a list"),
+    (pack(tau=[0.5]), "state: tau has 1 entries; give 2"),
+    (pack(tau=[0.5, float("nan")]), "non-finite"),
     (pack(q=[True, 0.0]), "expected a number"),
     (pack(sample=-1), "sample"),
     (pack(agent=0), "agent"),
@@ -92,14 +94,15 @@ def test_bad_state_payloads_are_refused_with_the_reason(payload, reason):
 def test_fast_state_path_agrees_with_the_schema(rng):
     """The written-out state checks give the pydantic schema's verdict on random payloads."""
     values = [0, 1, -1, 2, 1.5, "x", True, None, [0.1, 0.2], [1, 2], [math.nan, 0.0], [], [0.1, "a"], {"a": 1}]
-    fields = ["iteration", "sample", "agent", "experiment", "q", "qd", "tau_l", "gamma_hat"]
+    fields = ["iteration", "sample", "agent", "experiment", "q", "qd", "tau_l", "gamma_hat", "tau"]
     for _ in range(400):
         d = dict(STATE)
         for f in rng.choice(fields, size=int(rng.integers(1, 3)), replace=False):
             d[f] = values[int(rng.integers(len(values)))]
         try:
             schema = validate("state", dict(d))
-            ok = len(schema.q) == len(schema.qd) == len(schema.tau_l) == len(schema.gamma_hat) >= 1
+            ok = (len(schema.q) == len(schema.qd) == len(schema.tau_l) == len(schema.gamma_hat) >= 1
+                  and len(schema.tau) in (0, len(schema.q)))
         except Exception:
             ok = False
         try:

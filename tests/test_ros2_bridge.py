@@ -1,7 +1,8 @@
 """`dilic ros2`: the team live in ROS 2 tools (issue 21 item 2). A ROS 2 node of its
 own, in a process of its own (tests/ros2_listener.py, rclpy), receives what the bridge
 publishes beside a running team: each agent's JointState for every sample, in order,
-on the team's simulated time, with the run's numbers; and each trial's metrics."""
+on the team's simulated time, with the run's numbers (effort: the torque held up to
+that sample); and each trial's metrics."""
 
 from __future__ import annotations
 
@@ -68,12 +69,14 @@ def test_a_ros2_node_receives_the_teams_joint_states_and_metrics_in_order(procs,
         stamps = [m["header"]["stamp"]["sec"] * 10**9 + m["header"]["stamp"]["nanosec"] for m in states]
         assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps), f"agent {i}: not in order"
         assert {tuple(m["name"]) for m in states} == {("joint1", "joint2")}
-        want_q, want_t = [], []
+        want_q, want_t, want_effort = [], [], []
         for k in (1, 2):
-            q = run.trial(k)[f"agent{i}/q"]
+            q, tau = run.trial(k)[f"agent{i}/q"], run.trial(k)[f"agent{i}/tau"]
             want_q.append(q)
             want_t.append(np.round(((k - 1) * S + np.arange(len(q))) * dt * 1e9).astype(np.int64))
+            want_effort += [[]] + tau[:-1].tolist()  # the torque held up to each state; none at sample 0
         np.testing.assert_array_equal(np.array([m["position"] for m in states]), np.concatenate(want_q))
+        assert [m["effort"] for m in states] == want_effort, f"agent {i}: effort is not tau"
         np.testing.assert_array_equal(np.array(stamps), np.concatenate(want_t))
     rms = [m["data"] for m in lines if m["topic"] == "/dilic/paper/agent_2/metrics/gamma_rms"]
     rows = [r for r in run.rows if r["agent"] == 2]

@@ -72,7 +72,7 @@ READERS = {"rosbags": joint_states_rosbags, "mcap-ros2-support": joint_states_mc
 
 
 def json_states(path: Path) -> dict[int, list[tuple]]:
-    """agent -> [(log time, q, q')] of a JSON-profile recording, read as plain MCAP and JSON."""
+    """agent -> [(log time, q, q', tau)] of a JSON-profile recording, read as plain MCAP and JSON."""
     from mcap.reader import make_reader
 
     out: dict[int, list[tuple]] = {}
@@ -80,7 +80,7 @@ def json_states(path: Path) -> dict[int, list[tuple]]:
         for _, channel, m in make_reader(f).iter_messages(log_time_order=True):
             data = json.loads(m.data)
             if data["kind"] == "state":
-                out.setdefault(data["agent"], []).append((m.log_time, data["q"], data["qd"]))
+                out.setdefault(data["agent"], []).append((m.log_time, data["q"], data["qd"], data["tau"]))
     return out
 
 
@@ -108,7 +108,7 @@ def recorded(tmp_path_factory):
 def test_a_ros2_recordings_joint_states_are_the_json_recordings_numbers(reader, recorded):
     """Each agent's states as sensor_msgs/msg/JointState on /dilic/<experiment>/agent_<i>/joint_states:
     the stamp the simulated time the JSON recording logs, the two-link arm's joint names,
-    position q and velocity q' bit for bit, no effort (a state carries no torque)."""
+    position q, velocity q' and effort (the torque held up to the state) bit for bit."""
     tmp, exp, _, _ = recorded
     states = READERS[reader](tmp / "ros2.mcap")
     expected = json_states(tmp / "json.mcap")
@@ -116,10 +116,11 @@ def test_a_ros2_recordings_joint_states_are_the_json_recordings_numbers(reader, 
     for i in (1, 2):
         got = states[f"/dilic/paper/agent_{i}/joint_states"]
         assert len(got) == len(expected[i]) > exp.samples  # every state of the three trials
-        for (log_time, stamp, names, q, qd, effort), (json_time, json_q, json_qd) in zip(got, expected[i]):
+        for (log_time, stamp, names, q, qd, effort), (json_time, json_q, json_qd, tau) in zip(got, expected[i]):
             assert log_time == stamp == json_time
-            assert names == ["joint1", "joint2"] and effort == []
-            assert q == json_q and qd == json_qd  # the same doubles: CDR and JSON both keep every bit
+            assert names == ["joint1", "joint2"]
+            assert q == json_q and qd == json_qd and effort == tau  # the same doubles: CDR and JSON keep every bit
+        assert sum(1 for g in got if g[5] == []) == 3  # no torque before a trial's first sample, of three
 
 
 @pytest.mark.parametrize("reader", READERS)

@@ -8,8 +8,9 @@ which the tests read it with) open it with no package of ours:
   ``/dilic/<experiment>/agent_<i>/joint_states``: ``header.stamp`` the recording's
   time of the state (the team's simulated time in a coordinator's recording: trial
   k's sample s at ((k - 1) S + s) dt), ``name`` the arm's joint names, ``position``
-  q [rad], ``velocity`` q' [rad/s], ``effort`` empty (a state carries no torque; the
-  trial's applied torques are in its report);
+  q [rad], ``velocity`` q' [rad/s], ``effort`` the torque tau [N m] held over the
+  sample before, up to this state (the trial file's tau of sample s - 1; empty at a
+  trial's sample 0);
 - every dilic message, a state too, as ``std_msgs/msg/String`` holding the JSON
   profile's payload, on its key as a ROS 2 name (``dilic/paper/agent/1/report`` ->
   ``/dilic/paper/agent_1/report``; the channel's metadata ``dilic.key`` keeps the
@@ -178,7 +179,7 @@ class Ros2Channels:
         header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec),
                                           frame_id="")
         js = t[JOINT_STATE](header=header, name=list(names), position=np.asarray(msg.q, dtype=np.float64),
-                            velocity=np.asarray(msg.qd, dtype=np.float64), effort=np.zeros(0, dtype=np.float64))
+                            velocity=np.asarray(msg.qd, dtype=np.float64), effort=np.asarray(msg.tau, dtype=np.float64))
         self._write(topic(key).rsplit("/", 1)[0] + "/joint_states", JOINT_STATE, js, time_ns, sequence)
         self.extra += 1
 

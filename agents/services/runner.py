@@ -180,7 +180,7 @@ class TrialRunner:
         t.g2 += sum(map(operator.mul, g, g))  # for the live view: rms gamma_hat of the trial so far (0.2 us)
         self.bus.publish(self._state_key, AgentState(
             experiment=self.experiment, iteration=t.iteration, nonce=t.nonce, sample=t.s, agent=self.id, q=q, qd=qd,
-            tau_l=tl, gamma_hat=g,
+            tau_l=tl, gamma_hat=g, tau=t.traj[t.s - 1, 3].tolist() if t.s else [],
         ))
 
     def advance(self) -> None:

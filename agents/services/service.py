@@ -58,7 +58,7 @@ def state_limit(experiment: str, n: int) -> int:
     state of the paper's arm is about 200 bytes; anything longer is refused undecoded)."""
     top = 2 ** 64 - 1
     return len(encode(AgentState(experiment=experiment, iteration=top, nonce=top, sample=top, agent=top, q=[0.1] * n,
-                                 qd=[0.1] * n, tau_l=[0.1] * n, gamma_hat=[0.1] * n))) + 16
+                                 qd=[0.1] * n, tau_l=[0.1] * n, gamma_hat=[0.1] * n, tau=[0.1] * n))) + 16
 
 
 class AgentService:
