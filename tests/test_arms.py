@@ -322,3 +322,29 @@ def test_a_plant_that_raises_ends_the_trial_as_an_error_naming_it_and_learning_g
         "error: agent 1 at sample 300: RuntimeError: the robot's driver lost its connection"}
     assert {r["samples"] for r in first} == {300}
     assert {r["status"] for r in rows if r["iteration"] == 2} == {"complete"}
+
+
+def test_the_loop_gain_bound_with_the_arms_inertia_divides_it_by_the_largest_gain_along_the_path():
+    """gains.loop_inertia: lambda_i = max over the nominal path q_0(t) + eps_i0 of the largest
+    eigenvalue of M(q)^-1 D (D = M at the start pose), so the slice's loop_gain is the
+    bound over lambda_i: below it where the arm's M moves away from D, never above."""
+    from dilic.agents.services.coordinator import INERTIA_STEP
+
+    exp = config.load(EXAMPLES / "panda.toml", ["T=2.0", 'trial_length={kind="fixed"}', "gains.loop_inertia=true"])
+    for a in exp.agents:
+        c = agent_slice(exp, a.id)
+        D = np.array(c.input_matrix[:7])
+        worst = 1.0
+        for t in np.arange(0.0, exp.T + 1e-12, INERTIA_STEP):
+            q = np.array(exp.reference.value(float(t), 0)) + np.array(a.offset)
+            M = np.array(arms.inertia_matrix(c.arm, list(q)))
+            worst = max(worst, np.linalg.eigvals(np.linalg.solve(M, D)).real.max())
+        assert worst > 1.01  # the Panda's M moves along the path: the bound is lower than without
+        np.testing.assert_allclose(c.loop_gain, exp.gains.loop_gain / worst, rtol=1e-9)
+    # off, or with D = 1 (the two-link default) or the exact law: the bound as given
+    plain = config.load(EXAMPLES / "panda.toml", ["T=2.0", 'trial_length={kind="fixed"}'])
+    assert {agent_slice(plain, a.id).loop_gain for a in plain.agents} == {plain.gains.loop_gain}
+    two = config.load(None, ["gains.loop_inertia=true"])
+    assert {agent_slice(two, a.id).loop_gain for a in two.agents} == {two.gains.loop_gain}
+    exact = config.load(EXAMPLES / "panda.toml", ["gains.loop_inertia=true"], exact=True)
+    assert not exact.gains.loop_inertia and {agent_slice(exact, a.id).loop_gain for a in exact.agents} == {0.0}

@@ -88,17 +88,19 @@ def _robots(procs, path: Path, *flags: str, agents=(1, 2)) -> None:
         assert p.poll() is None, procs.log(p)
 
 
-def _dilic_simulate(procs, path: Path, out: Path, timeout: float = 300) -> tuple[int, str]:
-    p = procs.start("simulate", str(path), "--out", str(out), "--no-plots", "--trial-dtype", "float64",
-                    "--keep-trials", "1", name="simulate")
+def _dilic_simulate(procs, path: Path, out: Path, timeout: float = 300, command: str = "simulate") -> tuple[int, str]:
+    p = procs.start(command, str(path), "--out", str(out), "--no-plots", "--trial-dtype", "float64", name=command)
     return procs.wait(p, timeout), procs.log(p)
 
 
-@pytest.mark.parametrize("three_link", [False, True], ids=["two-link", "urdf-3-link"])
-def test_a_robot_behind_ros2_in_lock_step_gives_the_built_in_plants_bytes(ros_domain, procs, tmp_path, three_link):
+@pytest.mark.parametrize("three_link, command", [(False, "simulate"), (True, "simulate"), (False, "run")],
+                         ids=["two-link", "urdf-3-link", "two-link-agent-processes-over-zenoh"])
+def test_a_robot_behind_ros2_in_lock_step_gives_the_built_in_plants_bytes(ros_domain, procs, tmp_path, three_link,
+                                                                          command):
     path = _team(tmp_path, three_link=three_link)
     _robots(procs, path)
-    rc, log = _dilic_simulate(procs, path, tmp_path / "ros2")
+    # simulate: the agents in one process; run: each agent a process of its own, over Zenoh
+    rc, log = _dilic_simulate(procs, path, tmp_path / "ros2", command=command)
     assert rc == 0, log
     # the same team on the built-in plant, in this process
     own = _without_ros2(path)

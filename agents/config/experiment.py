@@ -281,6 +281,12 @@ class Gains(Strict):
     # <= loop_gain, applied as a lower alpha_max for the trial (c_i = 1 / (d_i + l_i)
     # when normalised, else 1). 0: alpha_max alone. docs/learning.md says why 0.11.
     loop_gain: float = Field(default=0.11, ge=0)
+    # With an input scale from the inertia ("full", "inertia"): the bound takes the arm's
+    # own gain along its way too, alpha (P c_i (d_i + l_i) + Lambda) dt lambda_i <= loop_gain,
+    # lambda_i the largest eigenvalue of M(q)^-1 D over the agent's nominal path
+    # q_0(t) + eps_i0 (every 10 ms; the coordinator computes it: D = M(q) at the start
+    # pose only, and a light arm's M moves far from it). false: the bound without it.
+    loop_inertia: bool = False
     # After a trial that ended on a safety stop or a divergence: every agent keeps
     # the profiles it started that trial from (revert), and P of every later trial
     # is multiplied by backoff (once per such trial). Off by default: on the suite
@@ -728,6 +734,7 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["normalise"] = False
         gains["dt_ref"] = 0.0
         gains["loop_gain"] = 0.0
+        gains["loop_inertia"] = False
         gains["revert"] = False
         gains["backoff"] = 1.0
         gains["estimate"] = False

@@ -12,6 +12,7 @@ from collections import Counter
 from collections.abc import Callable
 
 import numpy as np
+import scipy.linalg
 
 from dilic.protocol import keys
 from dilic.protocol.messages import (
@@ -60,6 +61,21 @@ def arm_slice(arm: Arm) -> ArmSlice:
     )
 
 
+INERTIA_STEP = 0.01  # [s] between the poses of an agent's nominal path where lambda_i is taken
+
+
+def inertia_ratio(exp: Experiment, arm: ArmSlice, model, offset: list[float], D) -> float:
+    """lambda_i (gains.loop_inertia): the largest eigenvalue of M(q)^-1 D over the agent's
+    nominal path q_0(t) + eps_i0, t = 0, 10 ms, ..., T, and at least 1."""
+    D = np.asarray(D, dtype=np.float64)
+    worst = 1.0
+    for t in np.arange(0.0, exp.T + 1e-12, INERTIA_STEP):
+        q = [a + b for a, b in zip(exp.reference.value(float(t), 0), offset)]
+        M = np.asarray(model.inertia_matrix(q) if model is not None else arms.inertia_matrix(arm, q), dtype=np.float64)
+        worst = max(worst, float(scipy.linalg.eigh(D, M, eigvals_only=True)[-1]))
+    return worst
+
+
 def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
     """What agent i may know: its plant, its neighbours with eps_ij, and (a leader
     only) the reference and eps_i0."""
@@ -79,11 +95,14 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         scale = "full" if arm.model == "urdf" else "unit"
     # a URDF arm's model, built once: the slice has no column scales yet (they depend on D)
     model = arms.urdf_model(arm) if arm.model == "urdf" else None
-    matrix = None
-    if scale in ("full", "inertia"):
+    matrix, from_inertia = None, scale in ("full", "inertia")
+    if from_inertia:
         M = model.inertia_matrix(start) if model is not None else arms.inertia_matrix(arm, start)
         matrix = M if scale == "full" else None
         scale = [row[j] for j, row in enumerate(M)]
+    loop_gain = exp.gains.loop_gain
+    if exp.gains.loop_inertia and loop_gain > 0 and from_inertia:
+        loop_gain /= inertia_ratio(exp, arm, model, spec.offset, matrix if matrix is not None else np.diag(scale))
     theta0 = None
     if model is not None:
         arm.column_scale = model.column_scale(
@@ -103,7 +122,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         ],
         leader=leader,
         **exp.gains.rates_at(exp.dt), normalise=exp.gains.normalise,
-        loop_gain=exp.gains.loop_gain, revert=exp.gains.revert, estimate=exp.gains.estimate,
+        loop_gain=loop_gain, revert=exp.gains.revert, estimate=exp.gains.estimate,
         hold_start=exp.gains.hold_start, extend=exp.gains.extend,
         input_scale=None if scale == "unit" else scale, input_matrix=matrix,
         theta0=theta0,
