@@ -19,8 +19,9 @@ import sys
 
 import numpy as np
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -43,7 +44,7 @@ def main() -> None:
     joints = list(model.joints) if names_mode != "wrong" else [f"other_{j}" for j in range(n)]
     published = joints[::-1] + ["gripper_finger_joint"]  # another order, and a joint the arm has not
 
-    rclpy.init()
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)  # SIGTERM ends it at once
     node = rclpy.create_node(f"test_robot_{agent}", namespace=topics.namespace or None)
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
     pub = node.create_publisher(JointState, topics.state, qos)
@@ -75,12 +76,19 @@ def main() -> None:
         state["q"], state["qd"], state["s"] = qn, qdn, state["s"] + 1
         publish()
 
-    node.create_subscription(JointState, topics.start, on_start, qos)
-    node.create_subscription(Float64MultiArray, topics.command, on_command, qos)
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    start_sub = node.create_subscription(JointState, topics.start, on_start, qos)
+    command_sub = node.create_subscription(Float64MultiArray, topics.command, on_command, qos)
+    # no executor (270 us a call here): the node waits on its two subscriptions and takes their messages
+    ws = rclpy_implementation.WaitSet(2, 0, 0, 0, 0, 0, node.context.handle)
     print("ready", flush=True)
-    ex.spin()
+    while True:
+        ws.clear_entities()
+        ws.add_subscription(start_sub.handle)
+        ws.add_subscription(command_sub.handle)
+        ws.wait(-1)
+        for sub, on in ((start_sub, on_start), (command_sub, on_command)):
+            while (got := sub.handle.take_message(sub.msg_type, False)) is not None:
+                on(got[0])
 
 
 if __name__ == "__main__":

@@ -21,7 +21,9 @@ JointState without the arm's joints, or one whose lists disagree in length, rais
 as an ``error``, and learning goes on from the samples that were run.
 
 rclpy runs in a context of its own (no signal handlers: the agent keeps its own),
-spun here, in the agent's thread, between a command and the state it waits for.
+in the agent's thread, with no executor: the plant waits on the subscription's wait
+set and takes its messages itself (rclpy's own executor costs 270 us a call here,
+against 5 us to take a message; benchmarks/ros2_plant.py).
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ class Ros2Plant:
 
     def __init__(self, topics, joints: tuple[str, ...], dt: float, agent: int) -> None:
         rclpy = _rclpy()
-        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.impl.implementation_singleton import rclpy_implementation
         from rclpy.parameter import Parameter
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
@@ -85,8 +87,9 @@ class Ros2Plant:
         self.command_topic = self._command.topic_name
         self.state_topic = self._sub.topic_name
         self.start_topic = self._start.topic_name
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        # the subscription's wait set: one subscription, no guard, timer, client, service or event
+        self._wait_set = rclpy_implementation.WaitSet(1, 0, 0, 0, 0, 0, self.context.handle)
+        self._state_type = JointState
         self._msg = Float64MultiArray()
         self._start_msg = JointState(name=list(joints))
         self._received = 0
@@ -95,7 +98,7 @@ class Ros2Plant:
         self._q, self._qd = np.zeros(self.n), np.zeros(self.n)
         self._bad: str | None = None
 
-    # the subscription's callback: the latest state, in the arm's joint order
+    # a JointState taken: the latest state, in the arm's joint order
 
     def _take(self, msg) -> None:
         self._received += 1
@@ -122,12 +125,18 @@ class Ros2Plant:
         self._bad = None
 
     def _drain(self) -> None:
-        """Take what has already arrived: the state waited for is the next one after this."""
-        while True:
-            before = self._received
-            self.executor.spin_once(timeout_sec=0.0)
-            if self._received == before:
-                return
+        """Take what has already arrived (the latest state wins): the state waited for is
+        the next one after this."""
+        handle = self._sub.handle
+        while (got := handle.take_message(self._state_type, False)) is not None:
+            self._take(got[0])
+
+    def _wait(self, timeout: float) -> None:
+        """Until a message is there to take, at most ``timeout`` s."""
+        ws = self._wait_set
+        ws.clear_entities()
+        ws.add_subscription(self._sub.handle)
+        ws.wait(max(int(timeout * 1e9), 0))
 
     def _silence(self, timeout: float, what: str) -> str:
         return (f"no sensor_msgs/JointState on {self.state_topic} within {timeout:g} s after {what}: is the robot "
@@ -138,11 +147,14 @@ class Ros2Plant:
         """Wait for one JointState that arrives after now (at most ``timeout`` s)."""
         before = self._received
         deadline = time.monotonic() + timeout
-        while self._received == before:
+        while True:
+            self._drain()
+            if self._received != before:
+                break
             left = deadline - time.monotonic()
             if left <= 0:
                 raise Ros2PlantError(self._silence(timeout, what))
-            self.executor.spin_once(timeout_sec=left)
+            self._wait(left)
         if self._bad:
             raise Ros2PlantError(self._bad)
 
@@ -204,7 +216,6 @@ class Ros2Plant:
     def close(self) -> None:
         """The node and its context go (the robot keeps its controllers' last command)."""
         try:
-            self.executor.shutdown(timeout_sec=1.0)
             self.node.destroy_node()
         finally:
             if self.context.ok():
