@@ -29,6 +29,8 @@ from dilic.agents.core.signals import Signal
 # 11: a trial start carries dt and the nominal trial's samples;
 # 12: a trial start carries a fresh random nonce, and every message of that trial (state, halt, report,
 #     stop, end) carries it: what another session sent before the start, or a recording replayed, is refused
+# 13: an arm slice may name a robot behind ROS 2 (plant "ros2", ArmSlice.ros2); a state carries the torque
+#     of the sample before (tau, for tools: ROS 2's JointState effort)
 PROTOCOL_VERSION = 13
 
 

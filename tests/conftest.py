@@ -90,6 +90,16 @@ def procs(tmp_path):
     p.close()
 
 
+@pytest.fixture
+def ros_domain(monkeypatch):
+    """A ROS 2 domain of the test's own, discovery on this host only (the ros2 extra needed)."""
+    import random
+
+    pytest.importorskip("rclpy", reason="the ros2 extra (ROS 2 Kilted's rclpy wheels): make install installs it")
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(1, 200)))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
 # short trials (1-2 s) for the runs of integration tests, as dilic options
 SHORT = ["--set", "T=2.0", "--set", 'trial_length={kind="uniform", low=1.0, high=2.0}']
 

@@ -7,7 +7,6 @@ that sample); and each trial's metrics."""
 from __future__ import annotations
 
 import json
-import random
 import subprocess
 import sys
 from pathlib import Path
@@ -25,11 +24,7 @@ pytestmark = pytest.mark.integration
 LISTENER = Path(__file__).parent / "ros2_listener.py"
 
 
-def test_a_ros2_node_receives_the_teams_joint_states_and_metrics_in_order(procs, tmp_path, monkeypatch):
-    pytest.importorskip("rclpy", reason="the ros2 extra (ROS 2 Kilted's rclpy wheels): make install installs it")
-    # a domain of this test's own, discovery on this host only
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(1, 100)))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+def test_a_ros2_node_receives_the_teams_joint_states_and_metrics_in_order(ros_domain, procs, tmp_path):
     topics = [f"/dilic/paper/agent_{i}/joint_states=sensor_msgs/msg/JointState" for i in (1, 2)]
     topics += ["/dilic/paper/agent_2/metrics/gamma_rms=std_msgs/msg/Float64",
                "/dilic/paper/trial/start=std_msgs/msg/String"]

@@ -10,7 +10,6 @@ topic and the fix, and the next trial runs."""
 
 from __future__ import annotations
 
-import random
 import subprocess
 import sys
 from pathlib import Path
@@ -54,14 +53,6 @@ offset = [0.2, 0.2{more}]
 [agents.arm.ros2]
 namespace = "/arm2"
 {agent2}"""
-
-
-@pytest.fixture
-def ros_domain(monkeypatch):
-    pytest.importorskip("rclpy", reason="the ros2 extra (ROS 2 Kilted's rclpy wheels): make install installs it")
-    # a domain of this test's own, discovery on this host only
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.randint(101, 200)))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
 def _team(tmp_path: Path, *, three_link: bool = False, timeout: float = 2.0, start_timeout: float = 20.0,

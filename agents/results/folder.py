@@ -312,10 +312,16 @@ class EarlyEnds:
             out[k] = out.get(k, 0) + 1
         return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
+    def _count(self, kinds: tuple[str, ...]) -> int:
+        return sum(1 for t in self.statuses.values() if ends.kind_of(t) in kinds)
+
+    def _first(self, kinds: tuple[str, ...]) -> tuple[int, str] | None:
+        return next(((k, t) for k, t in sorted(self.statuses.items()) if ends.kind_of(t) in kinds), None)
+
     @property
     def failures(self) -> int:
         """Trials ended by the law and the plant: a safety stop or a divergence."""
-        return sum(1 for t in self.statuses.values() if ends.kind_of(t) in ends.FAILURES)
+        return self._count(ends.FAILURES)
 
     @property
     def failing(self) -> bool:
@@ -323,13 +329,13 @@ class EarlyEnds:
         return self.failures > 0.1 * self.trials
 
     def first_failure(self) -> tuple[int, str] | None:
-        return next(((k, t) for k, t in sorted(self.statuses.items()) if ends.kind_of(t) in ends.FAILURES), None)
+        return self._first(ends.FAILURES)
 
     @property
     def errors(self) -> int:
         """Trials ended by an agent's own code or its robot failing (``error``: a driver,
         a robot behind ROS 2 that did not answer)."""
-        return sum(1 for t in self.statuses.values() if ends.kind_of(t) == ends.ERROR)
+        return self._count((ends.ERROR,))
 
     @property
     def erring(self) -> bool:
@@ -337,8 +343,7 @@ class EarlyEnds:
         return self.errors > 0.1 * self.trials
 
     def first_error(self) -> tuple[int, str] | None:
-        return next(((k, t) for k, t in sorted(self.statuses.items()) if ends.kind_of(t) == ends.ERROR), None)
-
+        return self._first((ends.ERROR,))
 
 @dataclass
 class AgentTiming:

@@ -48,13 +48,11 @@ class Ros2PlantError(DilicError):
 
 def _rclpy():
     try:
-        import rclpy  # noqa: F401
-        from sensor_msgs.msg import JointState  # noqa: F401
-        from std_msgs.msg import Float64MultiArray  # noqa: F401
+        import rclpy
+        import sensor_msgs.msg  # noqa: F401
+        import std_msgs.msg  # noqa: F401
     except ImportError:
         raise DilicError(MISSING) from None
-    import rclpy
-
     return rclpy
 
 
@@ -71,7 +69,7 @@ class Ros2Plant:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        self.n, self.joints, self.dt, self.topics = len(joints), tuple(joints), dt, topics
+        self.n, self.joints, self.topics = len(joints), tuple(joints), topics  # dt: the robot's pace sets it
         self.timeout, self.start_timeout, self.tolerance = topics.timeout, topics.start_timeout, topics.start_tolerance
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
@@ -89,7 +87,6 @@ class Ros2Plant:
         self.start_topic = self._start.topic_name
         # the subscription's wait set: one subscription, no guard, timer, client, service or event
         self._wait_set = rclpy_implementation.WaitSet(1, 0, 0, 0, 0, 0, self.context.handle)
-        self._state_type = JointState
         self._msg = Float64MultiArray()
         self._start_msg = JointState(name=list(joints))
         self._received = 0
@@ -128,7 +125,7 @@ class Ros2Plant:
         """Take what has already arrived (the latest state wins): the state waited for is
         the next one after this."""
         handle = self._sub.handle
-        while (got := handle.take_message(self._state_type, False)) is not None:
+        while (got := handle.take_message(self._sub.msg_type, False)) is not None:
             self._take(got[0])
 
     def _wait(self, timeout: float) -> None:
