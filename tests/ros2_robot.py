@@ -2,6 +2,7 @@
 ros2_control simulator offers an agent with arm.plant = "ros2", stepped once per command.
 
     python tests/ros2_robot.py EXPERIMENT.toml AGENT [--names reversed|wrong] [--short] [--mute-at K]
+                                [--settle S]
 
 It builds agent AGENT's arm from the experiment as the coordinator slices it, and its
 built-in model plant (the same RK4 and the same net external torque tables as
@@ -11,11 +12,13 @@ command topic it steps the plant once from its own state and publishes the next 
 Its joint_states name the joints in reverse order and add a gripper's, as a
 joint_state_broadcaster may (``--names wrong``: other names; ``--short``: one velocity
 too few; ``--mute-at K``: the K-th command of the run gets no answer, as from a robot
-that stalls once). Prints "ready" once its topics exist, and runs until it is ended
-(SIGTERM).
+that stalls once; ``--settle S``: it is at a requested start S s after the request, and
+publishes nothing before, as an arm on its way there). Prints "ready" once its topics
+exist, and runs until it is ended (SIGTERM).
 """
 
 import sys
+import time
 
 import numpy as np
 import rclpy
@@ -35,6 +38,7 @@ def main() -> None:
     names_mode = sys.argv[sys.argv.index("--names") + 1] if "--names" in sys.argv else "reversed"
     short = "--short" in sys.argv
     mute_at = int(sys.argv[sys.argv.index("--mute-at") + 1]) if "--mute-at" in sys.argv else 0
+    settle = float(sys.argv[sys.argv.index("--settle") + 1]) if "--settle" in sys.argv else 0.0
     exp = config.load(path)
     c = agent_slice(exp, agent)
     tb = tables.build(c)
@@ -48,7 +52,7 @@ def main() -> None:
     node = rclpy.create_node(f"test_robot_{agent}", namespace=topics.namespace or None)
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
     pub = node.create_publisher(JointState, topics.state, qos)
-    state = {"q": np.zeros(n), "qd": np.zeros(n), "s": 0, "start": None, "commands": 0}
+    state = {"q": np.zeros(n), "qd": np.zeros(n), "s": 0, "start": None, "commands": 0, "arrive": None}
 
     def publish() -> None:
         msg = JointState(name=published)
@@ -59,12 +63,15 @@ def main() -> None:
 
     def on_start(msg: JointState) -> None:
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-        if stamp == state["start"] and state["s"] > 0:
-            return  # a resent request of a trial already running
+        if stamp == state["start"] and (state["s"] > 0 or state["arrive"] is not None):
+            return  # a resent request of a trial already running, or of a start it is on its way to
         state["start"], state["s"] = stamp, 0
         state["q"] = np.array(msg.position, dtype=float)
         state["qd"] = np.array(msg.velocity, dtype=float)
-        publish()
+        if settle > 0:
+            state["arrive"] = time.monotonic() + settle
+        else:
+            publish()
 
     def on_command(msg: Float64MultiArray) -> None:
         state["commands"] += 1
@@ -85,7 +92,11 @@ def main() -> None:
         ws.clear_entities()
         ws.add_subscription(start_sub.handle)
         ws.add_subscription(command_sub.handle)
-        ws.wait(-1)
+        arrive = state["arrive"]
+        ws.wait(-1 if arrive is None else max(int((arrive - time.monotonic()) * 1e9), 0))
+        if arrive is not None and time.monotonic() >= arrive:
+            state["arrive"] = None
+            publish()  # there
         for sub, on in ((start_sub, on_start), (command_sub, on_command)):
             while (got := sub.handle.take_message(sub.msg_type, False)) is not None:
                 on(got[0])

@@ -84,12 +84,15 @@ def _dilic_simulate(procs, path: Path, out: Path, timeout: float = 300, command:
     return procs.wait(p, timeout), procs.log(p)
 
 
-@pytest.mark.parametrize("three_link, command", [(False, "simulate"), (True, "simulate"), (False, "run")],
-                         ids=["two-link", "urdf-3-link", "two-link-agent-processes-over-zenoh"])
+@pytest.mark.parametrize("three_link, command, settle", [(False, "simulate", 0), (True, "simulate", 0),
+                                                          (False, "run", 1.5)],
+                         ids=["two-link", "urdf-3-link", "two-link-agent-processes-over-zenoh-1.5-s-to-the-start"])
 def test_a_robot_behind_ros2_in_lock_step_gives_the_built_in_plants_bytes(ros_domain, procs, tmp_path, three_link,
-                                                                          command):
+                                                                          command, settle):
     path = _team(tmp_path, three_link=three_link)
-    _robots(procs, path)
+    # run: robots that take 1.5 s to reach each trial's start, more than the 1 s a neighbour
+    # waits for an agent's state: the way there is made before the trial starts
+    _robots(procs, path, *(("--settle", str(settle)) if settle else ()))
     # simulate: the agents in one process; run: each agent a process of its own, over Zenoh
     rc, log = _dilic_simulate(procs, path, tmp_path / "ros2", command=command)
     assert rc == 0, log

@@ -49,7 +49,12 @@ class Plant(Protocol):
     def step(self, s: int, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, qn: np.ndarray, qdn: np.ndarray) -> None:
         """Apply ``tau`` (n,) [N m] over [t_s, t_{s+1}) and write the measured q [rad] and
         q' [rad/s] at t_{s+1} into ``qn`` and ``qdn``. (q, q') is the state measured at
-        t_s (a simulated plant integrates from it; a hardware adapter may ignore it)."""
+        t_s (a simulated plant integrates from it; a hardware adapter may ignore it).
+
+        A plant may also have ``prepare(q, qd)``: bring the arm to the next trial's start
+        (q, q') before that trial starts. The agent calls it before it joins the team and
+        after each trial, before its report; it must not raise (a robot that does not get
+        there raises at sample 0 of the next trial)."""
 
 
 # the paper's two-link arm (compiled)

@@ -130,6 +130,9 @@ def run_agent(
     with bus.lock:
         svc = AgentService(config=config, bus=bus, checkpoint=checkpoint)
     log.info("agent %d: configured (%d neighbours%s)", agent, len(svc.neighbour_ids), ", leader" if svc.leader else "")
+    # the arm to the first trial's start, before the team can start it (no trial runs
+    # before this agent's token is up; a robot behind ROS 2 moves there)
+    svc.stepper.prepare()
     offset = clock_offset(bus, experiment)
     if offset is not None:
         svc.clock_offset, error = offset

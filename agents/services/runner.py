@@ -236,9 +236,11 @@ class TrialRunner:
             heard=sorted([j, s] for j, s in t.heard.items()),
         ))
 
-    def finish(self, samples: int | None, status: Ending) -> None:
+    def finish(self, samples: int | None, status: Ending, *, next_trial: bool = False) -> None:
         """End the trial after ``samples`` samples (the team's; None: as far as this
-        agent got, when there is no team to agree with), learn, checkpoint, report."""
+        agent got, when there is no team to agree with), learn, checkpoint, report.
+        ``next_trial``: another trial follows, the arm goes to its start before the report
+        (the coordinator starts no trial before every report is in)."""
         t, c = self.trial, self.config
         self.trial = None
         if t.pacer is not None:
@@ -249,6 +251,8 @@ class TrialRunner:
         self.profiles = learned_profiles(c, t.prof, t.prev, samples=keep, written=t.written, status=status)
         self.last_iteration = t.iteration
         self.checkpointer.save(c.run, t.iteration, self.profiles, self._before)
+        if next_trial:
+            self.stepper.prepare()
         timing = t.pacer.timing(self.clock_offset) if t.pacer is not None else None
         self.report = trial_report(c, iteration=t.iteration, nonce=t.nonce, samples=keep, status=status, base=t.base,
                                    traj=t.traj, profiles=self.profiles, timing=timing)

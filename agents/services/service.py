@@ -191,7 +191,7 @@ class AgentService:
             if msg.samples > t.samples:
                 self._drop("a trial end past the trial's samples")
                 return
-            self.runner.finish(msg.samples, msg.status)
+            self.runner.finish(msg.samples, msg.status, next_trial=True)
 
     def _on_state(self, key: str, msg: Message) -> None:
         if not isinstance(msg, AgentState):

@@ -63,8 +63,9 @@ def simulate(
             a.id: checkpoint_file(out, a.id) for a in experiment.agents} if out is not None else None)
     else:
         for a in experiment.agents:
-            AgentService(config=fetch_config(bus, experiment.name, a.id, timeout=0.0), bus=bus,
-                         checkpoint=checkpoint_file(out, a.id) if out is not None else None)
+            svc = AgentService(config=fetch_config(bus, experiment.name, a.id, timeout=0.0), bus=bus,
+                               checkpoint=checkpoint_file(out, a.id) if out is not None else None)
+            svc.stepper.prepare()  # the arm to the first trial's start (a robot behind ROS 2 moves there)
     # The tables built at configuration live for the whole run: keep them out of
     # the garbage collector's scans.
     gc.collect()

@@ -34,6 +34,13 @@ class Stepper:
         self.out = np.zeros((4, n))  # the next q, q', tau_l and gamma_hat
         self._work, self._Psi, self._dn = np.zeros((5, 3)), np.zeros((n, self.model.p)), np.zeros((3, n))
 
+    def prepare(self) -> None:
+        """Bring the arm to the next trial's start before it starts, if its plant moves
+        there itself (a robot behind ROS 2); the others start from it at sample 0."""
+        prepare = getattr(self.plant, "prepare", None)
+        if prepare is not None:
+            prepare(self.tables.x0[0], self.tables.x0[1])
+
     def step(self, t: Trial, s: int) -> Ending | None:
         """Sample s of trial t: writes t.traj[s], the profiles at s and :attr:`out`;
         returns None or why the trial cannot go on (a breach of the next state, or the

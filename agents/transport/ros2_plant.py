@@ -15,6 +15,11 @@ start q and q') and waits until the robot's joint_states are there, within
 ``start_tolerance`` rad: a lab's node takes the arm there (or a simulator resets),
 then the trial runs.
 
+The agent asks for the start before the trial starts (:meth:`Ros2Plant.prepare`: before
+it joins the team, and after each trial), so that the way there does not count against
+the neighbours' wait for its first state; at sample 0 one fresh state must say the
+robot is still there.
+
 A robot that does not answer within ``timeout`` (``start_timeout`` at the start), a
 JointState without the arm's joints, or one whose lists disagree in length, raises
 :class:`Ros2PlantError` naming the topic and the fix: the trial ends for the team
@@ -28,6 +33,7 @@ against 5 us to take a message; benchmarks/ros2_plant.py).
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 
@@ -38,6 +44,8 @@ from ..errors import DilicError
 MISSING = ("arm.plant = \"ros2\" needs ROS 2's Python client on the agent's host: pip install 'dilic[ros2]' "
            "(from a clone: make install), or source a ROS 2 installation that has rclpy, sensor_msgs and std_msgs")
 
+
+log = logging.getLogger(__name__)
 
 RESEND = 0.25  # [s] between requests of the start state
 
@@ -94,6 +102,7 @@ class Ros2Plant:
         self._index: np.ndarray | None = None
         self._q, self._qd = np.zeros(self.n), np.zeros(self.n)
         self._bad: str | None = None
+        self._prepared: bool | Ros2PlantError | None = None  # the last prepare's outcome, None: not since a trial
 
     # a JointState taken: the latest state, in the arm's joint order
 
@@ -155,17 +164,31 @@ class Ros2Plant:
         if self._bad:
             raise Ros2PlantError(self._bad)
 
-    def _to_start(self, q: np.ndarray, qd: np.ndarray) -> None:
+    def prepare(self, q: np.ndarray, qd: np.ndarray) -> None:
+        """Bring the robot to the next trial's start before that trial starts (the agent
+        calls this before it joins the team and after each trial, before its report), so
+        that the way there does not count against the neighbours' wait for this agent's
+        first state. A robot that does not get there ends the next trial at sample 0
+        with this error, at once."""
+        try:
+            self._to_start(q, qd, self.start_timeout)
+        except Ros2PlantError as err:
+            log.warning("the robot behind %s did not reach the next trial's start: %s", self.state_topic, err)
+            self._prepared = err
+        else:
+            self._prepared = True
+
+    def _to_start(self, q: np.ndarray, qd: np.ndarray, timeout: float) -> None:
         """Ask for the trial's start state, again every RESEND s (a subscriber whose
         discovery completes late gets it), until the robot is there and its effort
-        controller takes commands."""
+        controller takes commands (at most ``timeout`` s)."""
         self._drain()
         self._start_msg.header.stamp = self.node.get_clock().now().to_msg()
         self._start_msg.position = [float(x) for x in q]
         self._start_msg.velocity = [float(x) for x in qd]
         asked = self._received
         what = f"the start state was asked on {self.start_topic}"
-        deadline = time.monotonic() + self.start_timeout
+        deadline = time.monotonic() + timeout
         sent = -math.inf
         while True:
             now = time.monotonic()
@@ -181,10 +204,10 @@ class Ros2Plant:
                 if time.monotonic() < deadline:
                     continue
                 if self._received == asked:
-                    raise Ros2PlantError(self._silence(self.start_timeout, what)) from None
+                    raise Ros2PlantError(self._silence(timeout, what)) from None
                 far = int(np.argmax(np.abs(self._q - q)))
                 raise Ros2PlantError(
-                    f"the robot is not at the trial's start within {self.start_timeout:g} s: joint "
+                    f"the robot is not at the trial's start within {timeout:g} s: joint "
                     f"{self.joints[far]} at {self._q[far]:.6g} rad, the start is {q[far]:.6g} (tolerance "
                     f"{self.tolerance:g} rad); bring the arm to the start published on {self.start_topic} "
                     f"(arm.ros2: start_timeout, start_tolerance)") from None
@@ -193,20 +216,25 @@ class Ros2Plant:
             if self._command.get_subscription_count() > 0:
                 return
             if time.monotonic() > deadline:
-                raise Ros2PlantError(f"nothing takes commands on {self.command_topic} within {self.start_timeout:g} "
+                raise Ros2PlantError(f"nothing takes commands on {self.command_topic} within {timeout:g} "
                                      f"s: load and activate the robot's effort controller (docs/plants.md)")
             time.sleep(0.01)
 
     def step(self, s: int, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, qn: np.ndarray, qdn: np.ndarray) -> None:
+        wait = self.timeout
         if s == 0:
-            self._to_start(q, qd)
+            prepared, self._prepared = self._prepared, None
+            if isinstance(prepared, Ros2PlantError):
+                raise prepared
+            # prepared: the robot is there, one fresh state says it still is
+            wait = self.timeout if prepared else max(self.timeout, self.start_timeout)
+            self._to_start(q, qd, wait)
         if not all(math.isfinite(x) for x in tau):
             raise Ros2PlantError(f"the torque of sample {s} is not finite: not sent on {self.command_topic}")
         self._drain()
         self._msg.data = [float(x) for x in tau]
         self._command.publish(self._msg)
-        self._next_state(self.timeout if s else max(self.timeout, self.start_timeout),
-                         f"the torque of sample {s} was sent on {self.command_topic}")
+        self._next_state(wait, f"the torque of sample {s} was sent on {self.command_topic}")
         qn[:] = self._q
         qdn[:] = self._qd
 
