@@ -26,6 +26,7 @@ class TeamWatch:
         from dilic.agents.transport.zenoh_bus import ZenohBus, session_config
 
         self.bus = ZenohBus(session_config(connect=[endpoint]), open_timeout=10.0)
+        self.experiment = experiment
         self._lock = threading.Lock()
         self.statuses: dict[int, Status] = {}
         self.history: list[tuple[float, Status]] = []  # (time.monotonic() it came, status)
@@ -86,6 +87,17 @@ class TeamWatch:
                                      f"{sample}; the agents' last statuses: {seen}")
             time.sleep(0.02)
         return {i: self.status(i) for i in agents}
+
+    def wait_routed(self, timeout: float) -> None:
+        """Until the coordinator answers a status query: it has then taken this session's
+        subscriptions too (declared before the query, on the same link), so that what it
+        publishes from now on comes here. A query sent before the routes are up finds no
+        one and ends at once, without an answer."""
+        deadline = time.monotonic() + timeout
+        while not any(r.ok for r in self.bus.session.get(keys.team_status(self.experiment), timeout=1.0)):
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no coordinator answered a status query within {timeout} s")
+            time.sleep(0.05)
 
     def close(self) -> None:
         self.bus.close()

@@ -26,15 +26,23 @@ RELIABLE = {"congestion_control": zenoh.CongestionControl.BLOCK, "reliability": 
 LONG = ["--iterations", "2", "--dt", "0.002", "--set", 'trial_length={kind="fixed"}']  # 6000 samples a trial
 
 
-def team(procs, tmp_path, args):
+def team(procs, tmp_path, args) -> tuple:
+    """The coordinator, a watch of the test's own that the coordinator routes to (it sees
+    every trial start), then the agents."""
     port = free_port()
     co = procs.start("coordinator", *args, "--listen", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "run"),
                      "--verbose", name="co")
+    watch = TeamWatch(f"tcp/127.0.0.1:{port}")
+    try:
+        watch.wait_routed(60)
+    except BaseException:
+        watch.close()
+        raise
     for i in (1, 2):
         procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
                     "--listen", f"tcp/127.0.0.1:{free_port()}", "--checkpoint", str(tmp_path / f"agent-{i}.npz"),
                     name=f"agent{i}")
-    return co, f"tcp/127.0.0.1:{port}"
+    return co, watch
 
 
 def statuses(out):
@@ -43,8 +51,8 @@ def statuses(out):
 
 
 def test_oversized_and_malformed_messages_are_refused_undecoded_and_change_no_number(procs, tmp_path):
-    co, endpoint = team(procs, tmp_path, LONG)
-    with TeamWatch(endpoint) as watch:
+    co, watch = team(procs, tmp_path, LONG)
+    with watch:
         wait_until(lambda: "trial 1: started" in procs.log(co), 120, "trial 1")
         session = watch.bus.session
         # 1. a status query carrying 200 KiB (a status query carries nothing): no answer
@@ -99,8 +107,8 @@ def test_a_halt_that_blames_another_agent_names_its_sender(procs, tmp_path):
     """The probe's attack: a halt on agent 2's key whose cause is a safety stop of agent 1
     (agent 1's log shows no breach). The trial ends there (agent 2 said it stopped), but
     its record names agent 2, the sender, not agent 1; the next trial runs in full."""
-    co, endpoint = team(procs, tmp_path, LONG)
-    with TeamWatch(endpoint) as watch:
+    co, watch = team(procs, tmp_path, LONG)
+    with watch:
         watch.wait_at(1, 10, 120)
         # agent 2's credential reads the trial start: its nonce is known to it
         lie = Halted(experiment="paper", iteration=1, nonce=watch.nonce(1), agent=2, samples=5500, heard=[[1, 5500]], cause=Ending(
