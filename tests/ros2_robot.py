@@ -13,7 +13,7 @@ Its joint_states name the joints in reverse order and add a gripper's, as a
 joint_state_broadcaster may (``--names wrong``: other names; ``--short``: one velocity
 too few; ``--mute-at K``: the K-th command of the run gets no answer, as from a robot
 that stalls once; ``--settle S``: it is at a requested start S s after the request, and
-publishes nothing before, as an arm on its way there). Prints "ready" once its topics
+publishes nothing before, as an arm on its way there; at once if it is there already). Prints "ready" once its topics
 exist, and runs until it is ended (SIGTERM).
 """
 
@@ -65,11 +65,11 @@ def main() -> None:
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
         if stamp == state["start"] and (state["s"] > 0 or state["arrive"] is not None):
             return  # a resent request of a trial already running, or of a start it is on its way to
-        state["start"], state["s"] = stamp, 0
-        state["q"] = np.array(msg.position, dtype=float)
-        state["qd"] = np.array(msg.velocity, dtype=float)
-        if settle > 0:
-            state["arrive"] = time.monotonic() + settle
+        q, qd = np.array(msg.position, dtype=float), np.array(msg.velocity, dtype=float)
+        there = np.array_equal(q, state["q"]) and np.array_equal(qd, state["qd"])
+        state["start"], state["s"], state["q"], state["qd"] = stamp, 0, q, qd
+        if settle > 0 and not there:
+            state["arrive"] = time.monotonic() + settle  # on its way
         else:
             publish()
 
