@@ -345,6 +345,7 @@ class EarlyEnds:
     def first_error(self) -> tuple[int, str] | None:
         return self._first((ends.ERROR,))
 
+
 @dataclass
 class AgentTiming:
     """How one agent kept the periods of a paced run, over its trials."""
