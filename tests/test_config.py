@@ -163,8 +163,8 @@ def test_default_gain_a_ramp_on_request_and_the_exact_law():
 
 
 def test_eta_sigma_and_f_q_default_by_the_teams_arms_and_say_what_is_in_force(tmp_path):
-    """Two-link teams: eta_sigma 1, f_q 10 Hz; a team with a URDF arm: 4 and 20 Hz (the
-    real-arm suite's screen, docs/learning.md). config show prints the values in force,
+    """Two-link teams: eta_sigma 1, f_q 10 Hz; a team with a URDF arm: 4 and 0.04 / dt (20 Hz
+    at 2 ms, 40 Hz at 1 ms: the real-arm suite's screen, docs/learning.md). config show prints the values in force,
     which load back; a value given is kept; --exact-law is the paper's (0.1, no filter),
     from a results folder's config.toml too, where the defaults stand written out."""
     from dilic.agents.services.coordinator import agent_slice
@@ -172,10 +172,13 @@ def test_eta_sigma_and_f_q_default_by_the_teams_arms_and_say_what_is_in_force(tm
     three = Path(__file__).parent.parent / "examples" / "three_link.toml"
     two, urdf = config.load(None), config.load(three)
     assert (two.gains.eta_sigma, two.q_filter.f_q) == (1.0, 10.0)
-    assert (urdf.gains.eta_sigma, urdf.q_filter.f_q) == (4.0, 20.0)
+    assert (urdf.gains.eta_sigma, urdf.q_filter.f_q) == (4.0, 40.0)  # the example's dt, 1 ms
     text = urdf.to_toml()
-    assert 'eta_sigma = 4.0' in text and 'f_q = 20.0' in text
+    assert 'eta_sigma = 4.0' in text and 'f_q = 40.0' in text
     assert config.parse(tomllib.loads(text)) == urdf
+    slow = config.load(three, ["dt=0.002"])
+    assert (slow.gains.eta_sigma, slow.q_filter.f_q) == (4.0, 20.0)
+    assert config.load(None, ["dt=0.002"]).q_filter.f_q == 10.0
     given = config.load(three, ["gains.eta_sigma=2", "q_filter.f_q=15"])
     assert (given.gains.eta_sigma, given.q_filter.f_q) == (2.0, 15.0)
     for exp in (config.load(three, exact=True), config.load(None, exact=True)):
@@ -185,7 +188,7 @@ def test_eta_sigma_and_f_q_default_by_the_teams_arms_and_say_what_is_in_force(tm
     shown = config.load(tmp_path / "shown.toml", exact=True)
     assert (shown.gains.eta_sigma, shown.q_filter.f_q) == (0.1, 0.0)
     c = agent_slice(urdf, 1)
-    assert (c.eta_sigma, c.q_filter.f_q) == (4.0, 20.0)
+    assert (c.eta_sigma, c.q_filter.f_q) == (4.0, 40.0)
     assert agent_slice(two, 1).eta_sigma == 1.0
 
 

@@ -368,12 +368,14 @@ class QFilter(Strict):
     """Zero-phase low-pass of the learned profiles between trials (section 5b)."""
 
     # cut-off [Hz]; 0 = off, the paper's exact law. Omitted: F_Q_TWO_LINK for a team of
-    # two-link arms (ALGORITHM.md's 10 Hz), F_Q_URDF for a team with a URDF arm, whose
-    # light links need the faster start of a trial learned (docs/learning.md, Real arms)
+    # two-link arms (ALGORITHM.md's 10 Hz); F_Q_DT_URDF / dt for a team with a URDF arm
+    # (20 Hz at 2 ms, 40 Hz at 1 ms: one filter in samples), whose light links need the
+    # first samples of a trial learned (docs/learning.md, Real arms)
     f_q: float | None = Field(default=None, ge=0)
 
 
-F_Q_TWO_LINK, F_Q_URDF = 10.0, 20.0
+F_Q_TWO_LINK = 10.0
+F_Q_DT_URDF = 0.04  # f_q dt, the cut-off in cycles per sample, for a team with a URDF arm
 ETA_SIGMA_TWO_LINK, ETA_SIGMA_URDF = 1.0, 4.0
 
 
@@ -567,7 +569,7 @@ def _check_experiment(e: Experiment) -> None:
     # the defaults that depend on the team's arms, resolved here: config show prints them
     urdf = any(e.arm_of(a.id).model == "urdf" for a in e.agents)
     if e.q_filter.f_q is None:
-        object.__setattr__(e, "q_filter", QFilter(f_q=F_Q_URDF if urdf else F_Q_TWO_LINK))
+        object.__setattr__(e, "q_filter", QFilter(f_q=F_Q_DT_URDF / e.dt if urdf else F_Q_TWO_LINK))
     if e.gains.eta_sigma is None:
         object.__setattr__(e, "gains", e.gains.model_copy(
             update={"eta_sigma": ETA_SIGMA_URDF if urdf else ETA_SIGMA_TWO_LINK}))
