@@ -24,6 +24,12 @@ from . import chain, kernels
 
 _JIT = kernels._JIT
 
+# The law inlined into the loop (numba's IR inlining: the same arithmetic, without the
+# ~20 array arguments built and reference-counted per call); the services engine calls
+# kernels.law_filter_sample itself. Inlining the regressor and the plant's step as well
+# is faster still but costs ~90 s more of the first compile (docs/benchmarks.md).
+_law_filter_sample = njit(inline="always", **_JIT)(kernels.law_filter_sample.py_func)
+
 
 @njit(**_JIT)
 def team_chain_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains, rates, dt, alpha, theta, sigma, r,
@@ -39,9 +45,9 @@ def team_chain_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains
             Ps = Psi[i, :, :k]
             q, qd = X[i, 0], X[i, 1]
             chain.regressor_columns(chains[i], q, qd, cols[i, :k], inv[i, :k], Ps, works[i, 0])
-            kernels.law_filter_sample(s, X, i, nbr[a:b], w[a:b], wg[a:b], eps[a:b], lead[i], ref[i], tab[i],
-                                      gains[i], rates[i], dt, Ps, alpha[i], theta[i], sigma[i], r[i], traj[i],
-                                      Xn[i], dn[i])
+            _law_filter_sample(s, X, i, nbr[a:b], w[a:b], wg[a:b], eps[a:b], lead[i], ref[i], tab[i],
+                               gains[i], rates[i], dt, Ps, alpha[i], theta[i], sigma[i], r[i], traj[i],
+                               Xn[i], dn[i])
             chain.chain_rk4(chains[i], dt, s, q, qd, traj[i, s, 3], tab[i], Xn[i, 0], Xn[i, 1], works[i, 1])
         stop = False
         for i in range(N):
