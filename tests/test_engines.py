@@ -111,6 +111,37 @@ def test_a_stop_at_a_given_sample_ends_the_trial_there(engine, tmp_path):
     assert by_k[2] == {(700, "stopped: stop requested at sample 700")}
 
 
+def test_a_plant_whose_way_to_the_start_fails_ends_that_trial_as_an_error_and_the_run_goes_on(monkeypatch):
+    """A plant that moves to each trial's start itself (``prepare``, a robot behind ROS 2)
+    and fails there with any error: the next trial ends at sample 0 as an error that
+    names it, the report still goes out, and the trials after a good move complete."""
+    from dilic.agents import config
+    from dilic.agents.core import arms
+
+    real = arms.build
+
+    class Moving:  # fails on its 1st and 3rd way to a start: before trials 1 and 3
+        def __init__(self, inner):
+            self.inner, self.calls = inner, 0
+
+        def prepare(self, q, qd):
+            self.calls += 1
+            if self.calls in (1, 3):
+                raise RuntimeError("the driver's socket closed")
+
+        def step(self, *args):
+            self.inner.step(*args)
+
+    monkeypatch.setattr(arms, "build", lambda arm, dt, tab: (lambda m, p: (m, Moving(p)))(*real(arm, dt, tab)))
+    exp = config.load(EXAMPLES / "three_link.toml", ["iterations=4", "T=0.5", 'trial_length={kind="fixed"}'])
+    rows = simulate(experiment=exp, engine="services")
+    by_k = {k: {(r["samples"], r["status"]) for r in rows if r["iteration"] == k} for k in (1, 2, 3, 4)}
+    assert by_k[2] == by_k[4] == {(exp.samples, "complete")}
+    for k in (1, 3):
+        ((samples, status),) = by_k[k]
+        assert samples == 0 and status.startswith("error") and "RuntimeError: the driver's socket closed" in status
+
+
 @pytest.mark.parametrize("engine", ["team", "services"])
 def test_after_a_failed_trial_agents_keep_their_profiles_and_p_backs_off(engine, tmp_path):
     from dilic.protocol.messages import TrialStart

@@ -33,13 +33,23 @@ class Stepper:
         self.nbr = np.arange(1, 1 + m, dtype=np.int64)  # the neighbours' rows of X
         self.out = np.zeros((4, n))  # the next q, q', tau_l and gamma_hat
         self._work, self._Psi, self._dn = np.zeros((5, 3)), np.zeros((n, self.model.p)), np.zeros((3, n))
+        self._unprepared: Exception | None = None  # why the last prepare failed, raised at sample 0
 
     def prepare(self) -> None:
         """Bring the arm to the next trial's start before it starts, if its plant moves
-        there itself (a robot behind ROS 2); the others start from it at sample 0."""
+        there itself (a robot behind ROS 2); the others start from it at sample 0. A
+        failure is kept, not raised here (outside a trial, before the report): the next
+        trial ends at its sample 0 as an error naming it."""
         prepare = getattr(self.plant, "prepare", None)
-        if prepare is not None:
+        if prepare is None:
+            return
+        try:
             prepare(self.tables.x0[0], self.tables.x0[1])
+        except Exception as err:
+            log.exception("agent %d: the arm's way to the next trial's start failed", self.agent)
+            self._unprepared = err
+        else:
+            self._unprepared = None
 
     def step(self, t: Trial, s: int) -> Ending | None:
         """Sample s of trial t: writes t.traj[s], the profiles at s and :attr:`out`;
@@ -52,6 +62,9 @@ class Stepper:
         else:
             q, qd = X[0, 0], X[0, 1]
             try:
+                if s == 0 and self._unprepared is not None:
+                    err, self._unprepared = self._unprepared, None
+                    raise err
                 self.model.regressor(q, qd, self._Psi)
                 kernels.law_filter_sample(s, X, 0, self.nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains,
                                           t.rates, tb.dt, self._Psi, prof.alpha, prof.theta, prof.sigma, prof.r,
