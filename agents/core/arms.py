@@ -53,8 +53,8 @@ class Plant(Protocol):
 
         A plant may also have ``prepare(q, qd)``: bring the arm to the next trial's start
         (q, q') before that trial starts. The agent calls it before it joins the team and
-        after each trial, before its report; it must not raise (a robot that does not get
-        there raises at sample 0 of the next trial)."""
+        after each trial, before its report. What it raises is kept, not raised there:
+        the next trial ends at its sample 0 as an error naming it (``Stepper.prepare``)."""
 
 
 # the paper's two-link arm (compiled)
