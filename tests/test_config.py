@@ -165,8 +165,9 @@ def test_default_gain_a_ramp_on_request_and_the_exact_law():
 def test_eta_sigma_and_f_q_default_by_the_teams_arms_and_say_what_is_in_force(tmp_path):
     """Two-link teams: eta_sigma 1, f_q 10 Hz; a team with a URDF arm: 4 and 0.04 / dt (20
     Hz at 2 ms, 40 Hz at 1 ms: the real-arm suite's screen, docs/learning.md). config
-    show prints the values in force, which load back; a value given is kept; --exact-law is the paper's (0.1, no filter),
-    from a results folder's config.toml too, where the defaults stand written out."""
+    show prints the values in force, which load back; a value given is kept; --exact-law
+    is the paper's (0.1, no filter), from a results folder's config.toml too, where the
+    defaults stand written out."""
     from dilic.agents.services.coordinator import agent_slice
 
     three = Path(__file__).parent.parent / "examples" / "three_link.toml"

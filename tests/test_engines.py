@@ -132,7 +132,11 @@ def test_a_plant_whose_way_to_the_start_fails_ends_that_trial_as_an_error_and_th
         def step(self, *args):
             self.inner.step(*args)
 
-    monkeypatch.setattr(arms, "build", lambda arm, dt, tab: (lambda m, p: (m, Moving(p)))(*real(arm, dt, tab)))
+    def build(arm, dt, tab):
+        model, plant = real(arm, dt, tab)
+        return model, Moving(plant)
+
+    monkeypatch.setattr(arms, "build", build)
     exp = config.load(EXAMPLES / "three_link.toml", ["iterations=4", "T=0.5", 'trial_length={kind="fixed"}'])
     rows = simulate(experiment=exp, engine="services")
     by_k = {k: {(r["samples"], r["status"]) for r in rows if r["iteration"] == k} for k in (1, 2, 3, 4)}

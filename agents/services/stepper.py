@@ -46,7 +46,7 @@ class Stepper:
         try:
             prepare(self.tables.x0[0], self.tables.x0[1])
         except Exception as err:
-            log.exception("agent %d: the arm's way to the next trial's start failed", self.agent)
+            log.warning("agent %d: the arm's way to the next trial's start failed: %s", self.agent, err)
             self._unprepared = err
         else:
             self._unprepared = None

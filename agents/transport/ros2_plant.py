@@ -33,7 +33,6 @@ against 5 us to take a message; benchmarks/ros2_plant.py).
 
 from __future__ import annotations
 
-import logging
 import math
 import time
 
@@ -43,9 +42,6 @@ from ..errors import DilicError
 
 MISSING = ("arm.plant = \"ros2\" needs ROS 2's Python client on the agent's host: pip install 'dilic[ros2]' "
            "(from a clone: make install), or source a ROS 2 installation that has rclpy, sensor_msgs and std_msgs")
-
-
-log = logging.getLogger(__name__)
 
 RESEND = 0.25  # [s] between requests of the start state
 
@@ -102,7 +98,7 @@ class Ros2Plant:
         self._index: np.ndarray | None = None
         self._q, self._qd = np.zeros(self.n), np.zeros(self.n)
         self._bad: str | None = None
-        self._prepared: bool | Ros2PlantError | None = None  # the last prepare's outcome, None: not since a trial
+        self._prepared = False  # the robot reached the start in a prepare since the last trial
 
     # a JointState taken: the latest state, in the arm's joint order
 
@@ -168,15 +164,11 @@ class Ros2Plant:
         """Bring the robot to the next trial's start before that trial starts (the agent
         calls this before it joins the team and after each trial, before its report), so
         that the way there does not count against the neighbours' wait for this agent's
-        first state. A robot that does not get there ends the next trial at sample 0
-        with this error, at once."""
-        try:
-            self._to_start(q, qd, self.start_timeout)
-        except Ros2PlantError as err:
-            log.warning("the robot behind %s did not reach the next trial's start: %s", self.state_topic, err)
-            self._prepared = err
-        else:
-            self._prepared = True
+        first state. A robot that does not get there raises; the agent's Stepper keeps
+        the error and ends the next trial at sample 0 with it, at once."""
+        self._prepared = False
+        self._to_start(q, qd, self.start_timeout)
+        self._prepared = True
 
     def _to_start(self, q: np.ndarray, qd: np.ndarray, timeout: float) -> None:
         """Ask for the trial's start state, again every RESEND s (a subscriber whose
@@ -223,9 +215,7 @@ class Ros2Plant:
     def step(self, s: int, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, qn: np.ndarray, qdn: np.ndarray) -> None:
         wait = self.timeout
         if s == 0:
-            prepared, self._prepared = self._prepared, None
-            if isinstance(prepared, Ros2PlantError):
-                raise prepared
+            prepared, self._prepared = self._prepared, False
             # prepared: the robot is there, one fresh state says it still is
             wait = self.timeout if prepared else max(self.timeout, self.start_timeout)
             self._to_start(q, qd, wait)
