@@ -1,12 +1,14 @@
 """A ROS 2 node of its own (rclpy), for tests/test_ros2_bridge.py: subscribes to the
 given topics (TOPIC=TYPE, e.g. /dilic/paper/agent_1/joint_states=sensor_msgs/msg/JointState)
-reliable and transient-local, prints "ready", and when its stdin closes writes what it
-received, in the order it came, to OUT as JSON lines."""
+reliable and transient-local, prints "ready", and when its stdin closes takes what is
+still in its readers' caches, then writes what it received, in the order it came, to
+OUT as JSON lines."""
 
 import importlib
 import json
 import sys
 import threading
+import time
 
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -45,6 +47,14 @@ def main() -> None:
     print("ready", flush=True)
     while not done.is_set():
         ex.spin_once(timeout_sec=0.05)
+    # What the bridge waited to have acknowledged is in the reader's cache, not yet
+    # taken: take it until nothing more comes (1 s quiet, at most 10 s).
+    quiet_until, deadline = time.monotonic() + 1.0, time.monotonic() + 10.0
+    while time.monotonic() < min(quiet_until, deadline):
+        n = len(got)
+        ex.spin_once(timeout_sec=0.05)
+        if len(got) != n:
+            quiet_until = time.monotonic() + 1.0
     with open(out, "w") as f:
         for g in got:
             f.write(json.dumps(g) + "\n")

@@ -203,6 +203,31 @@ def test_a_plain_record_without_the_experiment_names_the_joints_from_the_states(
         assert [t for t, *_ in got] == [round(s * exp.dt * 1e9) for s in range(exp.samples)]  # trial 1's samples
 
 
+def test_a_trial_whose_report_never_came_gets_the_others_metrics_and_a_warning_naming_the_agent(tmp_path, caplog):
+    """A recorder (or `dilic ros2`) that never got agent 2's last report still writes
+    that trial's metrics, of agent 1 alone, when it closes, and says whose is missing."""
+    from dilic.protocol.messages import AgentReport
+
+    exp = experiment("iterations=2", "dt=0.002", "T=0.5", 'trial_length={kind="fixed"}')
+    team, seen = InMemoryBus(), InMemoryBus()  # the recorder sees what the team sends, but that report
+
+    def forward(key, msg):
+        if not (isinstance(msg, AgentReport) and msg.agent == 2 and msg.iteration == 2):
+            seen.publish(key, msg)
+            seen.poll()
+
+    team.subscribe(f"dilic/{exp.name}/**", forward)
+    rec = recording.Recorder(tmp_path / "ros2.mcap", exp.name, seen, experiment=exp, profile="ros2")
+    simulate(experiment=exp, out=tmp_path / "run", bus=team, engine="services")
+    with caplog.at_level("WARNING"):
+        rec.close()
+    assert [r.getMessage() for r in caplog.records if "no report" in r.getMessage()] == [
+        "trial 2: no report came from agent 2: its metrics are of the others only"]
+    want = [r for r in results.read(tmp_path / "run").rows if (r["iteration"], r["agent"]) != (2, 2)]
+    got = recording.recorded_metrics(tmp_path / "ros2.mcap")
+    assert metrics_csv(got) == metrics_csv(want) and len(want) == 3
+
+
 def test_ros2_topic_names_are_valid_for_any_experiment_name():
     from dilic.agents.results.ros2_profile import topic
 

@@ -18,11 +18,13 @@ PyPI); without them :func:`node` says how to install them.
 from __future__ import annotations
 
 import importlib
+import logging
 
 from ..errors import DilicError
 
 MISSING = ("dilic ros2 needs ROS 2's Python client: pip install 'dilic[ros2]' (from a clone: make install), "
            "or source a ROS 2 installation that has rclpy, sensor_msgs and std_msgs")
+log = logging.getLogger(__name__)
 DEPTH = 10000  # messages kept per topic for subscribers that come late
 
 
@@ -65,7 +67,9 @@ class Publishers:
         ``timeout`` s per topic), the publishers go."""
         from rclpy.duration import Duration
 
-        for pub in self._pubs.values():
-            pub.wait_for_all_acked(Duration(seconds=timeout))
+        for topic, pub in self._pubs.items():
+            if not pub.wait_for_all_acked(Duration(seconds=timeout)):
+                log.warning("%s: not every subscriber acknowledged what was published within %g s; "
+                            "the rest may not reach it", topic, timeout)
             self.node.destroy_publisher(pub)
         self._pubs.clear()

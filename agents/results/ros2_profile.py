@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import functools
 import json
+import logging
 import math
 import re
 
@@ -41,6 +42,8 @@ from dilic.protocol.messages import AgentConfig, AgentReport, AgentState, Messag
 from ..config.experiment import Experiment
 from ..core.arms import TWO_LINK_JOINTS
 from ..errors import DilicError
+
+log = logging.getLogger(__name__)
 
 PROFILE = "ros2"
 KEY_METADATA = "dilic.key"  # a String channel's dilic key (its topic is the key as a ROS 2 name)
@@ -200,6 +203,9 @@ class Ros2Channels:
     def close(self, time_ns: int, sequence: int) -> None:
         """Metrics of the trials some agent never reported (lost): from the reports that came."""
         for k in sorted(self._reports):
+            missing = sorted(set(a.id for a in self.exp.agents) - set(self._reports[k]))
+            log.warning("trial %d: no report came from agent%s %s: its metrics are of the others only",
+                        k, "s" if len(missing) > 1 else "", ", ".join(map(str, missing)))
             self._metrics(k, time_ns, sequence)
 
 

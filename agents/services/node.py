@@ -42,6 +42,11 @@ HISTORY = 30  # trials a team status carries (dilic watch draws them)
 IDLE = 0.02  # s an agent's loop sleeps between trials (a paced trial's t0 is START_LEAD after its start is sent)
 START_LEAD = 0.25  # s from a paced trial's start message to its t0 (8 agents on 2 cores need more than 0.1)
 DEFAULT_SPIN = 100e-6  # s of a paced sleep waited out awake (a wake-up from sleep is late by tens of us)
+# s an agent's session stays open after the experiment's end: Zenoh drops what a
+# link has not sent yet when its session closes, and a subscriber slower than the
+# team (a recorder, `dilic ros2` under load) may still be owed the agent's last states
+# and report (tests/test_ros2_bridge.py lost them under load without it)
+LINGER = 1.0
 OFFSET_WARN = 1e-3  # s of clock offset from the coordinator that an agent warns of
 
 
@@ -177,6 +182,10 @@ def run_agent(
             bus.drain()  # queue delivery: what came in
             with bus.lock:
                 svc.pace()
+    if svc.ended:  # what it sent last (its report) still reaches a slow subscriber
+        leave = time.monotonic() + LINGER
+        while not stop.is_set() and time.monotonic() < leave:
+            bus.idle(min(IDLE, max(0.0, leave - time.monotonic())))
     return svc
 
 
