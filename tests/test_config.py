@@ -162,12 +162,14 @@ def test_default_gain_a_ramp_on_request_and_the_exact_law():
     assert {x.gains.P_at(k, 2)[0] for k in (1, 5, 50)} == {12.0}
 
 
-def test_eta_sigma_and_f_q_default_by_the_teams_arms_and_say_what_is_in_force(tmp_path):
-    """Two-link teams: eta_sigma 1, f_q 10 Hz; a team with a URDF arm: 4 and 0.04 / dt (20
-    Hz at 2 ms, 40 Hz at 1 ms: the real-arm suite's screen, docs/learning.md). config
-    show prints the values in force, which load back; a value given is kept; --exact-law
-    is the paper's (0.1, no filter), from a results folder's config.toml too, where the
-    defaults stand written out."""
+def test_eta_sigma_f_q_and_loop_gain_default_by_the_teams_arms_and_say_what_is_in_force(tmp_path):
+    """Two-link teams: eta_sigma 1, f_q 10 Hz, loop_gain 0.11 at any dt; a team with a
+    URDF arm: 4, 40 Hz and 110 /s, within the per-sample values measured (0.11 and
+    40 Hz at 1 ms, 0.22 and 40 Hz at 2 ms, 0.22 and 20 Hz at 4 ms, 0.11 and 80 Hz at
+    0.5 ms: the real-arm suite's screens, docs/learning.md). config show prints the
+    values in force, which load back; a value given is kept; --exact-law is the
+    paper's (0.1, no filter, no bound), from a results folder's config.toml too, where
+    the defaults stand written out."""
     from dilic.agents.services.coordinator import agent_slice
 
     three = Path(__file__).parent.parent / "examples" / "three_link.toml"
@@ -177,13 +179,17 @@ def test_eta_sigma_and_f_q_default_by_the_teams_arms_and_say_what_is_in_force(tm
     text = urdf.to_toml()
     assert 'eta_sigma = 4.0' in text and 'f_q = 40.0' in text
     assert config.parse(tomllib.loads(text)) == urdf
-    slow = config.load(three, ["dt=0.002"])
-    assert (slow.gains.eta_sigma, slow.q_filter.f_q) == (4.0, 20.0)
-    assert config.load(None, ["dt=0.002"]).q_filter.f_q == 10.0
-    given = config.load(three, ["gains.eta_sigma=2", "q_filter.f_q=15"])
-    assert (given.gains.eta_sigma, given.q_filter.f_q) == (2.0, 15.0)
+    assert urdf.gains.loop_gain == 0.11 and 'loop_gain = 0.11' in text
+    at = lambda dt, base=three: config.load(base, [f"dt={dt}"])  # noqa: E731
+    assert [(at(dt).q_filter.f_q, at(dt).gains.loop_gain) for dt in (0.0005, 0.001, 0.002, 0.004)] == [
+        (80.0, 0.11), (40.0, 0.11), (40.0, 0.22), (20.0, 0.22)]
+    assert at(0.002).gains.eta_sigma == 4.0
+    assert [(at(dt, None).q_filter.f_q, at(dt, None).gains.loop_gain) for dt in (0.001, 0.002)] == [
+        (10.0, 0.11), (10.0, 0.11)]
+    given = config.load(three, ["gains.eta_sigma=2", "q_filter.f_q=15", "dt=0.002", "gains.loop_gain=0.15"])
+    assert (given.gains.eta_sigma, given.q_filter.f_q, given.gains.loop_gain) == (2.0, 15.0, 0.15)
     for exp in (config.load(three, exact=True), config.load(None, exact=True)):
-        assert (exp.gains.eta_sigma, exp.q_filter.f_q) == (0.1, 0.0)
+        assert (exp.gains.eta_sigma, exp.q_filter.f_q, exp.gains.loop_gain) == (0.1, 0.0, 0.0)
     (tmp_path / "shown.toml").write_text(text)  # the defaults written out, as in a results folder
     assert config.load(tmp_path / "shown.toml") == urdf
     shown = config.load(tmp_path / "shown.toml", exact=True)

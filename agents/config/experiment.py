@@ -279,8 +279,11 @@ class Gains(Strict):
     dt_ref: float = Field(default=0.0, ge=0)
     # A bound on each agent's loop gain per sample: alpha (P c_i (d_i + l_i) + Lambda) dt
     # <= loop_gain, applied as a lower alpha_max for the trial (c_i = 1 / (d_i + l_i)
-    # when normalised, else 1). 0: alpha_max alone. docs/learning.md says why 0.11.
-    loop_gain: float = Field(default=0.11, ge=0)
+    # when normalised, else 1). 0: alpha_max alone. Omitted: LOOP_GAIN (0.11) for a team
+    # of two-link arms; for a team with a URDF arm LOOP_RATE_URDF dt (110 /s: 0.11 at
+    # 1 ms, 0.22 at 2 ms), kept within the per-sample values measured (LOOP_GAIN_URDF).
+    # docs/learning.md says why.
+    loop_gain: float | None = Field(default=None, ge=0)
     # With an input scale from the inertia ("full", "inertia"): the bound takes the arm's
     # own gain along its way too, alpha (P c_i (d_i + l_i) + Lambda) dt lambda_i <= loop_gain,
     # lambda_i the largest eigenvalue of M(q)^-1 D over the agent's nominal path
@@ -368,15 +371,27 @@ class QFilter(Strict):
     """Zero-phase low-pass of the learned profiles between trials (section 5b)."""
 
     # cut-off [Hz]; 0 = off, the paper's exact law. Omitted: F_Q_TWO_LINK for a team of
-    # two-link arms (ALGORITHM.md's 10 Hz); F_Q_DT_URDF / dt for a team with a URDF arm
-    # (20 Hz at 2 ms, 40 Hz at 1 ms: one filter in samples), whose light links need the
-    # first samples of a trial learned (docs/learning.md, Real arms)
+    # two-link arms (ALGORITHM.md's 10 Hz); F_Q_URDF (40 Hz) for a team with a URDF arm,
+    # whose light links need the first samples of a trial learned, kept within the
+    # cut-offs per sample measured (F_Q_DT_URDF; docs/learning.md, Real arms)
     f_q: float | None = Field(default=None, ge=0)
 
 
 F_Q_TWO_LINK = 10.0
-F_Q_DT_URDF = 0.04  # f_q dt, the cut-off in cycles per sample, for a team with a URDF arm
+F_Q_URDF = 40.0  # [Hz] for a team with a URDF arm
+F_Q_DT_URDF = (0.04, 0.08)  # ... with f_q dt (cycles per sample) within these: measured at 1 and 2 ms
+LOOP_GAIN = 0.11  # per sample, for a team of two-link arms
+LOOP_RATE_URDF = 110.0  # [1/s] loop_gain / dt for a team with a URDF arm
+LOOP_GAIN_URDF = (0.11, 0.22)  # ... with loop_gain within these: measured at 1 and 2 ms
 ETA_SIGMA_TWO_LINK, ETA_SIGMA_URDF = 1.0, 4.0
+
+
+def urdf_defaults(dt: float) -> tuple[float, float]:
+    """f_q [Hz] and loop_gain of a team with a URDF arm at sample time ``dt``: 40 Hz
+    and 110 /s, each kept within the per-sample values measured at 1 and 2 ms (so
+    40 Hz and 0.11 at 1 ms, 40 Hz and 0.22 at 2 ms, 20 Hz and 0.22 at 4 ms)."""
+    f_q = min(max(F_Q_URDF, F_Q_DT_URDF[0] / dt), F_Q_DT_URDF[1] / dt)
+    return f_q, min(max(LOOP_RATE_URDF * dt, LOOP_GAIN_URDF[0]), LOOP_GAIN_URDF[1])
 
 
 def _paper_agents() -> list[AgentSpec]:
@@ -568,11 +583,14 @@ def _check_experiment(e: Experiment) -> None:
         )
     # the defaults that depend on the team's arms, resolved here: config show prints them
     urdf = any(e.arm_of(a.id).model == "urdf" for a in e.agents)
+    f_q, loop_gain = urdf_defaults(e.dt) if urdf else (F_Q_TWO_LINK, LOOP_GAIN)
     if e.q_filter.f_q is None:
-        object.__setattr__(e, "q_filter", QFilter(f_q=F_Q_DT_URDF / e.dt if urdf else F_Q_TWO_LINK))
+        object.__setattr__(e, "q_filter", QFilter(f_q=f_q))
     if e.gains.eta_sigma is None:
         object.__setattr__(e, "gains", e.gains.model_copy(
             update={"eta_sigma": ETA_SIGMA_URDF if urdf else ETA_SIGMA_TWO_LINK}))
+    if e.gains.loop_gain is None:
+        object.__setattr__(e, "gains", e.gains.model_copy(update={"loop_gain": loop_gain}))
     if e.q_filter.f_q > 0 and not 2 * e.q_filter.f_q * e.dt < 1:
         raise ValueError(
             f"q_filter.f_q = {e.q_filter.f_q} Hz is at or above the Nyquist frequency "
