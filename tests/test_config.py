@@ -199,6 +199,25 @@ def test_eta_sigma_f_q_and_loop_gain_default_by_the_teams_arms_and_say_what_is_i
     assert agent_slice(two, 1).eta_sigma == 1.0
 
 
+def test_start_line_is_6_ms_for_a_team_with_a_urdf_arm_0_for_two_link_arms_and_off_in_the_exact_law(tmp_path):
+    """gains.start_line: theta's first 6 ms continue the line after them, for a team
+    with a URDF arm (the real-arm suite's screen, docs/learning.md); two-link teams
+    keep the law of before. It reaches the agents (and so every engine) as seconds;
+    a value under half a sample is refused, naming what to give."""
+    from dilic.agents.services.coordinator import agent_slice
+
+    three = Path(__file__).parent.parent / "examples" / "three_link.toml"
+    urdf, two = config.load(three), config.load(None)
+    assert (urdf.gains.start_line, two.gains.start_line) == (0.006, 0.0)
+    assert 'start_line = 0.006' in urdf.to_toml()
+    assert config.load(three, ["dt=0.002"]).gains.start_line == 0.006  # a time: 3 samples at 2 ms, 6 at 1 ms
+    assert agent_slice(urdf, 1).start_line == 0.006 and agent_slice(two, 1).start_line == 0.0
+    assert config.load(None, ["gains.start_line=0.004"]).gains.start_line == 0.004  # given: kept
+    assert config.load(three, exact=True).gains.start_line == 0.0
+    with pytest.raises(ConfigError, match=r"start_line = 0.0004 s is less than half a sample at dt = 0.001 s"):
+        config.load(three, ["gains.start_line=0.0004"])
+
+
 def test_the_exact_law_has_none_of_the_defaults_additions_and_the_papers_rates():
     d, x = config.load(None).gains, config.load(None, exact=True).gains
     assert d.estimate and d.hold_start and d.normalise and d.loop_gain > 0

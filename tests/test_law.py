@@ -192,6 +192,29 @@ def test_hold_start_gives_sample_0_the_profiles_of_sample_1():
         np.testing.assert_array_equal(arr, before.arrays()[name], err_msg=name)
 
 
+def test_start_line_continues_thetas_line_through_the_two_samples_after_the_start_and_leaves_the_rest():
+    prof = random_profiles(np.random.default_rng(5), 12)
+    before = prof.copy()
+    law.start_line(prof, executed=9, samples=3, bound=1e9)
+    th, b = prof.theta, before.theta
+    for s in range(3):  # on the line through samples 3 and 4, one step back per sample
+        np.testing.assert_allclose(th[s], b[3] + (3 - s) * (b[3] - b[4]), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(th[3:], b[3:])
+    for name in ("alpha", "sigma", "r"):  # theta alone
+        np.testing.assert_array_equal(prof.arrays()[name], before.arrays()[name], err_msg=name)
+    # clipped to theta's bound, as every learned theta is
+    steep = before.copy()
+    steep.theta[3], steep.theta[4] = 0.9, -0.9
+    law.start_line(steep, executed=9, samples=3, bound=2.0)
+    np.testing.assert_array_equal(steep.theta[:3], 2.0)
+    # a trial too short to have the two samples after the start: nothing to draw the line from
+    short = before.copy()
+    law.start_line(short, executed=4, samples=3, bound=1e9)
+    np.testing.assert_array_equal(short.theta, b)
+    law.start_line(short, executed=9, samples=0, bound=1e9)  # off
+    np.testing.assert_array_equal(short.theta, b)
+
+
 def test_extend_gives_the_samples_no_trial_reached_the_profiles_of_the_last_one_that_ran():
     prof = random_profiles(np.random.default_rng(4), 10)
     before = prof.copy()
@@ -217,3 +240,28 @@ def test_a_checkpoint_keeps_how_far_its_profiles_were_learned(tmp_path):
     got = load_checkpoint(tmp_path / "cp.npz")
     assert (got.profiles.reach, got.before.reach) == (13, 9)
     assert p.copy().reach == 13
+
+
+def test_an_agent_of_a_urdf_team_keeps_thetas_first_6_ms_on_the_line_after_each_trial():
+    """The runner's end of a trial (both engines call it): filter, hold_start, then
+    start_line, which a team with a URDF arm has by default (6 samples at 1 ms)."""
+    from pathlib import Path
+
+    from dilic.agents import config
+    from dilic.agents.core import ends
+    from dilic.agents.services.coordinator import agent_slice
+    from dilic.agents.services.runner import learned_profiles
+
+    three = Path(__file__).parent.parent / "examples" / "three_link.toml"
+    rng = np.random.default_rng(6)
+    for sl, exp in ((True, config.load(three)), (False, config.load(three, ["gains.start_line=0"]))):
+        c = agent_slice(exp, 1)
+        S, n, p = 400, exp.n, len(c.arm.columns)
+        prev = Profiles.initial(S, n, p)
+        prof = Profiles(alpha=rng.uniform(0.5, 2, S), theta=rng.uniform(-1, 1, (S, p)),
+                        sigma=rng.uniform(-1, 1, (S, n)), r=rng.uniform(-1, 1, (S, n)))
+        kept = learned_profiles(c, prof, prev, samples=300, written=300, status=ends.COMPLETED)
+        th = kept.theta
+        on_line = np.allclose(th[:6], th[6] + np.arange(6, 0, -1)[:, None] * (th[6] - th[7]), rtol=1e-9, atol=1e-12)
+        assert on_line == sl
+        np.testing.assert_array_equal(kept.sigma[0], kept.sigma[1])  # hold_start for the others, as before

@@ -309,6 +309,14 @@ class Gains(Strict):
     # never learns at sample 0 (gamma(0) = delta(0) = 0 from the aligned start), which
     # left a kick at the start of every trial. false: the paper's law.
     hold_start: bool = True
+    # After each trial (and hold_start), theta_hat at the samples of the trial's first
+    # start_line seconds continues the straight line through its two samples after them
+    # (clipped to bounds.theta). Those samples are learned from the start transient that
+    # their own torque makes one sample later; on light wrists their theta swung away
+    # and kept the transient going. 0: off (the paper's law). Omitted: START_LINE_URDF
+    # (6 ms) for a team with a URDF arm, START_LINE_TWO_LINK for two-link arms.
+    # docs/learning.md, "The start of the trial", has the measurements.
+    start_line: float | None = Field(default=None, ge=0)
     # After a trial longer than any before it, the samples beyond it (which no trial
     # has reached: they hold the initial profiles) take the profiles of its last
     # sample. Without it, each trial that ran further than the others before it had
@@ -384,6 +392,7 @@ LOOP_GAIN = 0.11  # per sample, for a team of two-link arms
 LOOP_RATE_URDF = 110.0  # [1/s] loop_gain / dt for a team with a URDF arm
 LOOP_GAIN_URDF = (0.11, 0.22)  # ... with loop_gain within these: measured at 1 and 2 ms
 ETA_SIGMA_TWO_LINK, ETA_SIGMA_URDF = 1.0, 4.0
+START_LINE_TWO_LINK, START_LINE_URDF = 0.0, 0.006  # [s]
 
 
 def urdf_defaults(dt: float) -> tuple[float, float]:
@@ -591,6 +600,14 @@ def _check_experiment(e: Experiment) -> None:
             update={"eta_sigma": ETA_SIGMA_URDF if urdf else ETA_SIGMA_TWO_LINK}))
     if e.gains.loop_gain is None:
         object.__setattr__(e, "gains", e.gains.model_copy(update={"loop_gain": loop_gain}))
+    if e.gains.start_line is None:
+        object.__setattr__(e, "gains", e.gains.model_copy(
+            update={"start_line": START_LINE_URDF if urdf else START_LINE_TWO_LINK}))
+    if 0 < e.gains.start_line and round(e.gains.start_line / e.dt) < 1:
+        raise ValueError(
+            f"gains.start_line = {e.gains.start_line} s is less than half a sample at dt = {e.dt} s: "
+            f"give 0 (off) or at least {e.dt}"
+        )
     if e.q_filter.f_q > 0 and not 2 * e.q_filter.f_q * e.dt < 1:
         raise ValueError(
             f"q_filter.f_q = {e.q_filter.f_q} Hz is at or above the Nyquist frequency "
@@ -759,6 +776,7 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["backoff"] = 1.0
         gains["estimate"] = False
         gains["hold_start"] = False
+        gains["start_line"] = 0.0
         gains["extend"] = False
         gains["input_scale"] = "unit"
         gains["theta0"] = "zero"

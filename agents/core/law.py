@@ -64,6 +64,27 @@ def hold_start(profiles: Profiles, executed: int) -> None:
             arr[0] = arr[1]
 
 
+def start_line(profiles: Profiles, executed: int, samples: int, bound: float) -> None:
+    """theta_hat at samples 0 .. ``samples`` - 1 continues the straight line through its
+    values at ``samples`` and ``samples`` + 1, in place (``gains.start_line``, after
+    ``hold_start``), clipped to +-``bound`` (``bounds.theta``). Skipped unless the trial
+    ran at least ``samples`` + 2 samples.
+
+    The trial's first samples are learned late: the error the torque of sample s
+    makes shows at s + 1, the law learns sample s from the error at s, and nothing
+    before sample 0 learns for it. On light wrists the theta of those samples, learned
+    from that start transient, swung far from the following samples' (team 17 of the
+    real-arm suite: 0.67 over 8 samples at 2 ms) and kept the transient going, trial
+    after trial. The line through the samples just after the start is what a smooth
+    profile would hold there (docs/learning.md, "The start of the trial")."""
+    if samples < 1 or executed < samples + 2:
+        return
+    theta = profiles.theta
+    for s in range(samples - 1, -1, -1):  # each sample, going back, continues the line of the two after it
+        theta[s] = 2.0 * theta[s + 1] - theta[s + 2]
+    np.clip(theta[:samples], -bound, bound, out=theta[:samples])
+
+
 def extend(profiles: Profiles, executed: int) -> None:
     """Samples beyond ``executed`` take the profiles of its last sample, in place
     (``gains.extend``, after a trial longer than any before it).

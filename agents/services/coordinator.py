@@ -123,7 +123,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         leader=leader,
         **exp.gains.rates_at(exp.dt), normalise=exp.gains.normalise,
         loop_gain=loop_gain, revert=exp.gains.revert, estimate=exp.gains.estimate,
-        hold_start=exp.gains.hold_start, extend=exp.gains.extend,
+        hold_start=exp.gains.hold_start, start_line=exp.gains.start_line, extend=exp.gains.extend,
         input_scale=None if scale == "unit" else scale, input_matrix=matrix,
         theta0=theta0,
         bounds=Bounds(**exp.bounds.model_dump()), q_filter=QFilter(f_q=exp.q_filter.f_q),

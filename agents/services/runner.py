@@ -18,7 +18,7 @@ from dilic.protocol.messages import AgentConfig, AgentReport, AgentState, Ending
 
 from ..core import ends, tables
 from ..core.impedance import split
-from ..core.law import Profiles, end_trial, extend, hold_start, q_filter
+from ..core.law import Profiles, end_trial, extend, hold_start, q_filter, start_line
 from ..core.pacing import Pacer
 from ..transport.bus import Bus
 from .checkpointer import Checkpointer
@@ -40,6 +40,8 @@ def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples:
     q_filter(prof, samples, c.q_filter.f_q, c.dt)
     if c.hold_start:
         hold_start(prof, samples)
+    if c.start_line > 0:
+        start_line(prof, samples, round(c.start_line / c.dt), c.bounds.theta)
     if c.extend and samples > prev.reach:
         extend(prof, samples)
     prof.reach = max(prev.reach, samples)
