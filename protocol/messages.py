@@ -204,7 +204,7 @@ class AgentConfig:
     revert: bool = False  # after a trial that ended on a safety stop or divergence, keep the profiles before it
     estimate: bool = False  # learn from gamma_hat (the agent's estimate of its gamma_i) instead of c_i delta_i
     hold_start: bool = False  # after a trial, the profiles at sample 0 take the values at sample 1
-    start_line: float = 0.0  # [s] after a trial, theta of the samples before it continues the line of the two after; 0: off
+    start_line: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0  # [s] after a trial, theta of the samples before it continues the line of the two after; 0: off
     extend: bool = False  # after a trial longer than any before, the samples beyond it take its last sample's profiles
     theta0: FloatVec | None = None  # theta_hat before the first trial at every sample (None: zeros)
     input_scale: FloatVec | None = None  # D (n,): the law's torque is D times the paper's; None: 1

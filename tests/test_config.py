@@ -216,6 +216,9 @@ def test_start_line_is_6_ms_for_a_team_with_a_urdf_arm_0_for_two_link_arms_and_o
     assert config.load(three, exact=True).gains.start_line == 0.0
     with pytest.raises(ConfigError, match=r"start_line = 0.0004 s is less than half a sample at dt = 0.001 s"):
         config.load(three, ["gains.start_line=0.0004"])
+    for bad in ("inf", "nan", "-0.001"):
+        with pytest.raises(ConfigError, match=r"gains\.start_line"):
+            config.load(three, [f"gains.start_line={bad}"])
 
 
 def test_the_exact_law_has_none_of_the_defaults_additions_and_the_papers_rates():

@@ -188,3 +188,18 @@ def test_a_chunk_that_holds_a_chunk_or_says_too_few_parts_is_refused():
         decode(lone)
     assert isinstance(decode(msgpack.packb({"v": PROTOCOL_VERSION, "kind": "chunk", "id": 1, "index": 0, "count": 2,
                                             "data": b"x"})), Chunk)
+
+
+def test_an_agent_config_whose_start_line_is_not_a_finite_time_is_refused():
+    """An agent rounds start_line / dt at the end of each trial: inf would stop it there."""
+    from pathlib import Path
+
+    from dilic.agents import config
+    from dilic.agents.services.coordinator import agent_slice
+
+    c = agent_slice(config.load(Path(__file__).parent.parent / "examples" / "three_link.toml"), 1)
+    assert decode(encode(c)).start_line == 0.006
+    for bad in (math.inf, math.nan, -0.001):
+        c.start_line = bad
+        with pytest.raises(ProtocolError, match="agent_config: start_line"):
+            decode(encode(c))

@@ -316,7 +316,7 @@ class Gains(Strict):
     # and kept the transient going. 0: off (the paper's law). Omitted: START_LINE_URDF
     # (6 ms) for a team with a URDF arm, START_LINE_TWO_LINK for two-link arms.
     # docs/learning.md, "The start of the trial", has the measurements.
-    start_line: float | None = Field(default=None, ge=0)
+    start_line: float | None = Field(default=None, ge=0, allow_inf_nan=False)
     # After a trial longer than any before it, the samples beyond it (which no trial
     # has reached: they hold the initial profiles) take the profiles of its last
     # sample. Without it, each trial that ran further than the others before it had
