@@ -595,14 +595,11 @@ def _check_experiment(e: Experiment) -> None:
     f_q, loop_gain = urdf_defaults(e.dt) if urdf else (F_Q_TWO_LINK, LOOP_GAIN)
     if e.q_filter.f_q is None:
         object.__setattr__(e, "q_filter", QFilter(f_q=f_q))
-    if e.gains.eta_sigma is None:
-        object.__setattr__(e, "gains", e.gains.model_copy(
-            update={"eta_sigma": ETA_SIGMA_URDF if urdf else ETA_SIGMA_TWO_LINK}))
-    if e.gains.loop_gain is None:
-        object.__setattr__(e, "gains", e.gains.model_copy(update={"loop_gain": loop_gain}))
-    if e.gains.start_line is None:
-        object.__setattr__(e, "gains", e.gains.model_copy(
-            update={"start_line": START_LINE_URDF if urdf else START_LINE_TWO_LINK}))
+    by_team = {"eta_sigma": ETA_SIGMA_URDF if urdf else ETA_SIGMA_TWO_LINK, "loop_gain": loop_gain,
+               "start_line": START_LINE_URDF if urdf else START_LINE_TWO_LINK}
+    omitted = {name: v for name, v in by_team.items() if getattr(e.gains, name) is None}
+    if omitted:
+        object.__setattr__(e, "gains", e.gains.model_copy(update=omitted))
     if 0 < e.gains.start_line and round(e.gains.start_line / e.dt) < 1:
         raise ValueError(
             f"gains.start_line = {e.gains.start_line} s is less than half a sample at dt = {e.dt} s: "
