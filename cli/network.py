@@ -78,13 +78,13 @@ def _logging(verbose: bool, coordinator: bool = False) -> None:
 
 @contextmanager
 def _bus(zenoh_config: Path | None, listen: list[str] | None, connect: list[str] | None, mode: str | None = None,
-         open_timeout: float = 0.0, lowlatency: bool = False):
+         open_timeout: float = 0.0, lowlatency: bool = False, delivery: str | None = None):
     from dilic.agents.transport.zenoh_bus import ZenohBus, session_config  # zenoh only where a command needs it
 
     try:
         conf = session_config(zenoh_config=zenoh_config, listen=listen or (), connect=connect or (), mode=mode,
                               lowlatency=lowlatency)
-        bus = ZenohBus(conf, open_timeout=open_timeout)
+        bus = ZenohBus(conf, open_timeout=open_timeout, delivery=delivery)
     except DilicError as err:
         fail(str(err))
     try:
@@ -512,7 +512,7 @@ def record(
 
     writable_file("--out", out)
     _check_profile("--out", out, profile)
-    with _graceful() as stop, _bus(zenoh_config, listen, connect, mode) as bus:
+    with _graceful() as stop, _bus(zenoh_config, listen, connect, mode, delivery=FOLLOW_DELIVERY) as bus:
         try:
             rec = Recorder(out, experiment, bus, profile=profile)
         except DilicError as err:
@@ -521,6 +521,13 @@ def record(
                       "trial start (it carries dt)")
         _follow(bus, rec, experiment, stop, duration, "recorded")
     console.print(f"recorded {rec.messages} messages to {out}")
+
+
+# A follower (`dilic record`, `dilic ros2`) takes messages off the network as they come
+# and writes them from its own loop: written from zenoh's callback thread, a slow
+# writer (rclpy's publish under load) held the links' reads back, and an agent whose
+# session closed after its linger lost its last report on the way.
+FOLLOW_DELIVERY = "queue"
 
 
 def _follow(bus, rec, experiment: str, stop: threading.Event, duration: float | None, done: str) -> None:
@@ -583,7 +590,7 @@ def ros2(
         fail(str(err))
     pubs, wrong = ros2_bridge.Publishers(ros_node, depth), []
     try:
-        with _graceful() as stop, _bus(zenoh_config, listen, connect, mode) as bus:
+        with _graceful() as stop, _bus(zenoh_config, listen, connect, mode, delivery=FOLLOW_DELIVERY) as bus:
             if exp is not None:  # the metrics are the team's only if its trials are this experiment's
                 def check(key, msg):
                     if isinstance(msg, TrialStart) and (msg.dt, msg.nominal) != (exp.dt, exp.samples):

@@ -22,6 +22,7 @@ from .procs import free_port, read_line, wait_until
 pytestmark = pytest.mark.integration
 
 LISTENER = Path(__file__).parent / "ros2_listener.py"
+SLOW_BRIDGE = Path(__file__).parent / "slow_ros2.py"
 
 
 def test_a_ros2_node_receives_the_teams_joint_states_and_metrics_in_order(ros_domain, procs, tmp_path):
@@ -38,7 +39,10 @@ def test_a_ros2_node_receives_the_teams_joint_states_and_metrics_in_order(ros_do
         co = procs.start("coordinator", *args, "--no-plots", "--trial-dtype", "float64", "--listen",
                          f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "run"), name="coordinator")
         # with the coordinator's experiment: the metrics too
-        bridge = procs.start("ros2", *args, "--connect", f"tcp/127.0.0.1:{port}", name="bridge")
+        # a bridge slower than the team (rclpy's publish under load): it still gets every
+        # agent's last report, though the agents close their sessions soon after the end
+        bridge = procs.start("ros2", *args, "--connect", f"tcp/127.0.0.1:{port}", name="bridge",
+                             program=[sys.executable, str(SLOW_BRIDGE)])
         wait_until(lambda: "the coordinator of 'paper' is reached" in procs.log(bridge), 30,
                    "the bridge to reach the team")
         agents = [procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
@@ -75,6 +79,6 @@ def test_a_ros2_node_receives_the_teams_joint_states_and_metrics_in_order(ros_do
         np.testing.assert_array_equal(np.array(stamps), np.concatenate(want_t))
     rms = [m["data"] for m in lines if m["topic"] == "/dilic/paper/agent_2/metrics/gamma_rms"]
     rows = [r for r in run.rows if r["agent"] == 2]
-    assert rms == [float(r["gamma_rms"]) for r in rows]
+    assert rms == [float(r["gamma_rms"]) for r in rows], procs.log(bridge)
     starts = [json.loads(m["data"]) for m in lines if m["topic"] == "/dilic/paper/trial/start"]
     assert [s["iteration"] for s in starts] == [1, 2]
