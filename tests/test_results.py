@@ -152,3 +152,32 @@ def test_a_paced_runs_timing_columns_read_back_and_sum_up_per_agent(tmp_path):
     mat = mat_contents(Results(out=tmp_path, experiment=exp, rows=back))["metrics"]
     assert list(mat["missed_periods"][2:]) == [2.0, 4.0, 3.0, 6.0]
     assert timing([dict(iteration=1, agent=1, **base)]) == []  # an unpaced run has no timing
+
+
+def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_todays_default(tmp_path):
+    """A results folder's config.toml holds every value in force; one written before
+    gains.start_line (whose default changed a URDF team's law) lacks it. Resumed, it
+    goes on without the line, as it ran, where today's default would give 6 ms."""
+    import hashlib
+    from pathlib import Path
+
+    from dilic.agents import config
+
+    three = Path(__file__).parent.parent / "examples" / "three_link.toml"
+    exp = config.load(three, ["iterations=2", "T=0.2", "trial_length={kind=\"uniform\", low=0.1, high=0.2}"])
+    assert exp.gains.start_line == 0.006
+    out = tmp_path / "run"
+    simulate(experiment=exp, out=out)
+    lines = (out / "manifest.jsonl").read_text().splitlines(keepends=True)
+    (out / "manifest.jsonl").write_text("".join(lines[:2]))  # trial 2 not recorded
+    assert ResultsWriter.resume(out).exp.gains.start_line == 0.006  # written today: as it is
+    text = (out / "config.toml").read_text()
+    old = "".join(line for line in text.splitlines(keepends=True) if not line.startswith("start_line"))
+    assert old != text
+    (out / "config.toml").write_text(old)  # as a dilic of before start_line wrote it
+    head = json.loads(lines[0])
+    head["config_sha256"] = hashlib.sha256(old.encode()).hexdigest()
+    (out / "manifest.jsonl").write_text(json.dumps(head) + "\n" + lines[1])
+    w = ResultsWriter.resume(out)
+    assert w.exp.gains.start_line == 0.0 and read(out).experiment.gains.start_line == 0.0
+    assert w.exp.gains.model_copy(update={"start_line": 0.006}) == exp.gains  # nothing else differs

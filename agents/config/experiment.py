@@ -804,11 +804,24 @@ def _arm_tables(data: dict[str, Any]) -> list[dict[str, Any]]:
     return [t for t in tables if isinstance(t, dict)]
 
 
+# Settings whose default changed the law when they came, by table: a results folder's
+# config.toml (which holds every value in force) written before one of them lacks it,
+# and its run ran with the value given here (the law before the setting). Read with
+# today's default instead, a resumed run would go on with another law than it began.
+ADDED_LATER = {"gains": {"start_line": 0.0}}
+
+
 def load_text(text: str, base: Path) -> Experiment:
     """The experiment of a TOML text whose model files are relative to ``base`` (a
-    results folder's config.toml, its files copied beside it)."""
+    results folder's config.toml, its files copied beside it), as the run ran: a
+    setting of :data:`ADDED_LATER` it lacks (a folder written before it) takes the
+    value of the law before it, not today's default."""
     data = tomllib.loads(text)
     _resolve_files(data, base)
+    for table, fields in ADDED_LATER.items():
+        t = data.setdefault(table, {})
+        for name, before in fields.items():
+            t.setdefault(name, before)
     return parse(data)
 
 
