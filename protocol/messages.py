@@ -32,7 +32,7 @@ from dilic.agents.core.signals import Signal
 # 13: an arm slice may name a robot behind ROS 2 (plant "ros2", ArmSlice.ros2); a state carries the torque
 #     of the sample before (tau, for tools: ROS 2's JointState effort)
 # 14: an agent's configuration carries start_line (theta's first samples continue the line after them)
-PROTOCOL_VERSION = 14
+PROTOCOL_VERSION = 15
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -209,6 +209,9 @@ class AgentConfig:
     theta0: FloatVec | None = None  # theta_hat before the first trial at every sample (None: zeros)
     input_scale: FloatVec | None = None  # D (n,): the law's torque is D times the paper's; None: 1
     input_matrix: list[FloatVec] | None = None  # a full D (n, n) (input_scale then holds its diagonal)
+    # D along the path: at each sample M(q) of the agent's own pose there in the last trial
+    # that reached it (taken every 10 ms); input_matrix, M at the start pose, where none did
+    input_path: bool = False
     bounds: Bounds
     q_filter: QFilter
 

@@ -242,7 +242,7 @@ def test_a_bad_value_is_refused_in_dilics_words_not_pydantics():
     cases = {
         "gains.P=abc": "gains.P: 'abc' is not valid here; give a number or a list of numbers",
         'gains.input_scale="foo"': "gains.input_scale: 'foo' is not valid here; give one of 'unit', 'inertia', "
-                                   "'full' or a list of numbers",
+                                   "'full', 'path' or a list of numbers",
         "iterations=abc": "iterations: 'abc' is not a whole number",
         "gains.normalise=3": "gains.normalise: 3 is not true or false",
         'arm.model="x"': "arm.model: 'x' is not one of: 'two_link', 'urdf'",

@@ -28,6 +28,9 @@ TEAMS = {
               "agents=[{id=1, offset=[0.1, 0.1]}, {id=2, offset=[0.2, 0.2]}, {id=3, offset=[0.0, 0.3]},"
               " {id=4, offset=[0.3, 0.0]}, {id=5, offset=[0.1, 0.2]}]",
               "edges=[[1, 2], [2, 3], [3, 4], [4, 5]]", "leaders=[3]"],
+    # the two-link arm with its input scale along its path (the fused kernel, a D per sample)
+    "paper-path": ["iterations=3", "dt=0.002", "seed=5", "T=4.0", 'trial_length={kind="uniform", low=2.0, high=4.0}',
+                   'gains.input_scale="path"'],
 }
 
 
@@ -40,6 +43,8 @@ URDF_TEAMS = {
     "three-link": (EXAMPLES / "three_link.toml", SHORT),
     "mixed-six": (ARMS / "05-six6-mixed-random-N5.toml", SHORT),
     "panda-breaching": (ARMS / "10-seven3-panda-star-N4.toml", [*SHORT, 'gains.input_scale="inertia"']),
+    # the input scale along each agent's path: a D per sample, trials of several lengths
+    "mixed-six-path": (ARMS / "05-six6-mixed-random-N5.toml", [*SHORT, 'gains.input_scale="path"']),
 }
 
 
@@ -265,3 +270,42 @@ def test_the_services_give_the_team_engines_bytes_whatever_order_messages_arrive
     assert a.keys() == b.keys()
     for name in a:
         assert a[name] == b[name], name
+
+
+def test_the_input_scale_along_the_path_is_m_at_the_pose_of_the_last_trial_that_reached_each_sample(tmp_path):
+    """gains.input_scale = "path": trial 1 is "full"'s (M at the start pose), bit for bit;
+    after each trial the agent keeps its own pose of the samples it ran (its checkpoint
+    holds it), and the next trial's D at each sample is M there, taken every 10 ms."""
+    from dilic.agents import config
+    from dilic.agents.core import arms, tables
+    from dilic.agents.core.impedance import split
+    from dilic.agents.results.storage import load_checkpoint
+    from dilic.agents.services.coordinator import agent_slice
+
+    over = ["iterations=2", "T=1.0", 'trial_length={kind="uniform", low=0.5, high=1.0}', "seed=4"]
+    path = config.load(EXAMPLES / "three_link.toml", [*over, 'gains.input_scale="path"'])
+    full = config.load(EXAMPLES / "three_link.toml", [*over, 'gains.input_scale="full"'])
+    for name, exp in (("path", path), ("full", full)):
+        simulate(experiment=exp, out=tmp_path / name, keep_trials=2, trial_dtype="float64")
+    p, f = read(tmp_path / "path"), read(tmp_path / "full")
+    assert [r["samples"] for r in p.rows] == [r["samples"] for r in f.rows]
+    one, two = p.trial(1), p.trial(2)
+    assert all(np.array_equal(one[k], f.trial(1)[k]) for k in one), "trial 1 is full's"
+    assert not np.array_equal(two["agent1/tau"], f.trial(2)["agent1/tau"])
+    c = agent_slice(path, 1)
+    S1, S2 = len(one["agent1/q"]), len(two["agent1/q"])
+    assert S2 < S1 < c.samples  # the seed's lengths: each sample's pose is of the last trial that reached it
+    pose = load_checkpoint(tmp_path / "path" / "checkpoints" / "agent-1.npz").profiles.pose
+    np.testing.assert_array_equal(pose[:S2], two["agent1/q"])
+    np.testing.assert_array_equal(pose[S2:S1], one["agent1/q"][S2:])
+    np.testing.assert_array_equal(pose[S1:], np.tile(c.initial_q, (c.samples - S1, 1)))
+    M = arms.inertia_function(c.arm)
+    g = tables.gains_array(split([1.0] * 3, [15.5] * 3, [7.5] * 3), [10.0] * 3, c.input_scale,
+                           tables.build(c).input_matrix)
+    table = tables.path_gains(g, pose, M, c.dt)
+    n, step = 3, round(tables.PATH_STEP / c.dt)
+    for s in (0, 9, 10, 17, S2 - 1, S2, S1 + 3, c.samples - 1):
+        s0 = s - s % step
+        np.testing.assert_array_equal(table[s, :5], g[:5])
+        np.testing.assert_array_equal(table[s, 5:5 + n], M(pose[s0]))
+        np.testing.assert_allclose(table[s, 5 + n:] @ M(pose[s0]), np.eye(n), atol=1e-9)

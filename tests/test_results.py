@@ -103,11 +103,13 @@ def test_an_agent_without_its_checkpoint_is_named_and_its_trial_records_what_it_
     assert read(out).trial(2)["agent1/base"] == 1  # the recorded run learned trial 2 from trial 1
 
 
+@pytest.mark.parametrize("scale", ["default", "path"])  # path: each agent's pose, resumed from its checkpoint
 @pytest.mark.parametrize("engine", ["team", "services"])
-def test_an_interrupted_simulation_resumed_writes_the_bytes_of_one_uninterrupted(engine, tmp_path):
+def test_an_interrupted_simulation_resumed_writes_the_bytes_of_one_uninterrupted(engine, scale, tmp_path):
     from dilic.agents.results import ResultsWriter
 
-    exp = experiment("iterations=4", "dt=0.002", "T=2.0", 'trial_length={kind="uniform", low=1.0, high=2.0}')
+    exp = experiment("iterations=4", "dt=0.002", "T=2.0", 'trial_length={kind="uniform", low=1.0, high=2.0}',
+                     *(['gains.input_scale="path"'] if scale == "path" else []))
     simulate(experiment=exp, out=tmp_path / "whole", engine=engine)
 
     def interrupt(result, rows):

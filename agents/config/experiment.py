@@ -334,9 +334,12 @@ class Gains(Strict):
     # gains assume an inertia near 1 kg m^2 at every joint, as the paper's arm has; a
     # Panda's wrist has 0.007. "inertia": D = the diagonal of the model's M(q) at the
     # agent's start pose; "full": D = the whole M(q) there (the joints' coupling too);
-    # "unit": D = 1, the paper's law; or (n,) values [kg m^2].
+    # "unit": D = 1, the paper's law; or (n,) values [kg m^2]. "path": the whole M(q)
+    # along the agent's own path, at each sample the pose there in the last trial that
+    # reached it (taken every 10 ms), "full"'s where none did yet (trial 1): the arm's
+    # gain stays near the law's along the trial, as the pose moves M away from the start's.
     # Omitted: "full" for a urdf arm, "unit" for the two-link arm (docs/plants.md).
-    input_scale: Literal["unit", "inertia", "full"] | list[float] | None = None
+    input_scale: Literal["unit", "inertia", "full", "path"] | list[float] | None = None
 
     def P_at(self, k: int, n: int, dt: float | None = None) -> list[float]:
         """Diagonal of P at iteration k: P, moving linearly to P_final by k = 1 + P_ramp

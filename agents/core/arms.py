@@ -334,6 +334,16 @@ def urdf_model(arm) -> UrdfModel:
                      damping=arm.friction != "ignore", armature=list(arm.armature) or None)
 
 
+def inertia_function(arm, model=None):
+    """q -> M(q) (n, n) array [kg m^2] of an arm slice's model (``model``: its built
+    UrdfModel, else built here): the input scale along a path (``gains.input_scale``
+    "path"), the same numbers as :func:`inertia_matrix`."""
+    if arm.model == "two_link":
+        return lambda q: np.array(inertia_matrix(arm, list(q)), dtype=np.float64)
+    model = model if model is not None else urdf_model(arm)
+    return lambda q: np.array(model.inertia_matrix(list(q)), dtype=np.float64)
+
+
 def inertia_matrix(arm, q: list[float]) -> list[list[float]]:
     """M(q) [kg m^2] (n, n) of an arm slice's model at pose ``q`` (``gains.input_scale``
     "full", and its diagonal for "inertia")."""

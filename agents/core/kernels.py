@@ -372,7 +372,8 @@ def team_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains, rate
 
     Per agent i (first axis of each array): neighbours ``nbr[ptr[i]:ptr[i + 1]]``
     (rows of X) with ``w``, ``wg`` and ``eps`` alike, and its tables as in
-    :func:`two_link_sample`. Stops after the first sample at which any agent
+    :func:`two_link_sample`, its gains (G, 5 [+ 2n], n): G = 1, or S, one per sample
+    (the input scale along a path). Stops after the first sample at which any agent
     breaches (``codes[i]`` as :func:`breach`; ``Xn`` then holds the next states);
     returns the samples every agent completed.
     """
@@ -381,7 +382,8 @@ def team_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains, rate
     for s in range(samples):
         for i in range(N):
             a, b = ptr[i], ptr[i + 1]
-            two_link_sample(s, X, i, nbr[a:b], w[a:b], wg[a:b], eps[a:b], lead[i], ref[i], tab[i], gains[i], rates[i], arm[i], dt,
+            two_link_sample(s, X, i, nbr[a:b], w[a:b], wg[a:b], eps[a:b], lead[i], ref[i], tab[i],
+                            gains[i, s % gains.shape[1]], rates[i], arm[i], dt,
                             alpha[i], theta[i], sigma[i], r[i], traj[i], Xn[i], work)
         stop = False
         for i in range(N):

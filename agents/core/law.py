@@ -24,23 +24,32 @@ class Profiles:
     sigma: np.ndarray  # (S, n) disturbance
     r: np.ndarray  # (S, n) reference drive (followers only; stays 0 for a leader)
     reach: int = 0  # samples executed by the longest trial these profiles learned from
+    # (S, n) [rad] the pose of the last trial that reached each sample, its start pose
+    # where none did (the input scale along the path, gains.input_scale "path"); None
+    # without it. Not learned: none of the steps between trials touches it.
+    pose: np.ndarray | None = None
 
     @classmethod
-    def initial(cls, samples: int, n: int, p: int, theta0: list[float] | None = None) -> Profiles:
-        """Before the first trial: alpha 1, theta ``theta0`` at every sample (default 0), sigma and r 0."""
+    def initial(cls, samples: int, n: int, p: int, theta0: list[float] | None = None,
+                pose0: list[float] | None = None) -> Profiles:
+        """Before the first trial: alpha 1, theta ``theta0`` at every sample (default 0),
+        sigma and r 0; with ``pose0`` (the start pose), the pose at every sample."""
         return cls(
             alpha=np.ones(samples),
             theta=np.zeros((samples, p)) if theta0 is None else np.tile(np.asarray(theta0, dtype=np.float64),
                                                                          (samples, 1)),
             sigma=np.zeros((samples, n)),
             r=np.zeros((samples, n)),
+            pose=None if pose0 is None else np.tile(np.asarray(pose0, dtype=np.float64), (samples, 1)),
         )
 
     def arrays(self) -> dict[str, np.ndarray]:
+        """The learned profiles (not the pose)."""
         return {"alpha": self.alpha, "theta": self.theta, "sigma": self.sigma, "r": self.r}
 
     def copy(self) -> Profiles:
-        return Profiles(**{k: v.copy() for k, v in self.arrays().items()}, reach=self.reach)
+        return Profiles(**{k: v.copy() for k, v in self.arrays().items()}, reach=self.reach,
+                        pose=None if self.pose is None else self.pose.copy())
 
 
 def end_trial(profiles: Profiles, prev: Profiles, *, samples: int, written: int) -> None:

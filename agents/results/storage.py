@@ -210,9 +210,13 @@ class Checkpoint:
 def save_checkpoint(path: str | Path, cp: Checkpoint) -> None:
     arrays = {"iteration": np.array(cp.iteration), "run": np.array(cp.run), **cp.profiles.arrays(),
               "reach": np.array(cp.profiles.reach)}
+    if cp.profiles.pose is not None:
+        arrays["pose"] = cp.profiles.pose
     if cp.before is not None:
         arrays.update({f"before/{k}": v for k, v in cp.before.arrays().items()})
         arrays["before/reach"] = np.array(cp.before.reach)
+        if cp.before.pose is not None:
+            arrays["before/pose"] = cp.before.pose
     save_npz(path, arrays, compress=False)
 
 
@@ -224,7 +228,8 @@ def load_checkpoint(path: str | Path) -> Checkpoint | None:
                 arrays = {k: z[prefix + k].copy() for k in ("alpha", "theta", "sigma", "r")}
                 # a checkpoint from before reach was kept: take every sample as reached
                 reach = int(z[prefix + "reach"]) if prefix + "reach" in z.files else len(arrays["alpha"])
-                return Profiles(**arrays, reach=reach)
+                pose = z[prefix + "pose"].copy() if prefix + "pose" in z.files else None
+                return Profiles(**arrays, reach=reach, pose=pose)
 
             before = profiles("before/") if "before/alpha" in z.files else None
             return Checkpoint(iteration=int(z["iteration"]), run=str(z["run"]), profiles=profiles(""), before=before)

@@ -15,7 +15,8 @@ log = logging.getLogger(__name__)
 
 def resumable(saved: Checkpoint, c: AgentConfig) -> bool:
     """A checkpoint this agent may go on from: of this run, with profiles of its trial length."""
-    return saved.run == c.run and saved.profiles.alpha.shape == (c.samples,)
+    return saved.run == c.run and saved.profiles.alpha.shape == (c.samples,) \
+        and (saved.profiles.pose is not None) == c.input_path
 
 
 class Checkpointer:

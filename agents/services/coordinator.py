@@ -95,6 +95,9 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         scale = "full" if arm.model == "urdf" else "unit"
     # a URDF arm's model, built once: the slice has no column scales yet (they depend on D)
     model = arms.urdf_model(arm) if arm.model == "urdf" else None
+    path = scale == "path"  # a full D, at the start pose for trial 1, then along the agent's own path
+    if path:
+        scale = "full"
     matrix, from_inertia = None, scale in ("full", "inertia")
     if from_inertia:
         M = model.inertia_matrix(start) if model is not None else arms.inertia_matrix(arm, start)
@@ -124,7 +127,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         **exp.gains.rates_at(exp.dt), normalise=exp.gains.normalise,
         loop_gain=loop_gain, revert=exp.gains.revert, estimate=exp.gains.estimate,
         hold_start=exp.gains.hold_start, start_line=exp.gains.start_line, extend=exp.gains.extend,
-        input_scale=None if scale == "unit" else scale, input_matrix=matrix,
+        input_scale=None if scale == "unit" else scale, input_matrix=matrix, input_path=path,
         theta0=theta0,
         bounds=Bounds(**exp.bounds.model_dump()), q_filter=QFilter(f_q=exp.q_filter.f_q),
     )

@@ -16,7 +16,7 @@ import numpy as np
 from dilic.protocol import keys
 from dilic.protocol.messages import AgentConfig, AgentReport, AgentState, Ending, Halted, Timing, TrialStart
 
-from ..core import ends, tables
+from ..core import arms, ends, tables
 from ..core.impedance import split
 from ..core.law import Profiles, end_trial, extend, hold_start, q_filter, start_line
 from ..core.pacing import Pacer
@@ -29,13 +29,16 @@ log = logging.getLogger(__name__)
 
 
 def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples: int, written: int,
-                     status: Ending) -> Profiles:
+                     status: Ending, q: np.ndarray | None = None) -> Profiles:
     """The profiles an agent keeps after a trial that ended with ``status`` after the
     team's ``samples`` (it wrote ``prof`` for ``written`` samples, starting from
-    ``prev``): the learning up to ``samples``, Q-filtered; or ``prev`` itself after a
-    failed trial when the configuration reverts."""
+    ``prev``; ``q``: its poses at each sample, (>= samples, n)): the learning up to
+    ``samples``, Q-filtered, and the pose of those samples (``input_path``); or ``prev``
+    itself after a failed trial when the configuration reverts."""
     if c.revert and status.kind in ends.FAILURES:
         return prev  # what this trial learned drove the arm out: keep the profiles before it
+    if prof.pose is not None and q is not None:
+        prof.pose[:samples] = q[:samples]
     end_trial(prof, prev, samples=samples, written=written)
     q_filter(prof, samples, c.q_filter.f_q, c.dt)
     if c.hold_start:
@@ -46,6 +49,14 @@ def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples:
         extend(prof, samples)
     prof.reach = max(prev.reach, samples)
     return prof
+
+
+def trial_gains(c: AgentConfig, tb: tables.AgentTables, gains, P: list[float], pose: np.ndarray | None,
+                inertia) -> np.ndarray:
+    """The law's gains of one trial: (5 [+ 2n], n), or with the input scale along the
+    path (``c.input_path``) (S, 5 + 2n, n), D from ``pose`` through ``inertia`` (q -> M(q))."""
+    g = tables.gains_array(gains, P, c.input_scale, tb.input_matrix)
+    return tables.path_gains(g, pose, inertia, c.dt) if c.input_path else g
 
 
 def trial_report(c: AgentConfig, *, iteration: int, nonce: int, samples: int, status: Ending, base: int, traj: np.ndarray,
@@ -66,7 +77,7 @@ class Trial:
     iteration: int
     nonce: int  # its start's: every message of the trial carries it
     samples: int  # S_k requested
-    gains: np.ndarray  # (5, n) Lambda, Gamma, K_F, P, input scale
+    gains: np.ndarray  # (5 [+ 2n], n) Lambda, Gamma, K_F, P, input scale [, D, D^-1]; (S, ...) along a path
     rates: np.ndarray  # (12,) this trial's rates and bounds
     ref: np.ndarray  # (S, 3, n) a leader's reference table of this iteration
     prev: Profiles  # the profiles it starts from
@@ -116,7 +127,10 @@ class TrialRunner:
         self._row = {j: 1 + k for k, j in enumerate(tb.neighbours)}  # the neighbours' rows of X
         self._state_key = keys.agent_state(self.experiment, self.id)
         saved = checkpointer.resume(c)
-        self.profiles = saved.profiles if saved else Profiles.initial(c.samples, tb.n, stepper.model.p, c.theta0)
+        self.profiles = saved.profiles if saved else Profiles.initial(
+            c.samples, tb.n, stepper.model.p, c.theta0, c.initial_q if c.input_path else None)
+        self._inertia = arms.inertia_function(c.arm, stepper.model if c.arm.model == "urdf" else None) \
+            if c.input_path else None
         self.last_iteration = saved.iteration if saved else 0  # the last trial this agent finished
         self._before = saved.before if saved else None  # the profiles that trial started from
         # The coordinator may not have recorded the last trial: it was lost since, or
@@ -148,7 +162,8 @@ class TrialRunner:
         X[0] = tb.x0  # every trial starts from the aligned initial state (A3), tau_l(0) = 0
         self.trial = Trial(
             iteration=msg.iteration, nonce=msg.nonce, samples=S_k, base=self.last_iteration,
-            gains=tables.gains_array(gains, msg.P, c.input_scale, tb.input_matrix), rates=tables.trial_rates(c, tb, gains, msg.P), ref=tb.ref(gains),
+            gains=trial_gains(c, tb, gains, msg.P, self.profiles.pose, self._inertia),
+            rates=tables.trial_rates(c, tb, gains, msg.P), ref=tb.ref(gains),
             prev=self.profiles, prof=self.profiles.copy(), X=X, traj=np.zeros((S_k, 5, tb.n)), stop_at=S_k,
         )
         if msg.pace is not None:
@@ -250,7 +265,8 @@ class TrialRunner:
             gc.enable()
         self.last_rms = t.rms()
         keep = t.s if samples is None else min(samples, t.s)
-        self.profiles = learned_profiles(c, t.prof, t.prev, samples=keep, written=t.written, status=status)
+        self.profiles = learned_profiles(c, t.prof, t.prev, samples=keep, written=t.written, status=status,
+                                         q=t.traj[:, 0])
         self.last_iteration = t.iteration
         self.checkpointer.save(c.run, t.iteration, self.profiles, self._before)
         if next_trial:

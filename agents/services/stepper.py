@@ -56,8 +56,9 @@ class Stepper:
         returns None or why the trial cannot go on (a breach of the next state, or the
         model or plant failing: an adapter's driver)."""
         tb, X, prof, out = self.tables, t.X, t.prof, self.out
+        gains = t.gains[s] if t.gains.ndim == 3 else t.gains  # along a path: this sample's D
         if self.fused:
-            kernels.two_link_sample(s, X, 0, self.nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains, t.rates,
+            kernels.two_link_sample(s, X, 0, self.nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, gains, t.rates,
                                     tb.arm, tb.dt, prof.alpha, prof.theta, prof.sigma, prof.r, t.traj, out, self._work)
         else:
             q, qd = X[0, 0], X[0, 1]
@@ -66,7 +67,7 @@ class Stepper:
                     err, self._unprepared = self._unprepared, None
                     raise err
                 self.model.regressor(q, qd, self._Psi)
-                kernels.law_filter_sample(s, X, 0, self.nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, t.gains,
+                kernels.law_filter_sample(s, X, 0, self.nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, gains,
                                           t.rates, tb.dt, self._Psi, prof.alpha, prof.theta, prof.sigma, prof.r,
                                           t.traj, out, self._dn)
                 self.plant.step(s, q, qd, t.traj[s, 3], out[0], out[1])

@@ -31,7 +31,7 @@ from ..results.storage import Checkpoint, load_checkpoint, save_checkpoint
 from ..transport.bus import InMemoryBus
 from .checkpointer import resumable
 from .coordinator import Coordinator
-from .runner import learned_profiles, trial_report
+from .runner import learned_profiles, trial_gains, trial_report
 
 
 def uncompiled(exp: Experiment) -> list[int]:
@@ -79,7 +79,8 @@ class TeamEngine:
             c = bus.request(keys.agent_config(exp.name, a.id))
             tb = tables.build(c)
             cp = (checkpoints or {}).get(a.id)
-            m = _Member(config=c, tables=tb, checkpoint=cp, profiles=Profiles.initial(c.samples, tb.n, arms.params(c.arm), c.theta0))
+            m = _Member(config=c, tables=tb, checkpoint=cp, profiles=Profiles.initial(
+                c.samples, tb.n, arms.params(c.arm), c.theta0, c.initial_q if c.input_path else None))
             saved = load_checkpoint(cp) if cp is not None else None
             if saved is not None and resumable(saved, c):
                 m.profiles, m.before, m.last_iteration = saved.profiles, saved.before, saved.iteration
@@ -98,6 +99,7 @@ class TeamEngine:
         self._lead, self._tab, self._arm = stack("lead"), stack("tab"), stack("arm")
         self._q_min, self._q_max, self._qd_max, self._x0 = stack("q_min"), stack("q_max"), stack("qd_max"), stack("x0")
         self._chains = None  # a team of URDF arms: their compiled chains, regressor columns and scales
+        models = [None] * len(self.members)
         if self.members[0].config.arm.model == "urdf":
             models = [arms.urdf_model(m.config.arm) for m in self.members]
             self._p = np.array([md.p for md in models], dtype=np.int64)
@@ -109,6 +111,9 @@ class TeamEngine:
             self._inv = np.zeros((N, pmax))
             for i, md in enumerate(models):
                 self._cols[i, :md.p], self._inv[i, :md.p] = md.columns, md._inv
+        # M(q) of each agent's model, for an input scale along its path (input_path)
+        self._inertia = [arms.inertia_function(m.config.arm, md) if m.config.input_path else None
+                         for m, md in zip(self.members, models)]
         self._end: TrialEnd | None = None
         bus.subscribe(keys.trial_end(exp.name), self._on_end)
 
@@ -129,7 +134,11 @@ class TeamEngine:
         for m in ms:
             m.before = m.profiles
         gains = split(start.M_d, start.C_d, start.K_d)
-        g = np.ascontiguousarray(np.stack([tables.gains_array(gains, start.P, m.config.input_scale, m.tables.input_matrix) for m in ms]))
+        per = [trial_gains(m.config, m.tables, gains, start.P, p.pose, f) for m, p, f in zip(ms, prev, self._inertia)]
+        if any(x.ndim == 3 for x in per):  # along a path: (N, S, rows, n), the others' repeated
+            g = np.ascontiguousarray(np.stack([np.broadcast_to(x, (S,) + x.shape[-2:]) for x in per]))
+        else:
+            g = np.ascontiguousarray(np.stack(per)[:, None])  # (N, 1, rows, n)
         ref = np.zeros((N, S, 3, n))
         for i, tb in enumerate(tbs):
             if tb.leader:
@@ -169,8 +178,9 @@ class TeamEngine:
             c = m.config
             mine = {k: v[i].copy() for k, v in prof.items()}
             mine["theta"] = np.ascontiguousarray(prof["theta"][i, :, :prev[i].theta.shape[1]])
-            p = learned_profiles(c, Profiles(**mine), prev[i], samples=end.samples, written=written,
-                                 status=end.status)
+            pose = None if prev[i].pose is None else prev[i].pose.copy()
+            p = learned_profiles(c, Profiles(**mine, pose=pose), prev[i], samples=end.samples, written=written,
+                                 status=end.status, q=traj[i, :, 0])
             m.profiles, m.last_iteration = p, start.iteration
             if m.checkpoint is not None:
                 save_checkpoint(m.checkpoint, Checkpoint(iteration=start.iteration, run=c.run, profiles=p,
