@@ -209,8 +209,9 @@ class AgentConfig:
     theta0: FloatVec | None = None  # theta_hat before the first trial at every sample (None: zeros)
     input_scale: FloatVec | None = None  # D (n,): the law's torque is D times the paper's; None: 1
     input_matrix: list[FloatVec] | None = None  # a full D (n, n) (input_scale then holds its diagonal)
-    # D along the path: at each sample M(q) of the agent's own pose there in the last trial
-    # that reached it (taken every 10 ms); input_matrix, M at the start pose, where none did
+    # D along the path (D from the inertia only): at each sample M(q), or its diagonal, at the
+    # agent's own pose there in the last trial that reached it (taken every 10 ms); the
+    # start pose's D above where none did
     input_path: bool = False
     bounds: Bounds
     q_filter: QFilter

@@ -30,7 +30,7 @@ TEAMS = {
               "edges=[[1, 2], [2, 3], [3, 4], [4, 5]]", "leaders=[3]"],
     # the two-link arm with its input scale along its path (the fused kernel, a D per sample)
     "paper-path": ["iterations=3", "dt=0.002", "seed=5", "T=4.0", 'trial_length={kind="uniform", low=2.0, high=4.0}',
-                   'gains.input_scale="path"'],
+                   'gains.input_scale="full"', "gains.input_path=true"],
 }
 
 
@@ -43,8 +43,9 @@ URDF_TEAMS = {
     "three-link": (EXAMPLES / "three_link.toml", SHORT),
     "mixed-six": (ARMS / "05-six6-mixed-random-N5.toml", SHORT),
     "panda-breaching": (ARMS / "10-seven3-panda-star-N4.toml", [*SHORT, 'gains.input_scale="inertia"']),
-    # the input scale along each agent's path: a D per sample, trials of several lengths
-    "mixed-six-path": (ARMS / "05-six6-mixed-random-N5.toml", [*SHORT, 'gains.input_scale="path"']),
+    # the default's D along each agent's path at the start pose only; a diagonal D along the path
+    "three-link-fixed-D": (EXAMPLES / "three_link.toml", [*SHORT, "gains.input_path=false"]),
+    "mixed-six-diagonal": (ARMS / "05-six6-mixed-random-N5.toml", [*SHORT, 'gains.input_scale="inertia"']),
 }
 
 
@@ -273,7 +274,7 @@ def test_the_services_give_the_team_engines_bytes_whatever_order_messages_arrive
 
 
 def test_the_input_scale_along_the_path_is_m_at_the_pose_of_the_last_trial_that_reached_each_sample(tmp_path):
-    """gains.input_scale = "path": trial 1 is "full"'s (M at the start pose), bit for bit;
+    """gains.input_path (a URDF team's default): trial 1 is D = M at the start pose's, bit for bit;
     after each trial the agent keeps its own pose of the samples it ran (its checkpoint
     holds it), and the next trial's D at each sample is M there, taken every 10 ms."""
     from dilic.agents import config
@@ -283,8 +284,9 @@ def test_the_input_scale_along_the_path_is_m_at_the_pose_of_the_last_trial_that_
     from dilic.agents.services.coordinator import agent_slice
 
     over = ["iterations=2", "T=1.0", 'trial_length={kind="uniform", low=0.5, high=1.0}', "seed=4"]
-    path = config.load(EXAMPLES / "three_link.toml", [*over, 'gains.input_scale="path"'])
-    full = config.load(EXAMPLES / "three_link.toml", [*over, 'gains.input_scale="full"'])
+    path = config.load(EXAMPLES / "three_link.toml", over)
+    full = config.load(EXAMPLES / "three_link.toml", [*over, "gains.input_path=false"])
+    assert path.gains.input_path and not full.gains.input_path
     for name, exp in (("path", path), ("full", full)):
         simulate(experiment=exp, out=tmp_path / name, keep_trials=2, trial_dtype="float64")
     p, f = read(tmp_path / "path"), read(tmp_path / "full")

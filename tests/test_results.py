@@ -109,7 +109,7 @@ def test_an_interrupted_simulation_resumed_writes_the_bytes_of_one_uninterrupted
     from dilic.agents.results import ResultsWriter
 
     exp = experiment("iterations=4", "dt=0.002", "T=2.0", 'trial_length={kind="uniform", low=1.0, high=2.0}',
-                     *(['gains.input_scale="path"'] if scale == "path" else []))
+                     *(['gains.input_scale="full"', "gains.input_path=true"] if scale == "path" else []))
     simulate(experiment=exp, out=tmp_path / "whole", engine=engine)
 
     def interrupt(result, rows):
@@ -158,8 +158,9 @@ def test_a_paced_runs_timing_columns_read_back_and_sum_up_per_agent(tmp_path):
 
 def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_todays_default(tmp_path):
     """A results folder's config.toml holds every value in force; one written before
-    gains.start_line (whose default changed a URDF team's law) lacks it. Resumed, it
-    goes on without the line, as it ran, where today's default would give 6 ms."""
+    gains.start_line and gains.input_path (whose defaults changed a URDF team's law)
+    lacks them. Resumed, it goes on without the line and with D at the start pose, as
+    it ran, where today's defaults would give 6 ms and D along the path."""
     import hashlib
     from pathlib import Path
 
@@ -167,19 +168,22 @@ def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_toda
 
     three = Path(__file__).parent.parent / "examples" / "three_link.toml"
     exp = config.load(three, ["iterations=2", "T=0.2", "trial_length={kind=\"uniform\", low=0.1, high=0.2}"])
-    assert exp.gains.start_line == 0.006
+    assert exp.gains.start_line == 0.006 and exp.gains.input_path
     out = tmp_path / "run"
     simulate(experiment=exp, out=out)
     lines = (out / "manifest.jsonl").read_text().splitlines(keepends=True)
     (out / "manifest.jsonl").write_text("".join(lines[:2]))  # trial 2 not recorded
-    assert ResultsWriter.resume(out).exp.gains.start_line == 0.006  # written today: as it is
+    today = ResultsWriter.resume(out).exp.gains
+    assert today.start_line == 0.006 and today.input_path  # written today: as it is
     text = (out / "config.toml").read_text()
-    old = "".join(line for line in text.splitlines(keepends=True) if not line.startswith("start_line"))
+    old = "".join(line for line in text.splitlines(keepends=True)
+                  if not line.startswith(("start_line", "input_path")))
     assert old != text
     (out / "config.toml").write_text(old)  # as a dilic of before start_line wrote it
     head = json.loads(lines[0])
     head["config_sha256"] = hashlib.sha256(old.encode()).hexdigest()
     (out / "manifest.jsonl").write_text(json.dumps(head) + "\n" + lines[1])
     w = ResultsWriter.resume(out)
-    assert w.exp.gains.start_line == 0.0 and read(out).experiment.gains.start_line == 0.0
-    assert w.exp.gains.model_copy(update={"start_line": 0.006}) == exp.gains  # nothing else differs
+    for gains in (w.exp.gains, read(out).experiment.gains):
+        assert gains.start_line == 0.0 and gains.input_path is False
+    assert w.exp.gains.model_copy(update={"start_line": 0.006, "input_path": True}) == exp.gains  # nothing else differs

@@ -334,12 +334,18 @@ class Gains(Strict):
     # gains assume an inertia near 1 kg m^2 at every joint, as the paper's arm has; a
     # Panda's wrist has 0.007. "inertia": D = the diagonal of the model's M(q) at the
     # agent's start pose; "full": D = the whole M(q) there (the joints' coupling too);
-    # "unit": D = 1, the paper's law; or (n,) values [kg m^2]. "path": the whole M(q)
-    # along the agent's own path, at each sample the pose there in the last trial that
-    # reached it (taken every 10 ms), "full"'s where none did yet (trial 1): the arm's
-    # gain stays near the law's along the trial, as the pose moves M away from the start's.
+    # "unit": D = 1, the paper's law; or (n,) values [kg m^2].
     # Omitted: "full" for a urdf arm, "unit" for the two-link arm (docs/plants.md).
-    input_scale: Literal["unit", "inertia", "full", "path"] | list[float] | None = None
+    input_scale: Literal["unit", "inertia", "full"] | list[float] | None = None
+    # An input scale from the inertia ("full", "inertia") along the agent's own path: at
+    # each sample M(q) at the pose there in the last trial that reached it (taken every
+    # 10 ms), at the start pose where none did yet (trial 1 is the start pose's). Along
+    # the trial the pose moves M away from the start's, and with it the arm's gain from
+    # the law's (a light SO-101 leader learned slowly where M had grown). Only the agent's
+    # own measured q: a follower learns nothing of the reference from it. false: D at
+    # the start pose. Omitted: INPUT_PATH_URDF for a team with a URDF arm, else false.
+    # docs/learning.md, "The input scale along the path", has the measurements.
+    input_path: bool | None = None
 
     def P_at(self, k: int, n: int, dt: float | None = None) -> list[float]:
         """Diagonal of P at iteration k: P, moving linearly to P_final by k = 1 + P_ramp
@@ -396,6 +402,7 @@ LOOP_RATE_URDF = 110.0  # [1/s] loop_gain / dt for a team with a URDF arm
 LOOP_GAIN_URDF = (0.11, 0.22)  # ... with loop_gain within these: measured at 1 and 2 ms
 ETA_SIGMA_TWO_LINK, ETA_SIGMA_URDF = 1.0, 4.0
 START_LINE_TWO_LINK, START_LINE_URDF = 0.0, 0.006  # [s]
+INPUT_PATH_URDF = True
 
 
 def urdf_defaults(dt: float) -> tuple[float, float]:
@@ -599,7 +606,8 @@ def _check_experiment(e: Experiment) -> None:
     if e.q_filter.f_q is None:
         object.__setattr__(e, "q_filter", QFilter(f_q=f_q))
     by_team = {"eta_sigma": ETA_SIGMA_URDF if urdf else ETA_SIGMA_TWO_LINK, "loop_gain": loop_gain,
-               "start_line": START_LINE_URDF if urdf else START_LINE_TWO_LINK}
+               "start_line": START_LINE_URDF if urdf else START_LINE_TWO_LINK,
+               "input_path": INPUT_PATH_URDF if urdf else False}
     omitted = {name: v for name, v in by_team.items() if getattr(e.gains, name) is None}
     if omitted:
         object.__setattr__(e, "gains", e.gains.model_copy(update=omitted))
@@ -779,6 +787,7 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["start_line"] = 0.0
         gains["extend"] = False
         gains["input_scale"] = "unit"
+        gains["input_path"] = False
         gains["theta0"] = "zero"
         for name, paper in PAPER_RATES.items():  # the paper's rates, unless the user chose others
             # (a default, printed in a results folder's config.toml, is not a choice)
@@ -811,7 +820,7 @@ def _arm_tables(data: dict[str, Any]) -> list[dict[str, Any]]:
 # config.toml (which holds every value in force) written before one of them lacks it,
 # and its run ran with the value given here (the law before the setting). Read with
 # today's default instead, a resumed run would go on with another law than it began.
-ADDED_LATER = {"gains": {"start_line": 0.0}}
+ADDED_LATER = {"gains": {"start_line": 0.0, "input_path": False}}
 
 
 def load_text(text: str, base: Path) -> Experiment:

@@ -63,19 +63,23 @@ PATH_STEP = 0.01  # [s] between the poses where a path's input scale D = M(q) is
 
 
 def path_gains(g: np.ndarray, pose: np.ndarray, inertia, dt: float) -> np.ndarray:
-    """(S, 5 + 2n, n): the trial's gains ``g`` (:func:`gains_array` with a full D) at
-    every sample, with D = M(pose[s0]) and its inverse, s0 the first sample of each
-    ``PATH_STEP`` (``gains.input_scale`` "path": ``pose`` is the agent's own q of the
-    last trial that reached each sample, its start pose where none did yet).
-    ``inertia``: q -> M(q) (``arms.inertia_function``)."""
+    """(S, rows, n): the trial's gains ``g`` (:func:`gains_array`) at every sample, with
+    D = M(pose[s0]) and its inverse (a full D), or D's diagonal the diagonal of
+    M(pose[s0]) (g of 5 rows), s0 the first sample of each ``PATH_STEP``
+    (``gains.input_path``: ``pose`` is the agent's own q of the last trial that reached
+    each sample, its start pose where none did yet). ``inertia``: q -> M(q)
+    (``arms.inertia_function``)."""
     S, n = pose.shape
     step = max(1, round(PATH_STEP / dt))
     out = np.empty((S,) + g.shape)
     out[:] = g
     for s0 in range(0, S, step):
         M = inertia(pose[s0])
-        out[s0:s0 + step, 5:5 + n] = M
-        out[s0:s0 + step, 5 + n:] = np.linalg.inv(M)
+        if g.shape[0] == 5:
+            out[s0:s0 + step, 4] = np.diagonal(M)
+        else:
+            out[s0:s0 + step, 5:5 + n] = M
+            out[s0:s0 + step, 5 + n:] = np.linalg.inv(M)
     return out
 
 

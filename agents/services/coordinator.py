@@ -95,10 +95,8 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         scale = "full" if arm.model == "urdf" else "unit"
     # a URDF arm's model, built once: the slice has no column scales yet (they depend on D)
     model = arms.urdf_model(arm) if arm.model == "urdf" else None
-    path = scale == "path"  # a full D, at the start pose for trial 1, then along the agent's own path
-    if path:
-        scale = "full"
     matrix, from_inertia = None, scale in ("full", "inertia")
+    path = bool(exp.gains.input_path) and from_inertia  # D at the start pose for trial 1, then along the path
     if from_inertia:
         M = model.inertia_matrix(start) if model is not None else arms.inertia_matrix(arm, start)
         matrix = M if scale == "full" else None
