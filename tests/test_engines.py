@@ -305,9 +305,10 @@ def test_the_input_scale_along_the_path_is_m_at_the_pose_of_the_last_trial_that_
     g = tables.gains_array(split([1.0] * 3, [15.5] * 3, [7.5] * 3), [10.0] * 3, c.input_scale,
                            tables.build(c).input_matrix)
     table = tables.path_gains(g, pose, M, c.dt)
-    n, step = 3, round(tables.PATH_STEP / c.dt)
+    n, step = 3, tables.path_step(c.dt)
+    assert step == 10 and table.shape == (-(-c.samples // step), 5 + 2 * n, n)
     for s in (0, 9, 10, 17, S2 - 1, S2, S1 + 3, c.samples - 1):
         s0 = s - s % step
-        np.testing.assert_array_equal(table[s, :5], g[:5])
-        np.testing.assert_array_equal(table[s, 5:5 + n], M(pose[s0]))
-        np.testing.assert_allclose(table[s, 5 + n:] @ M(pose[s0]), np.eye(n), atol=1e-9)
+        np.testing.assert_array_equal(table[s // step, :5], g[:5])
+        np.testing.assert_array_equal(table[s // step, 5:5 + n], M(pose[s0]))
+        np.testing.assert_allclose(table[s // step, 5 + n:] @ M(pose[s0]), np.eye(n), atol=1e-9)

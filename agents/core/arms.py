@@ -224,11 +224,14 @@ class UrdfModel:
         target = 10.0 * np.sqrt(self.n / self.p)
         return [float(r / target) if r > 0 else 1.0 for r in rms]
 
-    def inertia_matrix(self, q: list[float]) -> list[list[float]]:
-        """M(q) [kg m^2] (n, n), symmetric (CRBA fills its upper triangle)."""
+    def inertia_array(self, q) -> np.ndarray:
+        """M(q) [kg m^2] (n, n) array, symmetric (CRBA fills its upper triangle)."""
         M = self._pin.crba(self.model, self.data, np.asarray(q, dtype=np.float64))
-        M = np.triu(M) + np.triu(M, 1).T
-        return [[float(x) for x in row] for row in M]
+        return np.triu(M) + np.triu(M, 1).T
+
+    def inertia_matrix(self, q: list[float]) -> list[list[float]]:
+        """M(q) [kg m^2] (n, n), symmetric: :meth:`inertia_array` as lists."""
+        return [[float(x) for x in row] for row in self.inertia_array(q)]
 
     def gravity(self, q: list[float]) -> list[float]:
         """G(q) [N m] (n,)."""
@@ -340,8 +343,7 @@ def inertia_function(arm, model=None):
     "path"), the same numbers as :func:`inertia_matrix`."""
     if arm.model == "two_link":
         return lambda q: np.array(inertia_matrix(arm, list(q)), dtype=np.float64)
-    model = model if model is not None else urdf_model(arm)
-    return lambda q: np.array(model.inertia_matrix(list(q)), dtype=np.float64)
+    return (model if model is not None else urdf_model(arm)).inertia_array
 
 
 def inertia_matrix(arm, q: list[float]) -> list[list[float]]:

@@ -14,7 +14,7 @@ Array layouts: as :func:`kernels.team_trial`, and per agent i
     p      (N,) int64                    agent i's parameters: its first p[i] columns
     theta  (N, S, pmax)                  profiles, padded past p[i] (never read there)
     Psi    (N, n, pmax), dn (N, 3, n)    scratch
-    gains  (N, G, 5 [+ 2n], n)           G = 1, or S: at each sample (the input scale along a path)
+    gains  (N, B, 5 [+ 2n], n)           sample s uses block s // gstep (B = 1: one for the trial)
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ _law_filter_sample = njit(inline="always", **_JIT)(kernels.law_filter_sample.py_
 
 
 @njit(**_JIT)
-def team_chain_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains, rates, dt, alpha, theta, sigma, r,
+def team_chain_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains, gstep, rates, dt, alpha, theta, sigma, r,
                      traj, q_min, q_max, qd_max, codes, chains, works, cols, inv, p, Psi, dn):
     """A whole trial of a team of chain arms in lock-step (section 6, step 1): every
     agent's sample s from the states at t_s, then every agent advances. Stops after the
@@ -47,7 +47,7 @@ def team_chain_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains
             q, qd = X[i, 0], X[i, 1]
             chain.regressor_columns(chains[i], q, qd, cols[i, :k], inv[i, :k], Ps, works[i, 0])
             _law_filter_sample(s, X, i, nbr[a:b], w[a:b], wg[a:b], eps[a:b], lead[i], ref[i], tab[i],
-                               gains[i, s % gains.shape[1]], rates[i], dt, Ps, alpha[i], theta[i], sigma[i], r[i], traj[i],
+                               gains[i, s // gstep], rates[i], dt, Ps, alpha[i], theta[i], sigma[i], r[i], traj[i],
                                Xn[i], dn[i])
             chain.chain_rk4(chains[i], dt, s, q, qd, traj[i, s, 3], tab[i], Xn[i, 0], Xn[i, 1], works[i, 1])
         stop = False

@@ -62,24 +62,29 @@ def gains_array(gains: ImpedanceGains, P: list[float], scale: list[float] | None
 PATH_STEP = 0.01  # [s] between the poses where a path's input scale D = M(q) is taken (held between)
 
 
+def path_step(dt: float) -> int:
+    """Samples between the poses where a path's D is taken: PATH_STEP, at least one."""
+    return max(1, round(PATH_STEP / dt))
+
+
 def path_gains(g: np.ndarray, pose: np.ndarray, inertia, dt: float) -> np.ndarray:
-    """(S, rows, n): the trial's gains ``g`` (:func:`gains_array`) at every sample, with
-    D = M(pose[s0]) and its inverse (a full D), or D's diagonal the diagonal of
-    M(pose[s0]) (g of 5 rows), s0 the first sample of each ``PATH_STEP``
-    (``gains.input_path``: ``pose`` is the agent's own q of the last trial that reached
-    each sample, its start pose where none did yet). ``inertia``: q -> M(q)
-    (``arms.inertia_function``)."""
+    """(B, rows, n): the trial's gains ``g`` (:func:`gains_array`) for each block of
+    m = :func:`path_step` samples (sample s uses block s // m), with D = M(pose[s0])
+    and its inverse (a full D), or D's diagonal the diagonal of M(pose[s0]) (g of 5
+    rows), s0 = m (s // m) the block's first sample (``gains.input_path``: ``pose`` is
+    the agent's own q of the last trial that reached each sample, its start pose where
+    none did yet). ``inertia``: q -> M(q) (``arms.inertia_function``)."""
     S, n = pose.shape
-    step = max(1, round(PATH_STEP / dt))
-    out = np.empty((S,) + g.shape)
+    m = path_step(dt)
+    out = np.empty((-(-S // m),) + g.shape)
     out[:] = g
-    for s0 in range(0, S, step):
-        M = inertia(pose[s0])
+    for b in range(out.shape[0]):
+        M = inertia(pose[b * m])
         if g.shape[0] == 5:
-            out[s0:s0 + step, 4] = np.diagonal(M)
+            out[b, 4] = np.diagonal(M)
         else:
-            out[s0:s0 + step, 5:5 + n] = M
-            out[s0:s0 + step, 5 + n:] = np.linalg.inv(M)
+            out[b, 5:5 + n] = M
+            out[b, 5 + n:] = np.linalg.inv(M)
     return out
 
 

@@ -52,11 +52,14 @@ def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples:
 
 
 def trial_gains(c: AgentConfig, tb: tables.AgentTables, gains, P: list[float], pose: np.ndarray | None,
-                inertia) -> np.ndarray:
-    """The law's gains of one trial: (5 [+ 2n], n), or with the input scale along the
-    path (``c.input_path``) (S, 5 + 2n, n), D from ``pose`` through ``inertia`` (q -> M(q))."""
+                inertia) -> tuple[np.ndarray, int]:
+    """The law's gains of one trial and their block length: (5 [+ 2n], n) and 0, or
+    with the input scale along the path (``c.input_path``) one per block of m samples,
+    (B, 5 [+ 2n], n) and m, D from ``pose`` through ``inertia`` (q -> M(q))."""
     g = tables.gains_array(gains, P, c.input_scale, tb.input_matrix)
-    return tables.path_gains(g, pose, inertia, c.dt) if c.input_path else g
+    if not c.input_path:
+        return g, 0
+    return tables.path_gains(g, pose, inertia, c.dt), tables.path_step(c.dt)
 
 
 def trial_report(c: AgentConfig, *, iteration: int, nonce: int, samples: int, status: Ending, base: int, traj: np.ndarray,
@@ -77,7 +80,7 @@ class Trial:
     iteration: int
     nonce: int  # its start's: every message of the trial carries it
     samples: int  # S_k requested
-    gains: np.ndarray  # (5 [+ 2n], n) Lambda, Gamma, K_F, P, input scale [, D, D^-1]; (S, ...) along a path
+    gains: np.ndarray  # (5 [+ 2n], n) Lambda, Gamma, K_F, P, input scale [, D, D^-1]; (B, ...) along a path
     rates: np.ndarray  # (12,) this trial's rates and bounds
     ref: np.ndarray  # (S, 3, n) a leader's reference table of this iteration
     prev: Profiles  # the profiles it starts from
@@ -97,6 +100,7 @@ class Trial:
     heard: dict[int, int] = field(default_factory=dict)  # last sample received from each neighbour
     g2: float = 0.0  # sum over the published states of |gamma_hat|^2
     pacer: Pacer | None = None  # a paced trial's periods
+    gstep: int = 0  # along a path: samples per block of gains (sample s uses gains[s // gstep]); 0: one for all
 
     def rms(self) -> float:
         """rms |gamma_hat| over the states the trial published so far (sample 0 on)."""
@@ -160,10 +164,10 @@ class TrialRunner:
         tb = self.tables
         X = np.zeros((1 + len(tb.neighbours), 4, tb.n))
         X[0] = tb.x0  # every trial starts from the aligned initial state (A3), tau_l(0) = 0
+        g, gstep = trial_gains(c, tb, gains, msg.P, self.profiles.pose, self._inertia)
         self.trial = Trial(
             iteration=msg.iteration, nonce=msg.nonce, samples=S_k, base=self.last_iteration,
-            gains=trial_gains(c, tb, gains, msg.P, self.profiles.pose, self._inertia),
-            rates=tables.trial_rates(c, tb, gains, msg.P), ref=tb.ref(gains),
+            gains=g, gstep=gstep, rates=tables.trial_rates(c, tb, gains, msg.P), ref=tb.ref(gains),
             prev=self.profiles, prof=self.profiles.copy(), X=X, traj=np.zeros((S_k, 5, tb.n)), stop_at=S_k,
         )
         if msg.pace is not None:

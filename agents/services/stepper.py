@@ -56,7 +56,7 @@ class Stepper:
         returns None or why the trial cannot go on (a breach of the next state, or the
         model or plant failing: an adapter's driver)."""
         tb, X, prof, out = self.tables, t.X, t.prof, self.out
-        gains = t.gains[s] if t.gains.ndim == 3 else t.gains  # along a path: this sample's D
+        gains = t.gains[s // t.gstep] if t.gstep else t.gains  # along a path: this sample's D
         if self.fused:
             kernels.two_link_sample(s, X, 0, self.nbr, tb.w, tb.wg, tb.eps, tb.lead, t.ref, tb.tab, gains, t.rates,
                                     tb.arm, tb.dt, prof.alpha, prof.theta, prof.sigma, prof.r, t.traj, out, self._work)

@@ -135,10 +135,12 @@ class TeamEngine:
             m.before = m.profiles
         gains = split(start.M_d, start.C_d, start.K_d)
         per = [trial_gains(m.config, m.tables, gains, start.P, p.pose, f) for m, p, f in zip(ms, prev, self._inertia)]
-        if any(x.ndim == 3 for x in per):  # along a path: (N, S, rows, n), the others' repeated
-            g = np.ascontiguousarray(np.stack([np.broadcast_to(x, (S,) + x.shape[-2:]) for x in per]))
+        gstep = max(step for _, step in per)  # one dt, one block length
+        if gstep:  # along a path: (N, B, rows, n), sample s of agent i uses g[i, s // gstep]
+            B = max(x.shape[0] for x, step in per if step)
+            g = np.ascontiguousarray(np.stack([x if step else np.broadcast_to(x, (B,) + x.shape) for x, step in per]))
         else:
-            g = np.ascontiguousarray(np.stack(per)[:, None])  # (N, 1, rows, n)
+            g, gstep = np.ascontiguousarray(np.stack([x for x, _ in per])[:, None]), S + 1  # (N, 1, rows, n)
         ref = np.zeros((N, S, 3, n))
         for i, tb in enumerate(tbs):
             if tb.leader:
@@ -153,7 +155,8 @@ class TeamEngine:
         codes = np.zeros(N, dtype=np.int64)
         X, Xn = self._x0.copy(), np.zeros_like(self._x0)
         rates = np.ascontiguousarray(np.stack([tables.trial_rates(m.config, m.tables, gains, start.P) for m in ms]))
-        args = (S_k, X, Xn, self._ptr, self._nbr, self._w, self._wg, self._eps, self._lead, ref, self._tab, g, rates)
+        args = (S_k, X, Xn, self._ptr, self._nbr, self._w, self._wg, self._eps, self._lead, ref, self._tab, g, gstep,
+                rates)
         if self._chains is None:
             done = kernels.team_trial(*args, self._arm, tbs[0].dt, prof["alpha"], prof["theta"], prof["sigma"],
                                       prof["r"], traj, self._q_min, self._q_max, self._qd_max, codes)
