@@ -221,23 +221,24 @@ def test_start_line_is_6_ms_for_a_team_with_a_urdf_arm_0_for_two_link_arms_and_o
             config.load(three, [f"gains.start_line={bad}"])
 
 
-def test_the_input_scale_follows_the_path_for_a_team_with_a_urdf_arm_not_two_link_arms_nor_the_exact_law():
-    """gains.input_path: D along each agent's own path for a team with a URDF arm (the
-    real-arm suite, docs/learning.md); two-link teams keep D at the start pose (their
-    D = 1); a value given is kept; the agents get it where D is from the inertia."""
+def test_the_input_scale_along_the_path_is_an_option_kept_as_given_and_off_in_the_exact_law():
+    """gains.input_path: off by default for every team (measured on two seeds' real-arm
+    teams, docs/learning.md: not yet a default); config.toml prints the value in force;
+    a value given is kept; the agents get it where D is from the inertia."""
     from dilic.agents.services.coordinator import agent_slice
 
     three = Path(__file__).parent.parent / "examples" / "three_link.toml"
     urdf, two = config.load(three), config.load(None)
-    assert (urdf.gains.input_path, two.gains.input_path) == (True, False)
-    assert "input_path = true" in urdf.to_toml() and "input_path = false" in two.to_toml()
-    assert config.load(three, ["gains.input_path=false"]).gains.input_path is False
-    assert config.load(three, exact=True).gains.input_path is False
-    assert agent_slice(urdf, 1).input_path and not agent_slice(two, 1).input_path
+    assert (urdf.gains.input_path, two.gains.input_path) == (False, False)
+    assert "input_path = false" in urdf.to_toml() and "input_path = false" in two.to_toml()
+    given = config.load(three, ["gains.input_path=true"])
+    assert given.gains.input_path is True and "input_path = true" in given.to_toml()
+    assert config.load(three, ["gains.input_path=true"], exact=True).gains.input_path is False
+    assert agent_slice(given, 1).input_path and not agent_slice(urdf, 1).input_path
     # D = 1 (or given values) has no inertia to follow
     assert not agent_slice(config.load(None, ["gains.input_path=true"]), 1).input_path
-    assert not agent_slice(config.load(three, ['gains.input_scale="unit"']), 1).input_path
-    assert agent_slice(config.load(three, ['gains.input_scale="inertia"']), 1).input_path
+    assert not agent_slice(config.load(three, ['gains.input_scale="unit"', "gains.input_path=true"]), 1).input_path
+    assert agent_slice(config.load(three, ['gains.input_scale="inertia"', "gains.input_path=true"]), 1).input_path
 
 
 def test_the_exact_law_has_none_of_the_defaults_additions_and_the_papers_rates():

@@ -43,9 +43,10 @@ URDF_TEAMS = {
     "three-link": (EXAMPLES / "three_link.toml", SHORT),
     "mixed-six": (ARMS / "05-six6-mixed-random-N5.toml", SHORT),
     "panda-breaching": (ARMS / "10-seven3-panda-star-N4.toml", [*SHORT, 'gains.input_scale="inertia"']),
-    # the default's D along each agent's path at the start pose only; a diagonal D along the path
-    "three-link-fixed-D": (EXAMPLES / "three_link.toml", [*SHORT, "gains.input_path=false"]),
-    "mixed-six-diagonal": (ARMS / "05-six6-mixed-random-N5.toml", [*SHORT, 'gains.input_scale="inertia"']),
+    # D along each agent's path (gains.input_path): the full M, and its diagonal
+    "mixed-six-path": (ARMS / "05-six6-mixed-random-N5.toml", [*SHORT, "gains.input_path=true"]),
+    "three-link-diagonal-path": (EXAMPLES / "three_link.toml",
+                                 [*SHORT, 'gains.input_scale="inertia"', "gains.input_path=true"]),
 }
 
 
@@ -274,7 +275,7 @@ def test_the_services_give_the_team_engines_bytes_whatever_order_messages_arrive
 
 
 def test_the_input_scale_along_the_path_is_m_at_the_pose_of_the_last_trial_that_reached_each_sample(tmp_path):
-    """gains.input_path (a URDF team's default): trial 1 is D = M at the start pose's, bit for bit;
+    """gains.input_path (an option): trial 1 is D = M at the start pose's, bit for bit;
     after each trial the agent keeps its own pose of the samples it ran (its checkpoint
     holds it), and the next trial's D at each sample is M there, taken every 10 ms."""
     from dilic.agents import config
@@ -284,8 +285,8 @@ def test_the_input_scale_along_the_path_is_m_at_the_pose_of_the_last_trial_that_
     from dilic.agents.services.coordinator import agent_slice
 
     over = ["iterations=2", "T=1.0", 'trial_length={kind="uniform", low=0.5, high=1.0}', "seed=4"]
-    path = config.load(EXAMPLES / "three_link.toml", over)
-    full = config.load(EXAMPLES / "three_link.toml", [*over, "gains.input_path=false"])
+    path = config.load(EXAMPLES / "three_link.toml", [*over, "gains.input_path=true"])
+    full = config.load(EXAMPLES / "three_link.toml", over)
     assert path.gains.input_path and not full.gains.input_path
     for name, exp in (("path", path), ("full", full)):
         simulate(experiment=exp, out=tmp_path / name, keep_trials=2, trial_dtype="float64")

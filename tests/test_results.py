@@ -158,9 +158,9 @@ def test_a_paced_runs_timing_columns_read_back_and_sum_up_per_agent(tmp_path):
 
 def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_todays_default(tmp_path):
     """A results folder's config.toml holds every value in force; one written before
-    gains.start_line and gains.input_path (whose defaults changed a URDF team's law)
+    gains.start_line (whose default changed a URDF team's law) and gains.input_path
     lacks them. Resumed, it goes on without the line and with D at the start pose, as
-    it ran, where today's defaults would give 6 ms and D along the path."""
+    it ran, where today's default would give 6 ms."""
     import hashlib
     from pathlib import Path
 
@@ -168,13 +168,13 @@ def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_toda
 
     three = Path(__file__).parent.parent / "examples" / "three_link.toml"
     exp = config.load(three, ["iterations=2", "T=0.2", "trial_length={kind=\"uniform\", low=0.1, high=0.2}"])
-    assert exp.gains.start_line == 0.006 and exp.gains.input_path
+    assert exp.gains.start_line == 0.006 and exp.gains.input_path is False
     out = tmp_path / "run"
     simulate(experiment=exp, out=out)
     lines = (out / "manifest.jsonl").read_text().splitlines(keepends=True)
     (out / "manifest.jsonl").write_text("".join(lines[:2]))  # trial 2 not recorded
     today = ResultsWriter.resume(out).exp.gains
-    assert today.start_line == 0.006 and today.input_path  # written today: as it is
+    assert today.start_line == 0.006 and "input_path = false" in (out / "config.toml").read_text()  # as it is
     text = (out / "config.toml").read_text()
     old = "".join(line for line in text.splitlines(keepends=True)
                   if not line.startswith(("start_line", "input_path")))
@@ -186,4 +186,4 @@ def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_toda
     w = ResultsWriter.resume(out)
     for gains in (w.exp.gains, read(out).experiment.gains):
         assert gains.start_line == 0.0 and gains.input_path is False
-    assert w.exp.gains.model_copy(update={"start_line": 0.006, "input_path": True}) == exp.gains  # nothing else differs
+    assert w.exp.gains.model_copy(update={"start_line": 0.006}) == exp.gains  # nothing else differs

@@ -343,7 +343,8 @@ class Gains(Strict):
     # the trial the pose moves M away from the start's, and with it the arm's gain from
     # the law's (a light SO-101 leader learned slowly where M had grown). Only the agent's
     # own measured q: a follower learns nothing of the reference from it. false: D at
-    # the start pose. Omitted: INPUT_PATH_URDF for a team with a URDF arm, else false.
+    # the start pose. Omitted: INPUT_PATH_URDF (false: an option, measured, not yet a
+    # default) for a team with a URDF arm, else false.
     # docs/learning.md, "The input scale along the path", has the measurements.
     input_path: bool | None = None
 
@@ -402,7 +403,10 @@ LOOP_RATE_URDF = 110.0  # [1/s] loop_gain / dt for a team with a URDF arm
 LOOP_GAIN_URDF = (0.11, 0.22)  # ... with loop_gain within these: measured at 1 and 2 ms
 ETA_SIGMA_TWO_LINK, ETA_SIGMA_URDF = 1.0, 4.0
 START_LINE_TWO_LINK, START_LINE_URDF = 0.0, 0.006  # [s]
-INPUT_PATH_URDF = True
+# Not a default yet: on the real-arm suite it met every target on 37 of 48 points (35
+# without), but on seed 2028's teams 29 of 48 (32), team 19 at 1 ms ending 99 trials
+# early (1 without): docs/learning.md, "The input scale along the path"
+INPUT_PATH_URDF = False
 
 
 def urdf_defaults(dt: float) -> tuple[float, float]:
