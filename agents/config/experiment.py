@@ -404,7 +404,7 @@ LOOP_GAIN_URDF = (0.11, 0.22)  # ... with loop_gain within these: measured at 1 
 ETA_SIGMA_TWO_LINK, ETA_SIGMA_URDF = 1.0, 4.0
 START_LINE_TWO_LINK, START_LINE_URDF = 0.0, 0.006  # [s]
 # Not a default yet: on the real-arm suite it met every target on 37 of 48 points (35
-# without), but on seed 2028's teams 29 of 48 (32), team 19 at 1 ms ending 99 trials
+# without), but on seed 2028's teams 30 of 48 (32), and team 19 at 1 ms ended 99 trials
 # early (1 without): docs/learning.md, "The input scale along the path"
 INPUT_PATH_URDF = False
 
