@@ -339,8 +339,8 @@ def urdf_model(arm) -> UrdfModel:
 
 def inertia_function(arm, model=None):
     """q -> M(q) (n, n) array [kg m^2] of an arm slice's model (``model``: its built
-    UrdfModel, else built here): the input scale along a path (``gains.input_scale``
-    "path"), the same numbers as :func:`inertia_matrix`."""
+    UrdfModel, else built here): the input scale along a path (``gains.input_path``),
+    the same numbers as :func:`inertia_matrix`."""
     if arm.model == "two_link":
         return lambda q: np.array(inertia_matrix(arm, list(q)), dtype=np.float64)
     return (model if model is not None else urdf_model(arm)).inertia_array

@@ -25,7 +25,7 @@ class Profiles:
     r: np.ndarray  # (S, n) reference drive (followers only; stays 0 for a leader)
     reach: int = 0  # samples executed by the longest trial these profiles learned from
     # (S, n) [rad] the pose of the last trial that reached each sample, its start pose
-    # where none did (the input scale along the path, gains.input_scale "path"); None
+    # where none did (the input scale along the path, gains.input_path); None
     # without it. Not learned: none of the steps between trials touches it.
     pose: np.ndarray | None = None
 
