@@ -32,6 +32,7 @@ from dilic.agents.core.signals import Signal
 # 13: an arm slice may name a robot behind ROS 2 (plant "ros2", ArmSlice.ros2); a state carries the torque
 #     of the sample before (tau, for tools: ROS 2's JointState effort)
 # 14: an agent's configuration carries start_line (theta's first samples continue the line after them)
+# 15: an agent's configuration carries input_path (D from the inertia along its own path)
 PROTOCOL_VERSION = 15
 
 
