@@ -207,16 +207,19 @@ class Checkpoint:
     before: Profiles | None = None
 
 
+def _profile_arrays(prefix: str, p: Profiles) -> dict[str, np.ndarray]:
+    """A checkpoint's arrays of one set of profiles (read back by load_checkpoint's ``profiles``)."""
+    arrays = {prefix + k: v for k, v in p.arrays().items()}
+    arrays[prefix + "reach"] = np.array(p.reach)
+    if p.pose is not None:
+        arrays[prefix + "pose"] = p.pose
+    return arrays
+
+
 def save_checkpoint(path: str | Path, cp: Checkpoint) -> None:
-    arrays = {"iteration": np.array(cp.iteration), "run": np.array(cp.run), **cp.profiles.arrays(),
-              "reach": np.array(cp.profiles.reach)}
-    if cp.profiles.pose is not None:
-        arrays["pose"] = cp.profiles.pose
+    arrays = {"iteration": np.array(cp.iteration), "run": np.array(cp.run), **_profile_arrays("", cp.profiles)}
     if cp.before is not None:
-        arrays.update({f"before/{k}": v for k, v in cp.before.arrays().items()})
-        arrays["before/reach"] = np.array(cp.before.reach)
-        if cp.before.pose is not None:
-            arrays["before/pose"] = cp.before.pose
+        arrays.update(_profile_arrays("before/", cp.before))
     save_npz(path, arrays, compress=False)
 
 

@@ -51,6 +51,12 @@ def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples:
     return prof
 
 
+def initial_profiles(c: AgentConfig, p: int) -> Profiles:
+    """An agent's profiles before its first trial (``p`` its model's parameters): with
+    ``input_path``, its start pose at every sample."""
+    return Profiles.initial(c.samples, len(c.initial_q), p, c.theta0, c.initial_q if c.input_path else None)
+
+
 def trial_gains(c: AgentConfig, tb: tables.AgentTables, gains, P: list[float], pose: np.ndarray | None,
                 inertia) -> tuple[np.ndarray, int]:
     """The law's gains of one trial and their block length: (5 [+ 2n], n) and 0, or
@@ -131,8 +137,7 @@ class TrialRunner:
         self._row = {j: 1 + k for k, j in enumerate(tb.neighbours)}  # the neighbours' rows of X
         self._state_key = keys.agent_state(self.experiment, self.id)
         saved = checkpointer.resume(c)
-        self.profiles = saved.profiles if saved else Profiles.initial(
-            c.samples, tb.n, stepper.model.p, c.theta0, c.initial_q if c.input_path else None)
+        self.profiles = saved.profiles if saved else initial_profiles(c, stepper.model.p)
         self._inertia = arms.inertia_function(c.arm, stepper.model if c.arm.model == "urdf" else None) \
             if c.input_path else None
         self.last_iteration = saved.iteration if saved else 0  # the last trial this agent finished

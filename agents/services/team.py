@@ -31,7 +31,7 @@ from ..results.storage import Checkpoint, load_checkpoint, save_checkpoint
 from ..transport.bus import InMemoryBus
 from .checkpointer import resumable
 from .coordinator import Coordinator
-from .runner import learned_profiles, trial_gains, trial_report
+from .runner import initial_profiles, learned_profiles, trial_gains, trial_report
 
 
 def uncompiled(exp: Experiment) -> list[int]:
@@ -79,8 +79,7 @@ class TeamEngine:
             c = bus.request(keys.agent_config(exp.name, a.id))
             tb = tables.build(c)
             cp = (checkpoints or {}).get(a.id)
-            m = _Member(config=c, tables=tb, checkpoint=cp, profiles=Profiles.initial(
-                c.samples, tb.n, arms.params(c.arm), c.theta0, c.initial_q if c.input_path else None))
+            m = _Member(config=c, tables=tb, checkpoint=cp, profiles=initial_profiles(c, arms.params(c.arm)))
             saved = load_checkpoint(cp) if cp is not None else None
             if saved is not None and resumable(saved, c):
                 m.profiles, m.before, m.last_iteration = saved.profiles, saved.before, saved.iteration
