@@ -33,7 +33,8 @@ from dilic.agents.core.signals import Signal
 #     of the sample before (tau, for tools: ROS 2's JointState effort)
 # 14: an agent's configuration carries start_line (theta's first samples continue the line after them)
 # 15: an agent's configuration carries input_path (D from the inertia along its own path)
-PROTOCOL_VERSION = 15
+# 16: an agent's configuration carries loop_total (the loop-gain bound with the learning's gains in it)
+PROTOCOL_VERSION = 16
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -202,6 +203,9 @@ class AgentConfig:
     eta_r: float
     normalise: bool = False  # the law uses delta_i / (d_i + l_i) (from the agent's own weights)
     loop_gain: float = 0.0  # bound on alpha (P c_i (d_i + l_i) + Lambda) dt per sample; 0: none
+    # bound on alpha (P c_i (d_i + l_i) + Lambda + eta_sigma + eta_r) dt per sample (eta_r for
+    # a follower only): gains.loop_total over the arm's lambda_i, from the coordinator; 0: none
+    loop_total: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
     revert: bool = False  # after a trial that ended on a safety stop or divergence, keep the profiles before it
     estimate: bool = False  # learn from gamma_hat (the agent's estimate of its gamma_i) instead of c_i delta_i
     hold_start: bool = False  # after a trial, the profiles at sample 0 take the values at sample 1

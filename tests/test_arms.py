@@ -348,3 +348,49 @@ def test_the_loop_gain_bound_with_the_arms_inertia_divides_it_by_the_largest_gai
     assert {agent_slice(two, a.id).loop_gain for a in two.agents} == {two.gains.loop_gain}
     exact = config.load(EXAMPLES / "panda.toml", ["gains.loop_inertia=true"], exact=True)
     assert not exact.gains.loop_inertia and {agent_slice(exact, a.id).loop_gain for a in exact.agents} == {0.0}
+
+
+def test_the_loop_total_bound_counts_the_learnings_own_feedback_and_the_arms_gain_along_its_path():
+    """gains.loop_total (a URDF team's default 1.15): sigma_hat and r_hat learn from this
+    trial's e at the same sample, so alpha_max^k also keeps alpha (K_i + eta_sigma + eta_r)
+    lambda_i dt within it, K_i = max_j (P_j + Lambda_j), eta_r for a follower only, lambda_i
+    the arm's largest gain M(q)^-1 D along its nominal path. On the real-arm suite's SO-101
+    line at 2 ms it lowers the follower whose loop diverged (agent 5, lambda 4.1), and at
+    1 ms no agent's: there loop_gain's bound is the lower one."""
+    from dilic.agents.services.coordinator import inertia_ratio
+
+    def alpha_max(exp, i):
+        c = agent_slice(exp, i)
+        gains = split(*exp.impedance.at(1))
+        P = exp.gains.P_at(1, len(c.initial_q))
+        K = max(p + lam for p, lam in zip(P, gains.lam))
+        return tables.trial_rates(c, tables.build(c), gains, P)[5], K, c
+
+    three = EXAMPLES / "three_link.toml"
+    exp = config.load(three, ["dt=0.002"])
+    assert exp.gains.loop_total == 1.15 and "loop_total = 1.15" in exp.to_toml()
+    for i in (1, 2):  # the slice's bound is over lambda_i
+        c = agent_slice(exp, i)
+        model = arms.urdf_model(c.arm)
+        ratio = inertia_ratio(exp, c.arm, model, exp.agent(i).offset, np.array(c.input_matrix))
+        assert c.loop_total == pytest.approx(1.15 / ratio, rel=1e-12)
+    # where it binds (a value given that binds on the 3-link pair): the trial's alpha_max
+    for dt in (0.001, 0.002):
+        for value in (0.3, 0.0):
+            given = config.load(three, [f"dt={dt}", f"gains.loop_total={value}"])
+            for i in (1, 2):  # agent 1 leads, agent 2 follows
+                got, K, c = alpha_max(given, i)
+                learn = given.gains.eta_sigma + (0.0 if i in given.leaders else given.gains.eta_r)
+                loop = given.gains.loop_gain / (K * dt)
+                bound = min(loop, c.loop_total / ((K + learn) * dt)) if value else loop
+                assert got == pytest.approx(bound, rel=1e-12)
+                assert (got < loop) == (value > 0 and dt == 0.002)  # 0.3 binds at 2 ms only
+    team = Path(__file__).parent.parent / "docs" / "learning" / "arms" / "16-five1-mixed-line-N5.toml"
+    for dt in (0.001, 0.002):
+        on, off = config.load(team, [f"dt={dt}"]), config.load(team, [f"dt={dt}", "gains.loop_total=0"])
+        lowered = {i for i in (a.id for a in on.agents) if alpha_max(on, i)[0] < alpha_max(off, i)[0]}
+        assert lowered == ({5} if dt == 0.002 else set())
+    # two-link teams and the exact law: off
+    assert config.load(None).gains.loop_total == 0.0
+    assert config.load(three, exact=True).gains.loop_total == 0.0
+    assert agent_slice(config.load(three, ["dt=0.002"], exact=True), 2).loop_total == 0.0

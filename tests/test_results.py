@@ -158,9 +158,10 @@ def test_a_paced_runs_timing_columns_read_back_and_sum_up_per_agent(tmp_path):
 
 def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_todays_default(tmp_path):
     """A results folder's config.toml holds every value in force; one written before
-    gains.start_line (whose default changed a URDF team's law) and gains.input_path
-    lacks them. Resumed, it goes on without the line and with D at the start pose, as
-    it ran, where today's default would give 6 ms."""
+    gains.start_line (whose default changed a URDF team's law), gains.input_path and
+    gains.loop_total lacks them. Resumed, it goes on without the line, with D at the
+    start pose and without the second bound, as it ran, where today's default would
+    give 6 ms and 1.15."""
     import hashlib
     from pathlib import Path
 
@@ -168,7 +169,7 @@ def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_toda
 
     three = Path(__file__).parent.parent / "examples" / "three_link.toml"
     exp = config.load(three, ["iterations=2", "T=0.2", "trial_length={kind=\"uniform\", low=0.1, high=0.2}"])
-    assert exp.gains.start_line == 0.006 and exp.gains.input_path is False
+    assert exp.gains.start_line == 0.006 and exp.gains.input_path is False and exp.gains.loop_total == 1.15
     out = tmp_path / "run"
     simulate(experiment=exp, out=out)
     lines = (out / "manifest.jsonl").read_text().splitlines(keepends=True)
@@ -177,7 +178,7 @@ def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_toda
     assert today.start_line == 0.006 and "input_path = false" in (out / "config.toml").read_text()  # as it is
     text = (out / "config.toml").read_text()
     old = "".join(line for line in text.splitlines(keepends=True)
-                  if not line.startswith(("start_line", "input_path")))
+                  if not line.startswith(("start_line", "input_path", "loop_total")))
     assert old != text
     (out / "config.toml").write_text(old)  # as a dilic of before start_line wrote it
     head = json.loads(lines[0])
@@ -185,5 +186,5 @@ def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_toda
     (out / "manifest.jsonl").write_text(json.dumps(head) + "\n" + lines[1])
     w = ResultsWriter.resume(out)
     for gains in (w.exp.gains, read(out).experiment.gains):
-        assert gains.start_line == 0.0 and gains.input_path is False
-    assert w.exp.gains.model_copy(update={"start_line": 0.006}) == exp.gains  # nothing else differs
+        assert gains.start_line == 0.0 and gains.input_path is False and gains.loop_total == 0.0
+    assert w.exp.gains.model_copy(update={"start_line": 0.006, "loop_total": 1.15}) == exp.gains  # nothing else differs

@@ -284,6 +284,16 @@ class Gains(Strict):
     # 1 ms, 0.22 at 2 ms), kept within the per-sample values measured (LOOP_GAIN_URDF).
     # docs/learning.md says why.
     loop_gain: float | None = Field(default=None, ge=0)
+    # A second bound per sample, on the loop gain with the learning's own feedback and the
+    # arm's gain in it: sigma_hat and r_hat learn from this trial's e at the same sample, so
+    # the torque carries alpha D (eta_sigma + eta_r) e too, a feedback loop_gain does not
+    # count, and the arm answers it lambda_i times as the law assumes (lambda_i as for
+    # loop_inertia). alpha (P c_i (d_i + l_i) + Lambda + eta_sigma + eta_r) lambda_i dt <=
+    # loop_total (eta_r for a follower only; lambda_i = 1 where D is not from the inertia),
+    # applied as a lower alpha_max for the trial. 0: off. Omitted: LOOP_TOTAL_TWO_LINK (0)
+    # for a team of two-link arms, LOOP_TOTAL_URDF for a team with a URDF arm (at 2 ms an
+    # SO-101 follower's loop diverged without it; docs/learning.md, Real arms).
+    loop_total: float | None = Field(default=None, ge=0)
     # With an input scale from the inertia ("full", "inertia"): the bound takes the arm's
     # own gain along its way too, alpha (P c_i (d_i + l_i) + Lambda) dt lambda_i <= loop_gain,
     # lambda_i the largest eigenvalue of M(q)^-1 D over the agent's nominal path
@@ -403,6 +413,9 @@ LOOP_RATE_URDF = 110.0  # [1/s] loop_gain / dt for a team with a URDF arm
 LOOP_GAIN_URDF = (0.11, 0.22)  # ... with loop_gain within these: measured at 1 and 2 ms
 ETA_SIGMA_TWO_LINK, ETA_SIGMA_URDF = 1.0, 4.0
 START_LINE_TWO_LINK, START_LINE_URDF = 0.0, 0.006  # [s]
+# per sample: below 1.156-1.228, where the SO-101 follower of the suite's team 16 began to
+# diverge at 2 ms; with loop_gain's 0.11 at 1 ms it binds only where lambda_i > 6.7 (K_i 25)
+LOOP_TOTAL_TWO_LINK, LOOP_TOTAL_URDF = 0.0, 1.15
 # Not a default yet: on the real-arm suite it met every target on 37 of 48 points (35
 # without), but on seed 2028's teams 30 of 48 (32), and team 19 at 1 ms ended 99 trials
 # early (1 without): docs/learning.md, "The input scale along the path"
@@ -610,6 +623,7 @@ def _check_experiment(e: Experiment) -> None:
     if e.q_filter.f_q is None:
         object.__setattr__(e, "q_filter", QFilter(f_q=f_q))
     by_team = {"eta_sigma": ETA_SIGMA_URDF if urdf else ETA_SIGMA_TWO_LINK, "loop_gain": loop_gain,
+               "loop_total": LOOP_TOTAL_URDF if urdf else LOOP_TOTAL_TWO_LINK,
                "start_line": START_LINE_URDF if urdf else START_LINE_TWO_LINK,
                "input_path": INPUT_PATH_URDF if urdf else False}
     omitted = {name: v for name, v in by_team.items() if getattr(e.gains, name) is None}
@@ -783,6 +797,7 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["normalise"] = False
         gains["dt_ref"] = 0.0
         gains["loop_gain"] = 0.0
+        gains["loop_total"] = 0.0
         gains["loop_inertia"] = False
         gains["revert"] = False
         gains["backoff"] = 1.0
@@ -824,7 +839,7 @@ def _arm_tables(data: dict[str, Any]) -> list[dict[str, Any]]:
 # config.toml (which holds every value in force) written before one of them lacks it,
 # and its run ran with the value given here (the law before the setting). Read with
 # today's default instead, a resumed run would go on with another law than it began.
-ADDED_LATER = {"gains": {"start_line": 0.0, "input_path": False}}
+ADDED_LATER = {"gains": {"start_line": 0.0, "input_path": False, "loop_total": 0.0}}
 
 
 def load_text(text: str, base: Path) -> Experiment:

@@ -90,13 +90,19 @@ def path_gains(g: np.ndarray, pose: np.ndarray, inertia, dt: float) -> np.ndarra
 
 def trial_rates(c: AgentConfig, tb: AgentTables, gains: ImpedanceGains, P: list[float]) -> np.ndarray:
     """The rates of one trial: the run's, with alpha_max lowered so that the loop gain
-    alpha (P c_i (d_i + l_i) + Lambda) dt stays within ``loop_gain`` (when set)."""
+    alpha (P c_i (d_i + l_i) + Lambda) dt stays within ``loop_gain``, and with the
+    learning's gains in it, alpha (P c_i (d_i + l_i) + Lambda + eta_sigma + eta_r) dt
+    (eta_r for a follower only), within ``loop_total`` (each when set)."""
     rates = tb.rates
-    if not c.loop_gain > 0:
+    if not (c.loop_gain > 0 or c.loop_total > 0):
         return rates
     k = max(p * rates[9] * tb.degree + lam for p, lam in zip(P, gains.lam))
     out = rates.copy()
-    out[5] = max(out[4], min(out[5], c.loop_gain / (k * c.dt)))
+    if c.loop_gain > 0:
+        out[5] = max(out[4], min(out[5], c.loop_gain / (k * c.dt)))
+    if c.loop_total > 0:
+        total = k + rates[2] + (rates[3] if c.leader is None else 0.0)  # eta_sigma, and a follower's eta_r
+        out[5] = max(out[4], min(out[5], c.loop_total / (total * c.dt)))
     return out
 
 

@@ -101,9 +101,12 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         M = model.inertia_matrix(start) if model is not None else arms.inertia_matrix(arm, start)
         matrix = M if scale == "full" else None
         scale = [row[j] for j, row in enumerate(M)]
-    loop_gain = exp.gains.loop_gain
-    if exp.gains.loop_inertia and loop_gain > 0 and from_inertia:
-        loop_gain /= inertia_ratio(exp, arm, model, spec.offset, matrix if matrix is not None else np.diag(scale))
+    loop_gain, loop_total = exp.gains.loop_gain, exp.gains.loop_total
+    if from_inertia and ((exp.gains.loop_inertia and loop_gain > 0) or loop_total > 0):
+        ratio = inertia_ratio(exp, arm, model, spec.offset, matrix if matrix is not None else np.diag(scale))
+        if exp.gains.loop_inertia:
+            loop_gain /= ratio
+        loop_total /= ratio  # the arm's own gain along its path is in this bound always
     theta0 = None
     if model is not None:
         arm.column_scale = model.column_scale(
@@ -123,7 +126,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         ],
         leader=leader,
         **exp.gains.rates_at(exp.dt), normalise=exp.gains.normalise,
-        loop_gain=loop_gain, revert=exp.gains.revert, estimate=exp.gains.estimate,
+        loop_gain=loop_gain, loop_total=loop_total, revert=exp.gains.revert, estimate=exp.gains.estimate,
         hold_start=exp.gains.hold_start, start_line=exp.gains.start_line, extend=exp.gains.extend,
         input_scale=None if scale == "unit" else scale, input_matrix=matrix, input_path=path,
         theta0=theta0,
