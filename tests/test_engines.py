@@ -39,10 +39,11 @@ ARMS = __import__("pathlib").Path(__file__).parent.parent / "docs" / "learning" 
 SHORT = ["iterations=3", "T=1.0", 'trial_length={kind="uniform", low=0.5, high=1.0}']
 # URDF teams: the 3-link example; a mixed team of arms with different p (URs and a Z1 32,
 # a Kinova 33 parameters); a Panda star that ends its trials on safety stops with the diagonal scale
+# (without loop_total: with it, the lambda_i of the diagonal D holds it)
 URDF_TEAMS = {
     "three-link": (EXAMPLES / "three_link.toml", SHORT),
     "mixed-six": (ARMS / "05-six6-mixed-random-N5.toml", SHORT),
-    "panda-breaching": (ARMS / "10-seven3-panda-star-N4.toml", [*SHORT, 'gains.input_scale="inertia"']),
+    "panda-breaching": (ARMS / "10-seven3-panda-star-N4.toml", [*SHORT, 'gains.input_scale="inertia"', "gains.loop_total=0"]),
     # D along each agent's path (gains.input_path): the full M, and its diagonal
     "mixed-six-path": (ARMS / "05-six6-mixed-random-N5.toml", [*SHORT, "gains.input_path=true"]),
     "three-link-diagonal-path": (EXAMPLES / "three_link.toml",

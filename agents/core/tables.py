@@ -92,7 +92,8 @@ def trial_rates(c: AgentConfig, tb: AgentTables, gains: ImpedanceGains, P: list[
     """The rates of one trial: the run's, with alpha_max lowered so that the loop gain
     alpha (P c_i (d_i + l_i) + Lambda) dt stays within ``loop_gain``, and with the
     learning's gains in it, alpha (P c_i (d_i + l_i) + Lambda + eta_sigma + eta_r) dt
-    (eta_r for a follower only), within ``loop_total`` (each when set)."""
+    (eta_r for a follower only), within ``loop_total`` (each when set; the slice's
+    loop_total is gains.loop_total over the arm's lambda_i already)."""
     rates = tb.rates
     if not (c.loop_gain > 0 or c.loop_total > 0):
         return rates
