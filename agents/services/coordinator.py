@@ -71,8 +71,8 @@ def inertia_ratio(exp: Experiment, arm: ArmSlice, model, offset: list[float], D)
     worst = 1.0
     for t in np.arange(0.0, exp.T + 1e-12, INERTIA_STEP):
         q = [a + b for a, b in zip(exp.reference.value(float(t), 0), offset)]
-        M = np.asarray(model.inertia_matrix(q) if model is not None else arms.inertia_matrix(arm, q), dtype=np.float64)
-        worst = max(worst, float(scipy.linalg.eigh(D, M, eigvals_only=True)[-1]))
+        M = model.inertia_array(q) if model is not None else np.asarray(arms.inertia_matrix(arm, q), dtype=np.float64)
+        worst = max(worst, float(scipy.linalg.eigh(D, M, eigvals_only=True, check_finite=False)[-1]))
     return worst
 
 
