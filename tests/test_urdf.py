@@ -253,6 +253,25 @@ def test_theta0_model_starts_the_first_trial_from_the_urdfs_parameters(tmp_path)
     assert first(tmp_path / "team") < first(tmp_path / "zero")  # the model's prior helps the first trial
 
 
+def test_theta0_model_beyond_the_theta_bound_is_refused_before_anything_starts(tmp_path):
+    """The Panda's own theta reaches 21.1 in the law's units: under bounds.theta = 20 the
+    law's first update would clip the prior, so the first trial would not start from the
+    URDF's parameters, and nothing would say so. The configuration is refused, naming the
+    bound it needs; with that bound the slice carries the prior unclipped."""
+    from dilic.agents.services.coordinator import agent_slice
+
+    over = ['gains.theta0="model"', "iterations=1", "T=0.1", 'trial_length={kind="fixed"}']
+    with pytest.raises(ConfigError) as err:
+        config.load(EXAMPLES / "panda.toml", over)
+    for words in ('gains.theta0 = "model"', "beyond bounds.theta = 20", "set bounds.theta to at least 22",
+                  'theta0 = "zero"'):
+        assert words in str(err.value), str(err.value)
+    exp = config.load(EXAMPLES / "panda.toml", [*over, "bounds.theta=22"])
+    c = agent_slice(exp, 1)
+    assert 21 < max(abs(x) for x in c.theta0) <= 22
+    assert config.load(EXAMPLES / "panda.toml", ["iterations=1"]).gains.theta0 == "zero"  # the default: no prior
+
+
 def test_armature_is_on_the_diagonal_of_the_model_and_the_plant_in_both_engines(tmp_path, rng):
     """arm.armature, each joint's reflected motor inertia, is M's diagonal's in the
     model (the input scale D = M(q0)) and in the plant (Pinocchio's aba with it), not in

@@ -25,6 +25,7 @@ from ..config.experiment import Arm, Experiment
 from ..core import arms, ends
 from ..core.metrics import TrialResult, agent_result, reference_table
 from ..core.trial_length import draw_length, samples_of
+from ..errors import ConfigError
 from ..transport.bus import Bus
 
 log = logging.getLogger(__name__)
@@ -113,6 +114,15 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
             matrix if matrix is not None else [1.0] * len(start) if scale == "unit" else scale)
         if exp.gains.theta0 == "model":  # the model's theta in the law's units: times the column scales
             theta0 = [float(x) for x in model.theta * np.array(arm.column_scale, dtype=np.float64)]
+            k = int(np.argmax(np.abs(theta0)))
+            if abs(theta0[k]) > exp.bounds.theta:
+                # the law's first update would clip the prior to the bound: the first trial
+                # would start from some other theta than the URDF's, and nothing would say so
+                raise ConfigError(
+                    f"agent {i}: gains.theta0 = \"model\": the URDF's theta reaches {theta0[k]:.4g} (column {k + 1} "
+                    f"of {len(theta0)}, in the law's units), beyond bounds.theta = {exp.bounds.theta:g}, which "
+                    f"would clip it at the first sample; set bounds.theta to at least {math.ceil(abs(theta0[k]))}, "
+                    f"or theta0 = \"zero\"")
     return AgentConfig(
         experiment=exp.name, run=run, agent=i, dt=exp.dt, samples=exp.samples, arm=arm,
         # The plant starts aligned (A3): the robot is placed at q_0(0) + eps_i0. This is
