@@ -66,7 +66,12 @@ def load_experiment(config: Path | None, sets: list[str] | None, iterations: int
         if value is not None:
             overrides.append(f"{field}={value!r}")
     try:
-        return config_mod.load(config, overrides, exact=exact)
+        exp = config_mod.load(config, overrides, exact=exact)
+        if exp.gains.theta0 == "model":  # a prior the theta bound would clip: refused before anything starts
+            from dilic.agents.services.coordinator import check_slices
+
+            check_slices(exp)
+        return exp
     except DilicError as err:
         fail(str(err))
         raise  # unreachable

@@ -256,18 +256,27 @@ def test_theta0_model_starts_the_first_trial_from_the_urdfs_parameters(tmp_path)
 def test_theta0_model_beyond_the_theta_bound_is_refused_before_anything_starts(tmp_path):
     """The Panda's own theta reaches 21.1 in the law's units: under bounds.theta = 20 the
     law's first update would clip the prior, so the first trial would not start from the
-    URDF's parameters, and nothing would say so. The configuration is refused, naming the
-    bound it needs; with that bound the slice carries the prior unclipped."""
+    URDF's parameters, and nothing would say so. Its slice is refused, naming the bound
+    it needs, and so is the command, before it makes a results folder; with that bound
+    the slice carries the prior unclipped."""
+    from typer.testing import CliRunner
+
     from dilic.agents.services.coordinator import agent_slice
+    from dilic.cli.main import app
 
     over = ['gains.theta0="model"', "iterations=1", "T=0.1", 'trial_length={kind="fixed"}']
     with pytest.raises(ConfigError) as err:
-        config.load(EXAMPLES / "panda.toml", over)
+        agent_slice(config.load(EXAMPLES / "panda.toml", over), 1)
     for words in ('gains.theta0 = "model"', "beyond bounds.theta = 20", "set bounds.theta to at least 22",
                   'theta0 = "zero"'):
         assert words in str(err.value), str(err.value)
-    exp = config.load(EXAMPLES / "panda.toml", [*over, "bounds.theta=22"])
-    c = agent_slice(exp, 1)
+    args = ["simulate", str(EXAMPLES / "panda.toml"), "--out", str(tmp_path / "run")]
+    for o in over:
+        args += ["--set", o]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 2 and "set bounds.theta to at least 22" in res.output, res.output
+    assert not (tmp_path / "run").exists()
+    c = agent_slice(config.load(EXAMPLES / "panda.toml", [*over, "bounds.theta=22"]), 1)
     assert 21 < max(abs(x) for x in c.theta0) <= 22
     assert config.load(EXAMPLES / "panda.toml", ["iterations=1"]).gains.theta0 == "zero"  # the default: no prior
 

@@ -644,13 +644,6 @@ def _check_experiment(e: Experiment) -> None:
         raise ValueError(f"trial_length: {why}")
     for a in e.agents:
         _check_damping(e, a)
-    if e.gains.theta0 == "model" and any(e.arm_of(a.id).model == "urdf" for a in e.agents):
-        # the prior in the law's units needs each agent's column scales, which its slice
-        # computes: a prior the bound would clip is refused there (before anything starts)
-        from ..services.coordinator import agent_slice
-
-        for a in e.agents:
-            agent_slice(e, a.id)
 
 
 # RK4 integrates x' = -lambda x stably for lambda dt below 2.785; the plant's damping must

@@ -144,6 +144,13 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
     )
 
 
+def check_slices(exp: Experiment) -> None:
+    """Build every agent's slice once, so that what only a slice can check (a URDF
+    prior beyond the theta bound) is refused before a run starts: raises ConfigError."""
+    for a in exp.agents:
+        agent_slice(exp, a.id)
+
+
 class Coordinator:
     """Drives the experiment over a bus; call :meth:`serve`, then :meth:`start` per trial."""
 
