@@ -276,6 +276,9 @@ def test_theta0_model_beyond_the_theta_bound_is_refused_before_anything_starts(t
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 2 and "set bounds.theta to at least 22" in res.output, res.output
     assert not (tmp_path / "run").exists()
+    with pytest.raises(ConfigError):  # from Python too, before the results folder is written
+        simulate(experiment=config.load(EXAMPLES / "panda.toml", over), out=tmp_path / "api")
+    assert not (tmp_path / "api").exists()
     c = agent_slice(config.load(EXAMPLES / "panda.toml", [*over, "bounds.theta=22"]), 1)
     assert 21 < max(abs(x) for x in c.theta0) <= 22
     assert config.load(EXAMPLES / "panda.toml", ["iterations=1"]).gains.theta0 == "zero"  # the default: no prior

@@ -45,15 +45,16 @@ def simulate(
     if engine == "auto":
         engine = "services" if uncompiled(experiment) else "team"
     bus = bus if bus is not None else InMemoryBus()
-    if resume is not None:
-        writer, run = resume, resume.run
-    else:
-        run = config_run_id(experiment)
-        writer = ResultsWriter(out, experiment, run, keep_trials=keep_trials,
-                               trial_dtype=trial_dtype) if out is not None else None
-    # a resumed run goes on with the P its failed trials backed off, as a resumed coordinator does
+    run = resume.run if resume is not None else config_run_id(experiment)
+    # the slices first: one that refuses its configuration does so before a folder is written
+    # (a resumed run goes on with the P its failed trials backed off, as a resumed coordinator does)
     coordinator = Coordinator(experiment=experiment, bus=bus, run=run,
                               failures=early_ends(resume.rows).failures if resume is not None else 0)
+    if resume is not None:
+        writer = resume
+    else:
+        writer = ResultsWriter(out, experiment, run, keep_trials=keep_trials,
+                               trial_dtype=trial_dtype) if out is not None else None
     if resume is None and writer is not None:
         writer.write_models(coordinator.models())
     coordinator.serve()
