@@ -34,7 +34,8 @@ from dilic.agents.core.signals import Signal
 # 14: an agent's configuration carries start_line (theta's first samples continue the line after them)
 # 15: an agent's configuration carries input_path (D from the inertia along its own path)
 # 16: an agent's configuration carries loop_total (the loop-gain bound with the learning's gains in it)
-PROTOCOL_VERSION = 16
+# 17: an agent's configuration carries path_nominal (a leader's D along its nominal path)
+PROTOCOL_VERSION = 17
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -218,6 +219,9 @@ class AgentConfig:
     # agent's own pose there in the last trial that reached it (taken every 10 ms); the
     # start pose's D above where none did
     input_path: bool = False
+    # with input_path, the path is the agent's nominal one, q_0(t) + eps_i0 (a leader's,
+    # from its reference: the pose at every sample from trial 1 on), not its measured q
+    path_nominal: bool = False
     bounds: Bounds
     q_filter: QFilter
 

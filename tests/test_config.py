@@ -221,24 +221,35 @@ def test_start_line_is_6_ms_for_a_team_with_a_urdf_arm_0_for_two_link_arms_and_o
             config.load(three, [f"gains.start_line={bad}"])
 
 
-def test_the_input_scale_along_the_path_is_an_option_kept_as_given_and_off_in_the_exact_law():
-    """gains.input_path: off by default for every team (measured on two seeds' real-arm
-    teams, docs/learning.md: not yet a default); config.toml prints the value in force;
-    a value given is kept; the agents get it where D is from the inertia."""
+def test_the_input_scale_along_the_path_is_kept_as_given_and_off_in_the_exact_law():
+    """gains.input_path: INPUT_PATH_URDF for a team with a URDF arm, off for two-link
+    teams; config.toml prints the value in force; true and false (results folders of
+    before "leaders") read as "own" and "off"; the agents get it where D is from the
+    inertia, and with "leaders" only a leader follows a path, its nominal one."""
+    from dilic.agents.config.experiment import INPUT_PATH_URDF
     from dilic.agents.services.coordinator import agent_slice
 
-    three = Path(__file__).parent.parent / "examples" / "three_link.toml"
+    three = Path(__file__).parent.parent / "examples" / "three_link.toml"  # agent 1 leads agent 2
     urdf, two = config.load(three), config.load(None)
-    assert (urdf.gains.input_path, two.gains.input_path) == (False, False)
-    assert "input_path = false" in urdf.to_toml() and "input_path = false" in two.to_toml()
-    given = config.load(three, ["gains.input_path=true"])
-    assert given.gains.input_path is True and "input_path = true" in given.to_toml()
-    assert config.load(three, ["gains.input_path=true"], exact=True).gains.input_path is False
-    assert agent_slice(given, 1).input_path and not agent_slice(urdf, 1).input_path
+    assert (urdf.gains.input_path, two.gains.input_path) == (INPUT_PATH_URDF, "off")
+    assert f'input_path = "{INPUT_PATH_URDF}"' in urdf.to_toml() and 'input_path = "off"' in two.to_toml()
+    for given, mode in (("true", "own"), ("false", "off"), ('"own"', "own"), ('"leaders"', "leaders")):
+        exp = config.load(three, [f"gains.input_path={given}"])
+        assert exp.gains.input_path == mode and f'input_path = "{mode}"' in exp.to_toml()
+        assert config.load(three, [f"gains.input_path={given}"], exact=True).gains.input_path == "off"
+    with pytest.raises(ConfigError, match="input_path"):
+        config.load(three, ['gains.input_path="nominal"'])
+    own, leaders = (config.load(three, [f'gains.input_path="{m}"']) for m in ("own", "leaders"))
+    off = config.load(three, ['gains.input_path="off"'])
+    assert [(agent_slice(own, i).input_path, agent_slice(own, i).path_nominal) for i in (1, 2)] == [(True, False)] * 2
+    assert [(agent_slice(leaders, i).input_path, agent_slice(leaders, i).path_nominal) for i in (1, 2)] \
+        == [(True, True), (False, False)]
+    assert not any(agent_slice(off, i).input_path or agent_slice(off, i).path_nominal for i in (1, 2))
     # D = 1 (or given values) has no inertia to follow
-    assert not agent_slice(config.load(None, ["gains.input_path=true"]), 1).input_path
-    assert not agent_slice(config.load(three, ['gains.input_scale="unit"', "gains.input_path=true"]), 1).input_path
-    assert agent_slice(config.load(three, ['gains.input_scale="inertia"', "gains.input_path=true"]), 1).input_path
+    for mode in ("own", "leaders"):
+        assert not agent_slice(config.load(None, [f'gains.input_path="{mode}"']), 1).input_path
+        assert not agent_slice(config.load(three, ['gains.input_scale="unit"', f'gains.input_path="{mode}"']), 1).input_path
+        assert agent_slice(config.load(three, ['gains.input_scale="inertia"', f'gains.input_path="{mode}"']), 1).input_path
 
 
 def test_the_exact_law_has_none_of_the_defaults_additions_and_the_papers_rates():

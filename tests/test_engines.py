@@ -46,6 +46,8 @@ URDF_TEAMS = {
     "panda-breaching": (ARMS / "10-seven3-panda-star-N4.toml", [*SHORT, 'gains.input_scale="inertia"', "gains.loop_total=0"]),
     # D along each agent's path (gains.input_path): the full M, and its diagonal
     "mixed-six-path": (ARMS / "05-six6-mixed-random-N5.toml", [*SHORT, "gains.input_path=true"]),
+    # a leader's D along its nominal path, the followers' at their start pose
+    "mixed-five-leaders": (ARMS / "19-five4-mixed-tree-N5.toml", [*SHORT, 'gains.input_path="leaders"']),
     "three-link-diagonal-path": (EXAMPLES / "three_link.toml",
                                  [*SHORT, 'gains.input_scale="inertia"', "gains.input_path=true"]),
 }
@@ -287,8 +289,8 @@ def test_the_input_scale_along_the_path_is_m_at_the_pose_of_the_last_trial_that_
 
     over = ["iterations=2", "T=1.0", 'trial_length={kind="uniform", low=0.5, high=1.0}', "seed=4"]
     path = config.load(EXAMPLES / "three_link.toml", [*over, "gains.input_path=true"])
-    full = config.load(EXAMPLES / "three_link.toml", over)
-    assert path.gains.input_path and not full.gains.input_path
+    full = config.load(EXAMPLES / "three_link.toml", [*over, 'gains.input_path="off"'])
+    assert (path.gains.input_path, full.gains.input_path) == ("own", "off")
     for name, exp in (("path", path), ("full", full)):
         simulate(experiment=exp, out=tmp_path / name, keep_trials=2, trial_dtype="float64")
     p, f = read(tmp_path / "path"), read(tmp_path / "full")
@@ -314,3 +316,30 @@ def test_the_input_scale_along_the_path_is_m_at_the_pose_of_the_last_trial_that_
         np.testing.assert_array_equal(table[s // step, :5], g[:5])
         np.testing.assert_array_equal(table[s // step, 5:5 + n], M(pose[s0]))
         np.testing.assert_allclose(table[s // step, 5 + n:] @ M(pose[s0]), np.eye(n), atol=1e-9)
+
+
+def test_with_input_path_leaders_a_leaders_d_follows_its_nominal_path_from_trial_1_and_a_followers_stays(tmp_path):
+    """gains.input_path = "leaders": a leader's pose is q_0(t_s) + eps_i0 at every sample
+    before trial 1 and after every trial (not its measured q; its checkpoint holds it),
+    so its D moves from trial 1 on; a follower keeps D at its start pose and no pose."""
+    from dilic.agents import config
+    from dilic.agents.results.storage import load_checkpoint
+    from dilic.agents.services.coordinator import agent_slice
+
+    over = ["iterations=2", "T=1.0", 'trial_length={kind="uniform", low=0.5, high=1.0}', "seed=4"]
+    lead = config.load(EXAMPLES / "three_link.toml", [*over, 'gains.input_path="leaders"'])  # agent 1 leads
+    off = config.load(EXAMPLES / "three_link.toml", [*over, 'gains.input_path="off"'])
+    for name, exp in (("leaders", lead), ("off", off)):
+        simulate(experiment=exp, out=tmp_path / name, keep_trials=2, trial_dtype="float64")
+    a, b = read(tmp_path / "leaders"), read(tmp_path / "off")
+    assert [r["samples"] for r in a.rows] == [r["samples"] for r in b.rows]
+    one = a.trial(1)
+    assert not np.array_equal(one["agent1/tau"], b.trial(1)["agent1/tau"]), "the leader's D moves in trial 1"
+    np.testing.assert_array_equal(one["agent1/tau"][0], b.trial(1)["agent1/tau"][0])  # from its start pose's
+    c = agent_slice(lead, 1)
+    t = np.arange(c.samples) * c.dt
+    nominal = c.leader.reference.array(t, 0) + np.asarray(c.leader.eps)
+    pose = load_checkpoint(tmp_path / "leaders" / "checkpoints" / "agent-1.npz").profiles.pose
+    np.testing.assert_array_equal(pose, nominal)
+    assert not np.allclose(pose[: len(one["agent1/q"])], one["agent1/q"], atol=1e-6)  # not what it measured
+    assert load_checkpoint(tmp_path / "leaders" / "checkpoints" / "agent-2.npz").profiles.pose is None

@@ -103,13 +103,15 @@ def test_an_agent_without_its_checkpoint_is_named_and_its_trial_records_what_it_
     assert read(out).trial(2)["agent1/base"] == 1  # the recorded run learned trial 2 from trial 1
 
 
-@pytest.mark.parametrize("scale", ["default", "path"])  # path: each agent's pose, resumed from its checkpoint
+# path: each agent's pose, resumed from its checkpoint; leaders: a leader's nominal path
+@pytest.mark.parametrize("scale", ["default", "path", "leaders"])
 @pytest.mark.parametrize("engine", ["team", "services"])
 def test_an_interrupted_simulation_resumed_writes_the_bytes_of_one_uninterrupted(engine, scale, tmp_path):
     from dilic.agents.results import ResultsWriter
 
     exp = experiment("iterations=4", "dt=0.002", "T=2.0", 'trial_length={kind="uniform", low=1.0, high=2.0}',
-                     *(['gains.input_scale="full"', "gains.input_path=true"] if scale == "path" else []))
+                     *(['gains.input_scale="full"', "gains.input_path=true"] if scale == "path" else []),
+                     *(['gains.input_scale="full"', 'gains.input_path="leaders"'] if scale == "leaders" else []))
     simulate(experiment=exp, out=tmp_path / "whole", engine=engine)
 
     def interrupt(result, rows):
@@ -166,16 +168,17 @@ def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_toda
     from pathlib import Path
 
     from dilic.agents import config
+    from dilic.agents.config.experiment import INPUT_PATH_URDF
 
     three = Path(__file__).parent.parent / "examples" / "three_link.toml"
     exp = config.load(three, ["iterations=2", "T=0.2", "trial_length={kind=\"uniform\", low=0.1, high=0.2}"])
-    assert exp.gains.start_line == 0.006 and exp.gains.input_path is False and exp.gains.loop_total == 1.15
+    assert exp.gains.start_line == 0.006 and exp.gains.input_path == INPUT_PATH_URDF and exp.gains.loop_total == 1.15
     out = tmp_path / "run"
     simulate(experiment=exp, out=out)
     lines = (out / "manifest.jsonl").read_text().splitlines(keepends=True)
     (out / "manifest.jsonl").write_text("".join(lines[:2]))  # trial 2 not recorded
     today = ResultsWriter.resume(out).exp.gains
-    assert today.start_line == 0.006 and "input_path = false" in (out / "config.toml").read_text()  # as it is
+    assert today.start_line == 0.006 and f'input_path = "{INPUT_PATH_URDF}"' in (out / "config.toml").read_text()
     text = (out / "config.toml").read_text()
     old = "".join(line for line in text.splitlines(keepends=True)
                   if not line.startswith(("start_line", "input_path", "loop_total")))
@@ -186,5 +189,6 @@ def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_toda
     (out / "manifest.jsonl").write_text(json.dumps(head) + "\n" + lines[1])
     w = ResultsWriter.resume(out)
     for gains in (w.exp.gains, read(out).experiment.gains):
-        assert gains.start_line == 0.0 and gains.input_path is False and gains.loop_total == 0.0
-    assert w.exp.gains.model_copy(update={"start_line": 0.006, "loop_total": 1.15}) == exp.gains  # nothing else differs
+        assert gains.start_line == 0.0 and gains.input_path == "off" and gains.loop_total == 0.0
+    today = {"start_line": 0.006, "loop_total": 1.15, "input_path": INPUT_PATH_URDF}
+    assert w.exp.gains.model_copy(update=today) == exp.gains  # nothing else differs

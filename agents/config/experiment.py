@@ -347,16 +347,23 @@ class Gains(Strict):
     # "unit": D = 1, the paper's law; or (n,) values [kg m^2].
     # Omitted: "full" for a urdf arm, "unit" for the two-link arm (docs/plants.md).
     input_scale: Literal["unit", "inertia", "full"] | list[float] | None = None
-    # An input scale from the inertia ("full", "inertia") along the agent's own path: at
-    # each sample M(q) at the pose there in the last trial that reached it (taken every
-    # 10 ms), at the start pose where none did yet (trial 1 is the start pose's). Along
-    # the trial the pose moves M away from the start's, and with it the arm's gain from
-    # the law's (a light SO-101 leader learned slowly where M had grown). Only the agent's
-    # own measured q: a follower learns nothing of the reference from it. false: D at
-    # the start pose. Omitted: INPUT_PATH_URDF (false: an option, measured, not yet a
-    # default) for a team with a URDF arm, else false.
+    # An input scale from the inertia ("full", "inertia") that moves along a path, taken
+    # every 10 ms: along the trial the pose moves M away from the start's, and with it the
+    # arm's gain from the law's (a light SO-101 leader learned slowly where M had fallen).
+    # "leaders": a leader's D is M(q) along its nominal path q_0(t) + eps_i0, which it
+    # knows from trial 1 on; a follower's stays at its start pose (it does not know the
+    # reference, and learns nothing of it from this). "own": every agent's D is M(q) at
+    # its own pose of the last trial that reached each sample, its start pose where none
+    # did yet (trial 1 is the start pose's). "off" (false): D at the start pose; true is
+    # "own". Omitted: INPUT_PATH_URDF for a team with a URDF arm, else "off".
     # docs/learning.md, "The input scale along the path", has the measurements.
-    input_path: bool | None = None
+    input_path: Literal["off", "own", "leaders"] | None = None
+
+    @field_validator("input_path", mode="before")
+    @classmethod
+    def _path_bool(cls, v):
+        """true / false, the values of before "leaders" (results folders written then): "own" / "off"."""
+        return {True: "own", False: "off"}.get(v, v) if isinstance(v, bool) else v
 
     def P_at(self, k: int, n: int, dt: float | None = None) -> list[float]:
         """Diagonal of P at iteration k: P, moving linearly to P_final by k = 1 + P_ramp
@@ -419,7 +426,7 @@ LOOP_TOTAL_TWO_LINK, LOOP_TOTAL_URDF = 0.0, 1.15
 # Not a default yet: on the real-arm suite it met every target on 37 of 48 points (35
 # without), but on seed 2028's teams 30 of 48 (32), and team 19 at 1 ms ended 99 trials
 # early (1 without): docs/learning.md, "The input scale along the path"
-INPUT_PATH_URDF = False
+INPUT_PATH_URDF = "off"
 
 
 def urdf_defaults(dt: float) -> tuple[float, float]:
@@ -625,7 +632,7 @@ def _check_experiment(e: Experiment) -> None:
     by_team = {"eta_sigma": ETA_SIGMA_URDF if urdf else ETA_SIGMA_TWO_LINK, "loop_gain": loop_gain,
                "loop_total": LOOP_TOTAL_URDF if urdf else LOOP_TOTAL_TWO_LINK,
                "start_line": START_LINE_URDF if urdf else START_LINE_TWO_LINK,
-               "input_path": INPUT_PATH_URDF if urdf else False}
+               "input_path": INPUT_PATH_URDF if urdf else "off"}
     omitted = {name: v for name, v in by_team.items() if getattr(e.gains, name) is None}
     if omitted:
         object.__setattr__(e, "gains", e.gains.model_copy(update=omitted))
@@ -806,7 +813,7 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["start_line"] = 0.0
         gains["extend"] = False
         gains["input_scale"] = "unit"
-        gains["input_path"] = False
+        gains["input_path"] = "off"
         gains["theta0"] = "zero"
         for name, paper in PAPER_RATES.items():  # the paper's rates, unless the user chose others
             # (a default, printed in a results folder's config.toml, is not a choice)
@@ -839,7 +846,7 @@ def _arm_tables(data: dict[str, Any]) -> list[dict[str, Any]]:
 # config.toml (which holds every value in force) written before one of them lacks it,
 # and its run ran with the value given here (the law before the setting). Read with
 # today's default instead, a resumed run would go on with another law than it began.
-ADDED_LATER = {"gains": {"start_line": 0.0, "input_path": False, "loop_total": 0.0}}
+ADDED_LATER = {"gains": {"start_line": 0.0, "input_path": "off", "loop_total": 0.0}}
 
 
 def load_text(text: str, base: Path) -> Experiment:

@@ -97,7 +97,10 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
     # a URDF arm's model, built once: the slice has no column scales yet (they depend on D)
     model = arms.urdf_model(arm) if arm.model == "urdf" else None
     matrix, from_inertia = None, scale in ("full", "inertia")
-    path = bool(exp.gains.input_path) and from_inertia  # D at the start pose for trial 1, then along the path
+    # D along a path: "own", the agent's measured poses (its start pose in trial 1);
+    # "leaders", a leader's nominal path, a follower's start pose throughout
+    mode = exp.gains.input_path
+    path = from_inertia and (mode == "own" or (mode == "leaders" and leader is not None))
     if from_inertia:
         M = model.inertia_matrix(start) if model is not None else arms.inertia_matrix(arm, start)
         matrix = M if scale == "full" else None
@@ -139,6 +142,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         loop_gain=loop_gain, loop_total=loop_total, revert=exp.gains.revert, estimate=exp.gains.estimate,
         hold_start=exp.gains.hold_start, start_line=exp.gains.start_line, extend=exp.gains.extend,
         input_scale=None if scale == "unit" else scale, input_matrix=matrix, input_path=path,
+        path_nominal=path and mode == "leaders",
         theta0=theta0,
         bounds=Bounds(**exp.bounds.model_dump()), q_filter=QFilter(f_q=exp.q_filter.f_q),
     )

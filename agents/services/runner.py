@@ -37,7 +37,7 @@ def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples:
     itself after a failed trial when the configuration reverts."""
     if c.revert and status.kind in ends.FAILURES:
         return prev  # what this trial learned drove the arm out: keep the profiles before it
-    if prof.pose is not None and q is not None:
+    if prof.pose is not None and q is not None and not c.path_nominal:
         prof.pose[:samples] = q[:samples]
     end_trial(prof, prev, samples=samples, written=written)
     q_filter(prof, samples, c.q_filter.f_q, c.dt)
@@ -51,10 +51,14 @@ def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples:
     return prof
 
 
-def initial_profiles(c: AgentConfig, p: int) -> Profiles:
+def initial_profiles(c: AgentConfig, p: int, tb: tables.AgentTables) -> Profiles:
     """An agent's profiles before its first trial (``p`` its model's parameters): with
-    ``input_path``, its start pose at every sample."""
-    return Profiles.initial(c.samples, len(c.initial_q), p, c.theta0, c.initial_q if c.input_path else None)
+    ``input_path``, its start pose at every sample, or with ``path_nominal`` (a leader)
+    its nominal path q_0(t_s) + eps_i0, which it keeps."""
+    prof = Profiles.initial(c.samples, len(c.initial_q), p, c.theta0, c.initial_q if c.input_path else None)
+    if c.path_nominal:
+        prof.pose[:] = tb.reference[0] + tb.lead[1:]
+    return prof
 
 
 def trial_gains(c: AgentConfig, tb: tables.AgentTables, gains, P: list[float], pose: np.ndarray | None,
@@ -137,7 +141,7 @@ class TrialRunner:
         self._row = {j: 1 + k for k, j in enumerate(tb.neighbours)}  # the neighbours' rows of X
         self._state_key = keys.agent_state(self.experiment, self.id)
         saved = checkpointer.resume(c)
-        self.profiles = saved.profiles if saved else initial_profiles(c, stepper.model.p)
+        self.profiles = saved.profiles if saved else initial_profiles(c, stepper.model.p, tb)
         self._inertia = arms.inertia_function(c.arm, stepper.model if c.arm.model == "urdf" else None) \
             if c.input_path else None
         self.last_iteration = saved.iteration if saved else 0  # the last trial this agent finished

@@ -79,7 +79,7 @@ class TeamEngine:
             c = bus.request(keys.agent_config(exp.name, a.id))
             tb = tables.build(c)
             cp = (checkpoints or {}).get(a.id)
-            m = _Member(config=c, tables=tb, checkpoint=cp, profiles=initial_profiles(c, arms.params(c.arm)))
+            m = _Member(config=c, tables=tb, checkpoint=cp, profiles=initial_profiles(c, arms.params(c.arm), tb))
             saved = load_checkpoint(cp) if cp is not None else None
             if saved is not None and resumable(saved, c):
                 m.profiles, m.before, m.last_iteration = saved.profiles, saved.before, saved.iteration
