@@ -308,8 +308,8 @@ def test_the_input_scale_along_the_path_is_m_at_the_pose_of_the_last_trial_that_
     M = arms.inertia_function(c.arm)
     g = tables.gains_array(split([1.0] * 3, [15.5] * 3, [7.5] * 3), [10.0] * 3, c.input_scale,
                            tables.build(c).input_matrix)
-    table = tables.path_gains(g, pose, M, c.dt)
     n, step = 3, tables.path_step(c.dt)
+    table = tables.path_gains(g, tables.path_inertia(pose, M, step, True))
     assert step == 10 and table.shape == (-(-c.samples // step), 5 + 2 * n, n)
     for s in (0, 9, 10, 17, S2 - 1, S2, S1 + 3, c.samples - 1):
         s0 = s - s % step
@@ -323,6 +323,7 @@ def test_with_input_path_leaders_a_leaders_d_follows_its_nominal_path_from_trial
     before trial 1 and after every trial (not its measured q; its checkpoint holds it),
     so its D moves from trial 1 on; a follower keeps D at its start pose and no pose."""
     from dilic.agents import config
+    from dilic.agents.core import arms, tables
     from dilic.agents.results.storage import load_checkpoint
     from dilic.agents.services.coordinator import agent_slice
 
@@ -343,3 +344,10 @@ def test_with_input_path_leaders_a_leaders_d_follows_its_nominal_path_from_trial
     np.testing.assert_array_equal(pose, nominal)
     assert not np.allclose(pose[: len(one["agent1/q"])], one["agent1/q"], atol=1e-6)  # not what it measured
     assert load_checkpoint(tmp_path / "leaders" / "checkpoints" / "agent-2.npz").profiles.pose is None
+    # its D at every sample: M there, not held over 10 ms as along an agent's own path
+    M = arms.inertia_function(c.arm)
+    assert tables.path_step(c.dt, c.path_nominal) == 1 and tables.path_step(c.dt) == 10
+    D = tables.path_inertia(pose, M, 1, True)
+    assert D.shape == (c.samples, 6, 3)
+    for s in (0, 1, 9, 10, 11, c.samples - 1):
+        np.testing.assert_array_equal(D[s, :3], M(nominal[s]))

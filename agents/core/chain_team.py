@@ -14,7 +14,8 @@ Array layouts: as :func:`kernels.team_trial`, and per agent i
     p      (N,) int64                    agent i's parameters: its first p[i] columns
     theta  (N, S, pmax)                  profiles, padded past p[i] (never read there)
     Psi    (N, n, pmax), dn (N, 3, n)    scratch
-    gains  (N, B, 5 [+ 2n], n)           sample s uses block s // gstep (B = 1: one for the trial)
+    gains  (N, B, 5 [+ 2n], n)           sample s uses block s // gstep[i] (gstep (N,) int64;
+                                         gstep[i] > S: block 0 for the trial)
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ def team_chain_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains
             q, qd = X[i, 0], X[i, 1]
             chain.regressor_columns(chains[i], q, qd, cols[i, :k], inv[i, :k], Ps, works[i, 0])
             _law_filter_sample(s, X, i, nbr[a:b], w[a:b], wg[a:b], eps[a:b], lead[i], ref[i], tab[i],
-                               gains[i, s // gstep], rates[i], dt, Ps, alpha[i], theta[i], sigma[i], r[i], traj[i],
+                               gains[i, s // gstep[i]], rates[i], dt, Ps, alpha[i], theta[i], sigma[i], r[i], traj[i],
                                Xn[i], dn[i])
             chain.chain_rk4(chains[i], dt, s, q, qd, traj[i, s, 3], tab[i], Xn[i, 0], Xn[i, 1], works[i, 1])
         stop = False

@@ -372,9 +372,9 @@ def team_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains, gste
 
     Per agent i (first axis of each array): neighbours ``nbr[ptr[i]:ptr[i + 1]]``
     (rows of X) with ``w``, ``wg`` and ``eps`` alike, and its tables as in
-    :func:`two_link_sample`, its gains (B, 5 [+ 2n], n): sample s uses block s // gstep
-    (B = 1 and gstep > samples: one for the trial; the input scale along a path: one
-    per gstep samples). Stops after the first sample at which any agent
+    :func:`two_link_sample`, its gains (B, 5 [+ 2n], n): sample s uses block
+    s // gstep[i] (gstep (N,) int64; gstep[i] > samples: its block 0 for the trial; the
+    input scale along a path: one per gstep[i] samples). Stops after the first sample at which any agent
     breaches (``codes[i]`` as :func:`breach`; ``Xn`` then holds the next states);
     returns the samples every agent completed.
     """
@@ -384,7 +384,7 @@ def team_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains, gste
         for i in range(N):
             a, b = ptr[i], ptr[i + 1]
             two_link_sample(s, X, i, nbr[a:b], w[a:b], wg[a:b], eps[a:b], lead[i], ref[i], tab[i],
-                            gains[i, s // gstep], rates[i], arm[i], dt,
+                            gains[i, s // gstep[i]], rates[i], arm[i], dt,
                             alpha[i], theta[i], sigma[i], r[i], traj[i], Xn[i], work)
         stop = False
         for i in range(N):

@@ -59,32 +59,41 @@ def gains_array(gains: ImpedanceGains, P: list[float], scale: list[float] | None
     return rows if matrix is None else np.ascontiguousarray(np.vstack([rows, matrix]))
 
 
-PATH_STEP = 0.01  # [s] between the poses where a path's input scale D = M(q) is taken (held between)
+PATH_STEP = 0.01  # [s] between the poses of an agent's own path where D = M(q) is taken (held between)
 
 
-def path_step(dt: float) -> int:
-    """Samples between the poses where a path's D is taken: PATH_STEP, at least one."""
-    return max(1, round(PATH_STEP / dt))
+def path_step(dt: float, nominal: bool = False) -> int:
+    """Samples between the poses where a path's D is taken: along an agent's own path
+    PATH_STEP, at least one; along a nominal path (``nominal``) every sample."""
+    return 1 if nominal else max(1, round(PATH_STEP / dt))
 
 
-def path_gains(g: np.ndarray, pose: np.ndarray, inertia, dt: float) -> np.ndarray:
-    """(B, rows, n): the trial's gains ``g`` (:func:`gains_array`) for each block of
-    m = :func:`path_step` samples (sample s uses block s // m), with D = M(pose[s0])
-    and its inverse (a full D), or D's diagonal the diagonal of M(pose[s0]) (g of 5
-    rows), s0 = m (s // m) the block's first sample (``gains.input_path``: ``pose`` is
-    the agent's own q of the last trial that reached each sample, its start pose where
-    none did yet). ``inertia``: q -> M(q) (``arms.inertia_function``)."""
+def path_inertia(pose: np.ndarray, inertia, m: int, full: bool) -> np.ndarray:
+    """D along a path, one per block of ``m`` samples: (B, 2n, n) M(pose[s0]) and its
+    inverse (``full``), or (B, n) the diagonal of M(pose[s0]), s0 = m b the block's
+    first sample. ``inertia``: q -> M(q) (``arms.inertia_function``)."""
     S, n = pose.shape
-    m = path_step(dt)
-    out = np.empty((-(-S // m),) + g.shape)
-    out[:] = g
+    out = np.empty((-(-S // m),) + ((2 * n, n) if full else (n,)))
     for b in range(out.shape[0]):
         M = inertia(pose[b * m])
-        if g.shape[0] == 5:
-            out[b, 4] = np.diagonal(M)
+        if full:
+            out[b, :n] = M
+            out[b, n:] = np.linalg.inv(M)
         else:
-            out[b, 5:5 + n] = M
-            out[b, 5 + n:] = np.linalg.inv(M)
+            out[b] = np.diagonal(M)
+    return out
+
+
+def path_gains(g: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """(B, rows, n): the trial's gains ``g`` (:func:`gains_array`) for each block of a
+    path's D (:func:`path_inertia`): its D and D^-1 (a full D, g of 5 + 2n rows) or its
+    diagonal (g of 5 rows) in place of the start pose's."""
+    out = np.empty((D.shape[0],) + g.shape)
+    out[:] = g
+    if g.shape[0] == 5:
+        out[:, 4] = D
+    else:
+        out[:, 5:] = D
     return out
 
 

@@ -61,15 +61,40 @@ def initial_profiles(c: AgentConfig, p: int, tb: tables.AgentTables) -> Profiles
     return prof
 
 
-def trial_gains(c: AgentConfig, tb: tables.AgentTables, gains, P: list[float], pose: np.ndarray | None,
-                inertia) -> tuple[np.ndarray, int]:
+def path_scale(c: AgentConfig, pose: np.ndarray, inertia) -> np.ndarray:
+    """D along the agent's path (``c.input_path``), one per block of
+    :func:`tables.path_step` samples, from ``pose`` through ``inertia`` (q -> M(q))."""
+    return tables.path_inertia(pose, inertia, tables.path_step(c.dt, c.path_nominal), c.input_matrix is not None)
+
+
+def trial_gains(c: AgentConfig, tb: tables.AgentTables, gains, P: list[float],
+                path: np.ndarray | None) -> tuple[np.ndarray, int]:
     """The law's gains of one trial and their block length: (5 [+ 2n], n) and 0, or
     with the input scale along the path (``c.input_path``) one per block of m samples,
-    (B, 5 [+ 2n], n) and m, D from ``pose`` through ``inertia`` (q -> M(q))."""
+    (B, 5 [+ 2n], n) and m, D from ``path`` (:func:`path_scale`)."""
     g = tables.gains_array(gains, P, c.input_scale, tb.input_matrix)
     if not c.input_path:
         return g, 0
-    return tables.path_gains(g, pose, inertia, c.dt), tables.path_step(c.dt)
+    return tables.path_gains(g, path), tables.path_step(c.dt, c.path_nominal)
+
+
+class PathScale:
+    """An agent's D along its path for each trial: from its pose of the last trials
+    (``input_path``), or, along its nominal path (``path_nominal``), computed once."""
+
+    def __init__(self, c: AgentConfig, inertia) -> None:
+        self.config, self.inertia = c, inertia
+        self._nominal: np.ndarray | None = None
+
+    def __call__(self, pose: np.ndarray | None) -> np.ndarray | None:
+        c = self.config
+        if not c.input_path:
+            return None
+        if not c.path_nominal:
+            return path_scale(c, pose, self.inertia)
+        if self._nominal is None:  # the nominal path never moves: M along it once
+            self._nominal = path_scale(c, pose, self.inertia)
+        return self._nominal
 
 
 def trial_report(c: AgentConfig, *, iteration: int, nonce: int, samples: int, status: Ending, base: int, traj: np.ndarray,
@@ -142,8 +167,8 @@ class TrialRunner:
         self._state_key = keys.agent_state(self.experiment, self.id)
         saved = checkpointer.resume(c)
         self.profiles = saved.profiles if saved else initial_profiles(c, stepper.model.p, tb)
-        self._inertia = arms.inertia_function(c.arm, stepper.model if c.arm.model == "urdf" else None) \
-            if c.input_path else None
+        self._path = PathScale(c, arms.inertia_function(c.arm, stepper.model if c.arm.model == "urdf" else None)
+                               if c.input_path else None)
         self.last_iteration = saved.iteration if saved else 0  # the last trial this agent finished
         self._before = saved.before if saved else None  # the profiles that trial started from
         # The coordinator may not have recorded the last trial: it was lost since, or
@@ -173,7 +198,7 @@ class TrialRunner:
         tb = self.tables
         X = np.zeros((1 + len(tb.neighbours), 4, tb.n))
         X[0] = tb.x0  # every trial starts from the aligned initial state (A3), tau_l(0) = 0
-        g, gstep = trial_gains(c, tb, gains, msg.P, self.profiles.pose, self._inertia)
+        g, gstep = trial_gains(c, tb, gains, msg.P, self._path(self.profiles.pose))
         self.trial = Trial(
             iteration=msg.iteration, nonce=msg.nonce, samples=S_k, base=self.last_iteration,
             gains=g, gstep=gstep, rates=tables.trial_rates(c, tb, gains, msg.P), ref=tb.ref(gains),

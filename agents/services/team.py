@@ -31,7 +31,7 @@ from ..results.storage import Checkpoint, load_checkpoint, save_checkpoint
 from ..transport.bus import InMemoryBus
 from .checkpointer import resumable
 from .coordinator import Coordinator
-from .runner import initial_profiles, learned_profiles, trial_gains, trial_report
+from .runner import PathScale, initial_profiles, learned_profiles, trial_gains, trial_report
 
 
 def uncompiled(exp: Experiment) -> list[int]:
@@ -111,8 +111,8 @@ class TeamEngine:
             for i, md in enumerate(models):
                 self._cols[i, :md.p], self._inv[i, :md.p] = md.columns, md._inv
         # M(q) of each agent's model, for an input scale along its path (input_path)
-        self._inertia = [arms.inertia_function(m.config.arm, md) if m.config.input_path else None
-                         for m, md in zip(self.members, models)]
+        self._path = [PathScale(m.config, arms.inertia_function(m.config.arm, md) if m.config.input_path else None)
+                      for m, md in zip(self.members, models)]
         self._end: TrialEnd | None = None
         bus.subscribe(keys.trial_end(exp.name), self._on_end)
 
@@ -133,13 +133,18 @@ class TeamEngine:
         for m in ms:
             m.before = m.profiles
         gains = split(start.M_d, start.C_d, start.K_d)
-        per = [trial_gains(m.config, m.tables, gains, start.P, p.pose, f) for m, p, f in zip(ms, prev, self._inertia)]
-        gstep = max(step for _, step in per)  # one dt, one block length
-        if gstep:  # along a path: (N, B, rows, n), sample s of agent i uses g[i, s // gstep]
-            B = max(x.shape[0] for x, step in per if step)
-            g = np.ascontiguousarray(np.stack([x if step else np.broadcast_to(x, (B,) + x.shape) for x, step in per]))
-        else:
-            g, gstep = np.ascontiguousarray(np.stack([x for x, _ in per])[:, None]), S + 1  # (N, 1, rows, n)
+        per = [trial_gains(m.config, m.tables, gains, start.P, f(p.pose)) for m, p, f in zip(ms, prev, self._path)]
+        # sample s of agent i uses g[i, s // gstep[i]]: along a path one block of gains per
+        # gstep[i] samples, else one block (gstep[i] > S); the blocks an agent does not use
+        # are never written (zeros not yet touched take no memory)
+        B = max(x.shape[0] if step else 1 for x, step in per)
+        g = np.zeros((N, B) + per[0][0].shape[-2:])
+        gstep = np.empty(N, dtype=np.int64)
+        for i, (x, step) in enumerate(per):
+            if step:
+                g[i, :x.shape[0]], gstep[i] = x, step
+            else:
+                g[i, 0], gstep[i] = x, S + 1
         ref = np.zeros((N, S, 3, n))
         for i, tb in enumerate(tbs):
             if tb.leader:
