@@ -423,10 +423,11 @@ START_LINE_TWO_LINK, START_LINE_URDF = 0.0, 0.006  # [s]
 # per sample: below 1.156-1.228, where the SO-101 follower of the suite's team 16 began to
 # diverge at 2 ms; with loop_gain's 0.11 at 1 ms it binds only where lambda_i > 6.7 (K_i 25)
 LOOP_TOTAL_TWO_LINK, LOOP_TOTAL_URDF = 0.0, 1.15
-# Not a default yet: on the real-arm suite it met every target on 37 of 48 points (35
-# without), but on seed 2028's teams 30 of 48 (32), and team 19 at 1 ms ended 99 trials
-# early (1 without): docs/learning.md, "The input scale along the path"
-INPUT_PATH_URDF = "off"
+# "leaders": every target on 38 of the real-arm suite's 48 points (36 with "off"), every
+# one without a TIAGo arm, and 32 of seed 2028's (32); "own" met 37 and 30, and ended 99
+# trials early on seed 2028's team 19 at 1 ms (1 without): docs/learning.md, "A leader's
+# input scale along its nominal path" and "The input scale along the path"
+INPUT_PATH_URDF = "leaders"
 
 
 def urdf_defaults(dt: float) -> tuple[float, float]:

@@ -79,22 +79,19 @@ def trial_gains(c: AgentConfig, tb: tables.AgentTables, gains, P: list[float],
 
 
 class PathScale:
-    """An agent's D along its path for each trial: from its pose of the last trials
-    (``input_path``), or, along its nominal path (``path_nominal``), computed once."""
+    """An agent's D along its path for each trial (``c.input_path``): from its pose of
+    the last trials, or along its nominal path (``c.path_nominal``, a leader's), which
+    never moves: computed once, here, before any trial starts."""
 
-    def __init__(self, c: AgentConfig, inertia) -> None:
+    def __init__(self, c: AgentConfig, tb: tables.AgentTables, inertia) -> None:
         self.config, self.inertia = c, inertia
-        self._nominal: np.ndarray | None = None
+        self._nominal = path_scale(c, tb.reference[0] + tb.lead[1:], inertia) if c.path_nominal else None
 
     def __call__(self, pose: np.ndarray | None) -> np.ndarray | None:
         c = self.config
         if not c.input_path:
             return None
-        if not c.path_nominal:
-            return path_scale(c, pose, self.inertia)
-        if self._nominal is None:  # the nominal path never moves: M along it once
-            self._nominal = path_scale(c, pose, self.inertia)
-        return self._nominal
+        return self._nominal if c.path_nominal else path_scale(c, pose, self.inertia)
 
 
 def trial_report(c: AgentConfig, *, iteration: int, nonce: int, samples: int, status: Ending, base: int, traj: np.ndarray,
@@ -167,7 +164,7 @@ class TrialRunner:
         self._state_key = keys.agent_state(self.experiment, self.id)
         saved = checkpointer.resume(c)
         self.profiles = saved.profiles if saved else initial_profiles(c, stepper.model.p, tb)
-        self._path = PathScale(c, arms.inertia_function(c.arm, stepper.model if c.arm.model == "urdf" else None)
+        self._path = PathScale(c, tb, arms.inertia_function(c.arm, stepper.model if c.arm.model == "urdf" else None)
                                if c.input_path else None)
         self.last_iteration = saved.iteration if saved else 0  # the last trial this agent finished
         self._before = saved.before if saved else None  # the profiles that trial started from

@@ -110,8 +110,9 @@ class TeamEngine:
             self._inv = np.zeros((N, pmax))
             for i, md in enumerate(models):
                 self._cols[i, :md.p], self._inv[i, :md.p] = md.columns, md._inv
-        # M(q) of each agent's model, for an input scale along its path (input_path)
-        self._path = [PathScale(m.config, arms.inertia_function(m.config.arm, md) if m.config.input_path else None)
+        # each agent's D along its path (input_path), from M(q) of its model
+        self._path = [PathScale(m.config, m.tables,
+                                arms.inertia_function(m.config.arm, md) if m.config.input_path else None)
                       for m, md in zip(self.members, models)]
         self._end: TrialEnd | None = None
         bus.subscribe(keys.trial_end(exp.name), self._on_end)
