@@ -351,3 +351,21 @@ def test_with_input_path_leaders_a_leaders_d_follows_its_nominal_path_from_trial
     assert D.shape == (c.samples, 6, 3)
     for s in (0, 1, 9, 10, 11, c.samples - 1):
         np.testing.assert_array_equal(D[s, :3], M(nominal[s]))
+
+
+def test_a_follower_given_a_nominal_path_is_refused_by_name():
+    """path_nominal needs a leader's reference: the coordinator gives it to leaders only,
+    and an agent given it without one says so instead of failing on a missing table."""
+    import dataclasses
+
+    from dilic.agents import config
+    from dilic.agents.core import arms, tables
+    from dilic.agents.services.coordinator import agent_slice
+    from dilic.agents.services.runner import PathScale
+
+    exp = config.load(EXAMPLES / "three_link.toml", ['gains.input_path="leaders"'])
+    follower = agent_slice(exp, 2)
+    assert not follower.path_nominal
+    bad = dataclasses.replace(follower, input_path=True, path_nominal=True)
+    with pytest.raises(ValueError, match="agent 2: path_nominal needs input_path and a leader's reference"):
+        PathScale(bad, tables.build(bad), arms.inertia_function(bad.arm))

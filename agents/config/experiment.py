@@ -347,16 +347,17 @@ class Gains(Strict):
     # "unit": D = 1, the paper's law; or (n,) values [kg m^2].
     # Omitted: "full" for a urdf arm, "unit" for the two-link arm (docs/plants.md).
     input_scale: Literal["unit", "inertia", "full"] | list[float] | None = None
-    # An input scale from the inertia ("full", "inertia") that moves along a path, taken
-    # every 10 ms: along the trial the pose moves M away from the start's, and with it the
-    # arm's gain from the law's (a light SO-101 leader learned slowly where M had fallen).
-    # "leaders": a leader's D is M(q) along its nominal path q_0(t) + eps_i0, which it
-    # knows from trial 1 on; a follower's stays at its start pose (it does not know the
+    # An input scale from the inertia ("full", "inertia") that moves along a path: along
+    # the trial the pose moves M away from the start's, and with it the arm's gain from
+    # the law's (a light SO-101 leader learned slowly where M had fallen). "leaders": a
+    # leader's D is M(q) at every sample of its nominal path q_0(t) + eps_i0, which it
+    # knows, from trial 1 on; a follower's stays at its start pose (it does not know the
     # reference, and learns nothing of it from this). "own": every agent's D is M(q) at
-    # its own pose of the last trial that reached each sample, its start pose where none
-    # did yet (trial 1 is the start pose's). "off" (false): D at the start pose; true is
-    # "own". Omitted: INPUT_PATH_URDF for a team with a URDF arm, else "off".
-    # docs/learning.md, "The input scale along the path", has the measurements.
+    # its own pose of the last trial that reached each sample, taken every 10 ms, its
+    # start pose where none did yet (trial 1 is the start pose's). "off" (false): D at
+    # the start pose; true is "own". Omitted: INPUT_PATH_URDF for a team with a URDF
+    # arm, else "off". docs/learning.md, "A leader's input scale along its nominal path"
+    # and "The input scale along the path", has the measurements.
     input_path: Literal["off", "own", "leaders"] | None = None
 
     @field_validator("input_path", mode="before")

@@ -373,10 +373,10 @@ def team_trial(samples, X, Xn, ptr, nbr, w, wg, eps, lead, ref, tab, gains, gste
     Per agent i (first axis of each array): neighbours ``nbr[ptr[i]:ptr[i + 1]]``
     (rows of X) with ``w``, ``wg`` and ``eps`` alike, and its tables as in
     :func:`two_link_sample`, its gains (B, 5 [+ 2n], n): sample s uses block
-    s // gstep[i] (gstep (N,) int64; gstep[i] > samples: its block 0 for the trial; the
-    input scale along a path: one per gstep[i] samples). Stops after the first sample at which any agent
-    breaches (``codes[i]`` as :func:`breach`; ``Xn`` then holds the next states);
-    returns the samples every agent completed.
+    s // gstep[i] (gstep (N,) int64; gstep[i] > samples: its block 0 for the trial;
+    the input scale along a path: one per gstep[i] samples). Stops after the first
+    sample at which any agent breaches (``codes[i]`` as :func:`breach`; ``Xn`` then
+    holds the next states); returns the samples every agent completed.
     """
     N = X.shape[0]
     work = np.empty((5, 3))

@@ -84,6 +84,9 @@ class PathScale:
     never moves: computed once, here, before any trial starts."""
 
     def __init__(self, c: AgentConfig, tb: tables.AgentTables, inertia) -> None:
+        if c.path_nominal and not (c.input_path and tb.leader):
+            raise ValueError(f"agent {c.agent}: path_nominal needs input_path and a leader's reference "
+                             f"(the coordinator gives it to leaders only)")
         self.config, self.inertia = c, inertia
         self._nominal = path_scale(c, tb.reference[0] + tb.lead[1:], inertia) if c.path_nominal else None
 
