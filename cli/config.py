@@ -35,6 +35,13 @@ def check(
 
     exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     typer.echo(f"ok: {exp.name}, {len(exp.agents)} agents, {exp.iterations} iterations, {exp.samples} samples per trial")
+    from dilic.agents.services.coordinator import depth_cap
+
+    cap = depth_cap(exp, exp.gains.loop_gain)
+    if cap is not None:
+        typer.echo(f"graph: {max(exp.graph.hops().values())} hops from a leader, more than gains.depth_ref = "
+                   f"{exp.gains.depth_ref}: every agent's loop_gain is {cap:g} (depth_rate {exp.gains.depth_rate:g} /s), "
+                   f"not {exp.gains.loop_gain:g}, and its loop_total is lowered in the same ratio")
     if not dry_run:
         return
     if not preflight.dry_runnable(exp):

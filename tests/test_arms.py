@@ -394,3 +394,38 @@ def test_the_loop_total_bound_counts_the_learnings_own_feedback_and_the_arms_gai
     assert config.load(None).gains.loop_total == 0.0
     assert config.load(three, exact=True).gains.loop_total == 0.0
     assert agent_slice(config.load(three, ["dt=0.002"], exact=True), 2).loop_total == 0.0
+
+
+def test_a_graph_deeper_than_depth_ref_hops_caps_its_loop_rate_and_its_line_keeps_its_trials():
+    """gains.depth_ref (6 hops) and depth_rate (20 /s): a follower's gamma_hat forwards a
+    neighbour's one-sample jump to the next hop as it is, and the follower's own answer
+    adds to it, so along a line a pulse grows with the depth. For a graph deeper than
+    depth_ref hops every agent's loop_gain is at most depth_rate dt, and loop_total is
+    lowered in the same ratio. The suite's deepest team (6 hops) keeps its bounds; a
+    line of 16 two-link arms (15 hops) ended every trial at 2 ms within 25 samples
+    without the cap (docs/learning.md, "Deep graphs"), and runs its trial with it."""
+    docs = Path(__file__).parent.parent / "docs" / "learning"
+    six, deep = docs / "teams" / "01-line1-N7.toml", docs / "teams-wide" / "07-deep-line2-N16.toml"
+    exp = config.load(six, ["dt=0.002"])
+    assert (exp.gains.depth_ref, exp.gains.depth_rate) == (6, 20.0) and "depth_ref = 6" in exp.to_toml()
+    assert max(exp.graph.hops().values()) == 6
+    assert {agent_slice(exp, a.id).loop_gain for a in exp.agents} == {exp.gains.loop_gain}
+    for dt, over, gain in ((0.002, [], 0.04), (0.001, [], 0.02), (0.002, ["gains.depth_rate=10"], 0.02),
+                           (0.002, ["gains.depth_rate=100"], 0.11), (0.002, ["gains.depth_ref=15"], 0.11),
+                           (0.002, ["gains.depth_ref=0"], 0.11)):
+        e = config.load(deep, [f"dt={dt}", "gains.loop_total=0.5", *over])
+        assert max(e.graph.hops().values()) == 15 and e.gains.loop_gain == 0.11
+        for a in e.agents:
+            c = agent_slice(e, a.id)
+            assert c.loop_gain == pytest.approx(gain, rel=1e-12)
+            assert c.loop_total == pytest.approx(0.5 * gain / 0.11, rel=1e-12)  # unit D: lambda_i = 1
+    assert config.load(deep, exact=True).gains.depth_ref == 0
+    for bad in ("gains.depth_ref=-1", "gains.depth_rate=0", "gains.depth_rate=inf"):
+        with pytest.raises(ConfigError, match="depth_r"):
+            config.load(deep, [bad])
+    ends = {}
+    for ref in (6, 0):
+        e = config.load(deep, ["dt=0.002", "iterations=1", f"gains.depth_ref={ref}"])
+        ends[ref] = simulate(experiment=e)[0]["status"]
+    assert ends[6] == "complete"
+    assert ends[0].startswith("safety stop: agent 15") and "at sample 23" in ends[0], ends[0]

@@ -96,3 +96,19 @@ def test_the_paper_s_first_trial_runs_whole():
     first = preflight.first_trial(config.load(None))
     assert not first.failed and first.status == "complete" and first.samples == first.of == 12000
     assert first.why == ""
+
+
+def test_config_check_says_where_a_deep_graph_caps_the_loop_gain():
+    """A graph deeper than gains.depth_ref hops runs with a loop_gain of depth_rate dt for
+    every agent, not the loop_gain its config.toml prints: the check says so, with the
+    value in force; a graph of at most depth_ref hops is not mentioned."""
+    from pathlib import Path
+
+    docs = Path(__file__).parent.parent / "docs" / "learning"
+    deep = run_cli("config", "check", "--no-dry-run", "--dt", "0.002", str(docs / "deep" / "chain-line-N10.toml"))
+    assert deep.returncode == 0, deep.stderr
+    assert ("graph: 9 hops from a leader, more than gains.depth_ref = 6: every agent's loop_gain is 0.04 "
+            "(depth_rate 20 /s), not 0.11") in deep.stdout
+    off = run_cli("config", "check", "--no-dry-run", "--set", "gains.depth_ref=0", str(docs / "deep" / "chain-line-N10.toml"))
+    six = run_cli("config", "check", "--no-dry-run", str(docs / "teams" / "01-line1-N7.toml"))
+    assert off.returncode == six.returncode == 0 and "hops" not in off.stdout + six.stdout

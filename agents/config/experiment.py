@@ -294,6 +294,18 @@ class Gains(Strict):
     # for a team of two-link arms, LOOP_TOTAL_URDF for a team with a URDF arm (at 2 ms an
     # SO-101 follower's loop diverged without it; docs/learning.md, Real arms).
     loop_total: float | None = Field(default=None, ge=0)
+    # The bounds above for a graph deeper than depth_ref hops (its most distant agent's
+    # hops from a leader): every agent's loop_gain at most depth_rate dt, and loop_total
+    # lowered in the same ratio. A follower's gamma_hat forwards a neighbour's one-sample
+    # jump to the next hop as it is, one hop per sample, and the follower's own answer
+    # adds to it, so a pulse grows with every hop, as (1 + g) per hop, g the agent's gain
+    # from e to its next velocity (alpha dt times its gains). Lines of 10-16 two-link arms
+    # ended trials at 2 ms (from trial 1 on at 15 hops) and missed max k = 50 by 5-11
+    # times at 1 ms with the default's bounds; with a loop rate of 20 /s they meet (docs/
+    # learning.md, "Deep graphs"). The deepest graphs the default was tuned and measured
+    # on have 6 hops. depth_ref = 0: off (the paper's law has no bound).
+    depth_ref: int = Field(default=6, ge=0)
+    depth_rate: float = Field(default=20.0, gt=0, allow_inf_nan=False)  # [1/s]
     # With an input scale from the inertia ("full", "inertia"): the bound takes the arm's
     # own gain along its way too, alpha (P c_i (d_i + l_i) + Lambda) dt lambda_i <= loop_gain,
     # lambda_i the largest eigenvalue of M(q)^-1 D over the agent's nominal path
@@ -807,6 +819,7 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["dt_ref"] = 0.0
         gains["loop_gain"] = 0.0
         gains["loop_total"] = 0.0
+        gains["depth_ref"] = 0
         gains["loop_inertia"] = False
         gains["revert"] = False
         gains["backoff"] = 1.0
@@ -848,7 +861,7 @@ def _arm_tables(data: dict[str, Any]) -> list[dict[str, Any]]:
 # config.toml (which holds every value in force) written before one of them lacks it,
 # and its run ran with the value given here (the law before the setting). Read with
 # today's default instead, a resumed run would go on with another law than it began.
-ADDED_LATER = {"gains": {"start_line": 0.0, "input_path": "off", "loop_total": 0.0}}
+ADDED_LATER = {"gains": {"start_line": 0.0, "input_path": "off", "loop_total": 0.0, "depth_ref": 0}}
 
 
 def load_text(text: str, base: Path) -> Experiment:

@@ -77,6 +77,14 @@ def inertia_ratio(exp: Experiment, arm: ArmSlice, model, offset: list[float], D)
     return worst
 
 
+def depth_cap(exp: Experiment, loop_gain: float) -> float | None:
+    """gains.depth_ref: depth_rate dt, the loop_gain of every agent of a graph deeper than
+    depth_ref hops from a leader where it is below ``loop_gain``; else None."""
+    cap = exp.gains.depth_rate * exp.dt
+    deep = 0 < exp.gains.depth_ref < max(exp.graph.hops().values())
+    return cap if deep and cap < loop_gain else None
+
+
 def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
     """What agent i may know: its plant, its neighbours with eps_ij, and (a leader
     only) the reference and eps_i0."""
@@ -111,6 +119,10 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         if exp.gains.loop_inertia:
             loop_gain /= ratio
         loop_total /= ratio  # the arm's own gain along its path is in this bound always
+    cap = depth_cap(exp, loop_gain)
+    if cap is not None:  # a deep graph: a loop rate of depth_rate at most
+        loop_total *= cap / loop_gain
+        loop_gain = cap
     theta0 = None
     if model is not None:
         arm.column_scale = model.column_scale(
