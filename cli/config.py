@@ -37,11 +37,14 @@ def check(
     typer.echo(f"ok: {exp.name}, {len(exp.agents)} agents, {exp.iterations} iterations, {exp.samples} samples per trial")
     from dilic.agents.services.coordinator import depth_cap
 
-    cap = depth_cap(exp, exp.gains.loop_gain)
-    if cap is not None:
+    capped = [a.id for a in exp.agents if depth_cap(exp, a.id, exp.gains.loop_gain) is not None]
+    if capped:
+        who = ("every agent's loop_gain" if len(capped) == len(exp.agents) else
+               f"the loop_gain of agents {', '.join(map(str, capped))} (whose D is not from the inertia)")
         typer.echo(f"graph: {max(exp.graph.hops().values())} hops from a leader, more than gains.depth_ref = "
-                   f"{exp.gains.depth_ref}: every agent's loop_gain is {cap:g} (depth_rate {exp.gains.depth_rate:g} /s), "
-                   f"not {exp.gains.loop_gain:g}, and its loop_total is lowered in the same ratio")
+                   f"{exp.gains.depth_ref}: {who} is {exp.gains.depth_rate * exp.dt:g} (depth_rate "
+                   f"{exp.gains.depth_rate:g} /s), not {exp.gains.loop_gain:g}, and its loop_total is lowered in the "
+                   "same ratio")
     if not dry_run:
         return
     if not preflight.dry_runnable(exp):

@@ -401,7 +401,7 @@ def test_a_graph_deeper_than_depth_ref_hops_caps_its_loop_rate_and_its_line_keep
     neighbour's one-sample jump to the next hop as it is, and the follower's own answer
     adds to it, so along a line a pulse grows with the depth. For a graph deeper than
     depth_ref hops every agent's loop_gain is at most depth_rate dt, and loop_total is
-    lowered in the same ratio. The suite's deepest team (6 hops) keeps its bounds; a
+    lowered in the same ratio, where its input scale D is not from the inertia. The suite's deepest team (6 hops) keeps its bounds; a
     line of 16 two-link arms (15 hops) ended every trial at 2 ms within 25 samples
     without the cap (docs/learning.md, "Deep graphs"), and runs its trial with it."""
     docs = Path(__file__).parent.parent / "docs" / "learning"
@@ -419,6 +419,13 @@ def test_a_graph_deeper_than_depth_ref_hops_caps_its_loop_rate_and_its_line_keep
             c = agent_slice(e, a.id)
             assert c.loop_gain == pytest.approx(gain, rel=1e-12)
             assert c.loop_total == pytest.approx(0.5 * gain / 0.11, rel=1e-12)  # unit D: lambda_i = 1
+    # with D from the inertia (a URDF arm's default) the arm's gain is the law's already:
+    # no cap (a UR5 line of 12 learned worse under it); with D = 1 the cap again
+    ur5 = docs / "deep" / "ur5-line-N12.toml"
+    for dt, over, gain in ((0.001, [], 0.11), (0.002, [], 0.22), (0.002, ['gains.input_scale="unit"'], 0.04)):
+        e = config.load(ur5, [f"dt={dt}", *over])
+        assert max(e.graph.hops().values()) == 11
+        assert [agent_slice(e, a.id).loop_gain for a in e.agents] == pytest.approx([gain] * 12, rel=1e-12)
     assert config.load(deep, exact=True).gains.depth_ref == 0
     for bad in ("gains.depth_ref=-1", "gains.depth_rate=0", "gains.depth_rate=inf"):
         with pytest.raises(ConfigError, match="depth_r"):

@@ -111,4 +111,6 @@ def test_config_check_says_where_a_deep_graph_caps_the_loop_gain():
             "(depth_rate 20 /s), not 0.11") in deep.stdout
     off = run_cli("config", "check", "--no-dry-run", "--set", "gains.depth_ref=0", str(docs / "deep" / "chain-line-N10.toml"))
     six = run_cli("config", "check", "--no-dry-run", str(docs / "teams" / "01-line1-N7.toml"))
-    assert off.returncode == six.returncode == 0 and "hops" not in off.stdout + six.stdout
+    ur5 = run_cli("config", "check", "--no-dry-run", str(docs / "deep" / "ur5-line-N12.toml"))  # D = M: no cap
+    assert off.returncode == six.returncode == ur5.returncode == 0
+    assert "hops" not in off.stdout + six.stdout + ur5.stdout

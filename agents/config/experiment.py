@@ -295,16 +295,18 @@ class Gains(Strict):
     # SO-101 follower's loop diverged without it; docs/learning.md, Real arms).
     loop_total: float | None = Field(default=None, ge=0)
     # The bounds above for a graph deeper than depth_ref hops (its most distant agent's
-    # hops from a leader): every agent's loop_gain at most depth_rate dt, and loop_total
-    # lowered in the same ratio. A follower's gamma_hat forwards a neighbour's one-sample
+    # hops from a leader): the loop_gain of every agent whose D is not from the inertia
+    # (the two-link arm's D = 1) at most depth_rate dt, and loop_total lowered in the
+    # same ratio. A follower's gamma_hat forwards a neighbour's one-sample
     # jump to the next hop as it is, one hop per sample, and the follower's own answer
     # adds to it, so a pulse grows with every hop, as (1 + g) per hop, g the agent's gain
     # from e to its next velocity (alpha dt times its gains). Lines of 10-16 two-link arms
     # ended trials at 2 ms (from trial 1 on at 15 hops), and at 1 ms their max |gamma| at
     # k = 50 was 5-12 % of k = 1, with the bounds alone; with a loop rate of 20 /s none
-    # ends a trial and it is 0.6-2.9 % (docs/learning.md, "Deep graphs"). The deepest
-    # graphs the default was tuned and measured on have 6 hops. depth_ref = 0: off (the
-    # paper's law has no bound).
+    # ends a trial and it is 0.6-2.9 % (docs/learning.md, "Deep graphs"). With D from the
+    # inertia the arm's gain is the law's already, and a UR5 line of 12 learned worse
+    # under the cap. The deepest graphs the default was tuned and measured on have 6
+    # hops. depth_ref = 0: off (the paper's law has no bound).
     depth_ref: int = Field(default=6, ge=0)
     depth_rate: float = Field(default=20.0, gt=0, allow_inf_nan=False)  # [1/s]
     # With an input scale from the inertia ("full", "inertia"): the bound takes the arm's

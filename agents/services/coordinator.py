@@ -77,12 +77,23 @@ def inertia_ratio(exp: Experiment, arm: ArmSlice, model, offset: list[float], D)
     return worst
 
 
-def depth_cap(exp: Experiment, loop_gain: float) -> float | None:
-    """gains.depth_ref: depth_rate dt, the loop_gain of every agent of a graph deeper than
-    depth_ref hops from a leader where it is below ``loop_gain``; else None."""
+def input_scale(exp: Experiment, model: str) -> str | list[float]:
+    """gains.input_scale of an agent whose arm is of ``model``: as given, else "full"
+    for a URDF arm and "unit" for the two-link arm."""
+    if exp.gains.input_scale is not None:
+        return exp.gains.input_scale
+    return "full" if model == "urdf" else "unit"
+
+
+def depth_cap(exp: Experiment, i: int, loop_gain: float) -> float | None:
+    """gains.depth_ref: depth_rate dt, agent i's loop_gain in a graph deeper than
+    depth_ref hops from a leader, where it is below ``loop_gain`` and agent i's input
+    scale is not from its inertia (with D = M the arm's gain is the law's already, and a
+    UR5 line of 12 learned worse under the cap); else None."""
     cap = exp.gains.depth_rate * exp.dt
     deep = 0 < exp.gains.depth_ref < max(exp.graph.hops().values())
-    return cap if deep and cap < loop_gain else None
+    unit = input_scale(exp, exp.arm_of(i).model) not in ("full", "inertia")
+    return cap if deep and unit and cap < loop_gain else None
 
 
 def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
@@ -99,9 +110,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         leader = LeaderSlice(weight=1.0, eps=spec.offset, reference=exp.reference)
     arm = arm_slice(exp.arm_of(i))
     start = [a + b for a, b in zip(q0, spec.offset)]
-    scale = exp.gains.input_scale
-    if scale is None:
-        scale = "full" if arm.model == "urdf" else "unit"
+    scale = input_scale(exp, arm.model)
     # a URDF arm's model, built once: the slice has no column scales yet (they depend on D)
     model = arms.urdf_model(arm) if arm.model == "urdf" else None
     matrix, from_inertia = None, scale in ("full", "inertia")
@@ -119,7 +128,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         if exp.gains.loop_inertia:
             loop_gain /= ratio
         loop_total /= ratio  # the arm's own gain along its path is in this bound always
-    cap = depth_cap(exp, loop_gain)
+    cap = depth_cap(exp, i, loop_gain)
     if cap is not None:  # a deep graph: a loop rate of depth_rate at most
         loop_total *= cap / loop_gain
         loop_gain = cap
