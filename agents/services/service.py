@@ -283,10 +283,16 @@ class AgentService:
             return
         r.advance()
         p, now = t.pacer, time.monotonic_ns()
-        # after a stall of this agent's own (its loop did not run for two periods), what its
-        # neighbours sent meanwhile may not be delivered yet: it judges them a period later
-        stalled, r.tick = now - r.tick > 2 * p.period, now
-        if not t.halted and not stalled and p.overdue(now):
+        # after a stall of this agent's own (its loop, or its whole process, did not run for
+        # two periods), what its neighbours sent meanwhile may not be delivered yet, and the
+        # transport's threads were stalled with it: it judges them only once the hold has
+        # passed again since it came back (a neighbour that waited on it meanwhile has said
+        # so by then, naming the right agent)
+        if now - r.tick > 2 * p.period:
+            r.resumed = now
+        r.tick = now
+        back = now - r.resumed <= p.hold * p.period
+        if not t.halted and not back and p.overdue(now):
             r.halt(ends.status(
                 ends.DEADLINE, f"agent {self.id} had no state from agent {self._missing(t)} for sample {t.s} "
                 f"within {p.hold} periods ({p.hold * p.period / 1e6:g} ms)", agent=self.id, sample=t.s))
