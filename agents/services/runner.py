@@ -51,13 +51,18 @@ def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples:
     return prof
 
 
+def nominal_path(tb: tables.AgentTables) -> np.ndarray:
+    """A leader's nominal path q_0(t_s) + eps_i0 at every sample (S, n), from its tables."""
+    return tb.reference[0] + tb.lead[1:]
+
+
 def initial_profiles(c: AgentConfig, p: int, tb: tables.AgentTables) -> Profiles:
     """An agent's profiles before its first trial (``p`` its model's parameters): with
     ``input_path``, its start pose at every sample, or with ``path_nominal`` (a leader)
     its nominal path q_0(t_s) + eps_i0, which it keeps."""
     prof = Profiles.initial(c.samples, len(c.initial_q), p, c.theta0, c.initial_q if c.input_path else None)
     if c.path_nominal:
-        prof.pose[:] = tb.reference[0] + tb.lead[1:]
+        prof.pose[:] = nominal_path(tb)
     return prof
 
 
@@ -88,7 +93,7 @@ class PathScale:
             raise ValueError(f"agent {c.agent}: path_nominal needs input_path and a leader's reference "
                              f"(the coordinator gives it to leaders only)")
         self.config, self.inertia = c, inertia
-        self._nominal = path_scale(c, tb.reference[0] + tb.lead[1:], inertia) if c.path_nominal else None
+        self._nominal = path_scale(c, nominal_path(tb), inertia) if c.path_nominal else None
 
     def __call__(self, pose: np.ndarray | None) -> np.ndarray | None:
         c = self.config
