@@ -45,6 +45,20 @@ def check(
                    f"{exp.gains.depth_ref}: {who} is {exp.gains.depth_rate * exp.dt:g} (depth_rate "
                    f"{exp.gains.depth_rate:g} /s), not {exp.gains.loop_gain:g}, and its loop_total is lowered in the "
                    "same ratio")
+    from dilic.agents.services.coordinator import arm_cap, arm_slice
+
+    light = []
+    for a in exp.agents:
+        before = depth_cap(exp, a.id, exp.gains.loop_gain) or exp.gains.loop_gain
+        cap = arm_cap(exp, a.id, arm_slice(exp.arm_of(a.id)), a.offset, before)
+        if cap is not None:
+            light.append((a.id, cap))
+    if light:
+        typer.echo(f"arms: gains.loop_arm = {exp.gains.loop_arm:g} lowers the loop_gain of "
+                   + ", ".join(f"agent {i} to {g:.3g}" for i, g in light)
+                   + f" (not {exp.gains.loop_gain:g}), and its loop_total in the same ratio: the fastest loop through each arm's inertia, with the "
+                     "learning's own feedback and gravity's in it, stays within loop_arm per sample "
+                     "(docs/learning.md, \"Light arms\")")
     if not dry_run:
         return
     if not preflight.dry_runnable(exp):

@@ -52,9 +52,27 @@ def Psi(q, qd, g=9.81):
     ])
 
 
+def arm_loop_gain(loop_arm, arm, eps, T, P1, *, leader, c, degree, d, estimate, eta_s, eta_r, eta_th):
+    """The loop_gain that keeps alpha_max dt X at most loop_arm: loop_arm K / X, with X the
+    largest eigenvalue of M^-1 S over the path q_0(t) + eps, t = 0, 0.01, ..., T, and K
+    the first trial's P c (d + l) + Lambda."""
+    KD, KP = 15.5, 7.5  # the first trial's impedance (k = 1 below)
+    lam = (KD + np.sqrt(KD**2 - 4 * KP)) / 2
+    w = (1.0 if leader else 2.0) if estimate else c * degree + c * d
+    scalar = P1 * (c * degree + c * d) + lam + w * (eta_s + (0.0 if leader else eta_r))
+    X = 0.0
+    for t in np.linspace(0.0, T, int(round(T / 0.01)) + 1):
+        q = q0_fn(t) + eps
+        M, _, _ = dynamics_terms(arm, q, np.zeros(2))
+        Y = Psi(q, np.zeros(2), arm[4])
+        S = scalar * np.eye(2) + w * eta_th * Y @ Y.T
+        X = max(X, float(np.max(np.linalg.eigvals(np.linalg.solve(M, S)).real)))
+    return loop_arm * (P1 * c * degree + lam) / X
+
+
 def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=10.0,
         eta_a=0.1, eta_th=0.1, eta_s=0.1, eta_r=10.0, normalise=False, loop_gain=None, qd_max=np.inf,
-        q_max=np.inf, revert=False, backoff=1.0, estimate=False, hold_start=False, extend=False):
+        q_max=np.inf, revert=False, backoff=1.0, estimate=False, hold_start=False, extend=False, loop_arm=None):
     """Per iteration (the metrics, a list of per-agent dicts; the team's S_k; the series,
     a list of per-agent dicts) for the drawn S_k list; P(k) is the gain. ``edges``:
     (i, j) or (i, j, a_ij). The series of an agent: per executed sample its ``q``,
@@ -72,6 +90,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
     over its neighbours one hop nearer a leader. ``hold_start``: after a trial the
     profiles of sample 0 are those of sample 1. ``extend``: after a trial longer than
     every one before, the samples beyond it take the profiles of its last sample.
+    ``loop_arm``: agent i's loop_gain is at most loop_arm K_i / X_i (arm_loop_gain).
     """
     S = round(T / dt)
     A = np.zeros((N, N))
@@ -94,6 +113,12 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
         frontier = nxt
     up = np.array([[A[i, j] if A[i, j] and hop[j] == hop[i] - 1 else 0.0 for j in range(N)] for i in range(N)])
     eps = np.asarray(eps, dtype=float)
+    gains = np.full(N, loop_gain or 0.0)
+    if loop_gain and loop_arm:
+        for i in range(N):
+            gains[i] = min(loop_gain, arm_loop_gain(
+                loop_arm, arms[i], eps[i], T, P(1), leader=bool(ldiag[i]), c=c[i], degree=degree[i],
+                d=A[i].sum(), estimate=estimate, eta_s=eta_s, eta_r=eta_r, eta_th=eta_th))
     alpha = np.ones((N, S))
     theta = np.zeros((N, S, 3))
     sigma = np.zeros((N, S, 2))
@@ -116,7 +141,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
         q_hist = [[] for _ in range(N)]
         a_max = np.full(N, 20.0)
         if loop_gain:
-            a_max = np.clip(loop_gain / ((Pk * c * degree + lam) * dt), 0.1, 20.0)
+            a_max = np.clip(gains / ((Pk * c * degree + lam) * dt), 0.1, 20.0)
         ran = S_k
         ghat_prev = np.zeros((N, 2))
         for s in range(S_k):

@@ -436,3 +436,47 @@ def test_a_graph_deeper_than_depth_ref_hops_caps_its_loop_rate_and_its_line_keep
         ends[ref] = simulate(experiment=e)[0]["status"]
     assert ends[6] == "complete"
     assert ends[0].startswith("safety stop: agent 15") and "at sample 23" in ends[0], ends[0]
+
+
+def test_loop_arm_lowers_the_loop_gain_of_a_light_two_link_arm_and_its_star_keeps_its_trials():
+    """gains.loop_arm (2): a two-link agent whose D is 1 gets loop_gain = loop_arm K_i / X_i
+    where that is below the team's, X_i the largest eigenvalue of M^-1 S over its nominal
+    path (coordinator.arm_loop; tests/test_reference.py computes it on its own). The
+    bound is per sample and does not depend on dt. The extension's star of 7 (a leader of
+    I = 0.16 kg m^2, a follower of 0.53 kg) ended every trial at 2 ms without it, trial 1
+    at sample 606 on the leader; with it trial 1 runs whole."""
+    from dilic.agents.services.coordinator import arm_loop, arm_slice
+
+    star = Path(__file__).parent.parent / "docs" / "learning" / "teams-wide" / "02-wide-star3-N7.toml"
+    got = {}
+    for dt in (0.001, 0.002):
+        e = config.load(star, [f"dt={dt}", "gains.loop_total=0.5"])
+        assert e.gains.loop_arm == 2.0 and e.gains.loop_gain == 0.11
+        got[dt] = []
+        for a in e.agents:
+            c = agent_slice(e, a.id)
+            X, K = arm_loop(e, a.id, arm_slice(e.arm_of(a.id)), a.offset)
+            assert c.loop_gain == pytest.approx(min(0.11, 2.0 * K / X), rel=1e-12)
+            assert c.loop_total == pytest.approx(0.5 * c.loop_gain / 0.11, rel=1e-12)  # the same ratio
+            got[dt].append(c.loop_gain)
+    assert got[0.001] == got[0.002]
+    assert [i + 1 for i, g in enumerate(got[0.002]) if g < 0.11] == [3, 4]
+    assert got[0.002][2] == pytest.approx(0.0701, abs=5e-5) and got[0.002][3] == pytest.approx(0.0675, abs=5e-5)
+    off = config.load(star, ["gains.loop_arm=0"])
+    assert {agent_slice(off, a.id).loop_gain for a in off.agents} == {0.11}
+    assert config.load(star, exact=True).gains.loop_arm == 0.0
+    for bad in ("gains.loop_arm=-1", "gains.loop_arm=inf"):
+        with pytest.raises(ConfigError, match="loop_arm"):
+            config.load(star, [bad])
+    # a URDF arm (D = M) and a two-link arm with a D given are not its
+    panda = config.load(EXAMPLES / "panda.toml")
+    assert [agent_slice(panda, a.id) for a in panda.agents] == [
+        agent_slice(config.load(EXAMPLES / "panda.toml", ["gains.loop_arm=0"]), a.id) for a in panda.agents]
+    given = config.load(star, ["gains.input_scale=[1.0, 1.0]"])
+    assert {agent_slice(given, a.id).loop_gain for a in given.agents} == {0.11}
+    ends = {}
+    for arm_bound in (2, 0):
+        e = config.load(star, ["dt=0.002", "iterations=1", f"gains.loop_arm={arm_bound}"])
+        ends[arm_bound] = simulate(experiment=e)[0]["status"]
+    assert ends[2] == "complete"
+    assert ends[0].startswith("safety stop: agent 3") and "at sample 606" in ends[0], ends[0]

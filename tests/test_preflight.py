@@ -114,3 +114,24 @@ def test_config_check_says_where_a_deep_graph_caps_the_loop_gain():
     ur5 = run_cli("config", "check", "--no-dry-run", str(docs / "deep" / "ur5-line-N12.toml"))  # D = M: no cap
     assert off.returncode == six.returncode == ur5.returncode == 0
     assert "hops" not in off.stdout + six.stdout + ur5.stdout
+
+
+def test_config_check_says_which_light_arms_loop_arm_lowers_the_loop_gain_of():
+    """gains.loop_arm lowers the loop_gain of a two-link agent whose fastest loop through
+    its arm would pass loop_arm per sample: config.toml prints the team's 0.11, so the
+    check names the agents and the values in force; with the bound off, a URDF team (its
+    D is from the inertia) and a deep graph whose depth cap is lower already, it says
+    nothing of it."""
+    from pathlib import Path
+
+    docs = Path(__file__).parent.parent / "docs" / "learning"
+    star = docs / "teams-wide" / "02-wide-star3-N7.toml"
+    light = run_cli("config", "check", "--no-dry-run", str(star))
+    assert light.returncode == 0, light.stderr
+    assert ("arms: gains.loop_arm = 2 lowers the loop_gain of agent 3 to 0.0701, agent 4 to 0.0675 (not 0.11), "
+            "and its loop_total in the same ratio") in light.stdout
+    off = run_cli("config", "check", "--no-dry-run", "--set", "gains.loop_arm=0", str(star))
+    panda = run_cli("config", "check", "--no-dry-run", str(Path(__file__).parent.parent / "examples" / "panda.toml"))
+    chain = run_cli("config", "check", "--no-dry-run", str(docs / "deep" / "chain-line-N10.toml"))
+    assert off.returncode == panda.returncode == chain.returncode == 0
+    assert "loop_arm" not in off.stdout + panda.stdout + chain.stdout

@@ -72,7 +72,7 @@ def test_simulation_matches_independent_implementation(exact, tmp_path):
     arms = [(1.0, 1.0, 0.5, 0.5, 9.81)] * 2
     ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]], arms=arms, lengths=lengths,
               T=12.0, dt=0.002, P=lambda k: g.P_at(k, 2, exp.dt)[0], f_q=exp.q_filter.f_q, normalise=g.normalise,
-              loop_gain=g.loop_gain, estimate=g.estimate, hold_start=g.hold_start, extend=g.extend,
+              loop_gain=g.loop_gain, loop_arm=g.loop_arm, estimate=g.estimate, hold_start=g.hold_start, extend=g.extend,
               **rates(g, exp.dt))
     check(rows, tmp_path, ref)
 
@@ -85,7 +85,7 @@ def test_trials_that_end_on_a_safety_stop_match_the_independent_implementation(t
     g = exp.gains
     ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]], arms=[(1.0, 1.0, 0.5, 0.5, 9.81)] * 2,
               lengths=drawn_lengths(exp), T=12.0, dt=exp.dt, P=lambda k: g.P_at(k, 2, exp.dt)[0],
-              f_q=exp.q_filter.f_q, normalise=g.normalise, loop_gain=g.loop_gain, q_max=[[3.0, 3.0], [3.0, 0.78]],
+              f_q=exp.q_filter.f_q, normalise=g.normalise, loop_gain=g.loop_gain, loop_arm=g.loop_arm, q_max=[[3.0, 3.0], [3.0, 0.78]],
               revert=g.revert, backoff=g.backoff, estimate=g.estimate, hold_start=g.hold_start, extend=g.extend,
               **rates(g, exp.dt))
     assert all(S_k < exp.samples for _, S_k, _ in ref)  # every trial was cut short
@@ -108,5 +108,29 @@ def test_a_team_whose_followers_are_one_to_three_hops_from_the_leader_matches_th
     assert g.estimate and g.hold_start and g.extend and g.normalise  # the default law
     ref = run(N=5, edges=edges, leaders={2}, eps=offsets, arms=[(*a, 9.81) for a in arms], lengths=drawn_lengths(exp),
               T=3.0, dt=exp.dt, P=lambda k: g.P_at(k, 2, exp.dt)[0], f_q=exp.q_filter.f_q, normalise=g.normalise,
-              loop_gain=g.loop_gain, estimate=True, hold_start=True, extend=True, **rates(g, exp.dt))
+              loop_gain=g.loop_gain, loop_arm=g.loop_arm, estimate=True, hold_start=True, extend=True, **rates(g, exp.dt))
     check(rows, tmp_path, ref)
+
+
+def test_a_light_arm_whose_fastest_loop_loop_arm_bounds_matches_the_independent_implementation(tmp_path):
+    """gains.loop_arm: a follower of I = 0.16 kg m^2 (its M^-1 reaches 11) and a heavy
+    link that gravity loads. Its loop_gain is loop_arm K / X (0.046, not 0.11); the
+    reference computes X on its own (numpy's eigvals of M^-1 S, its own M and Psi).
+    Without the bound trial 1 ends on a safety stop at 2 ms, so alpha reached the
+    lowered alpha_max in the run that matches."""
+    light = '{id=2, offset=[0.2, 0.2], arm={m=2.58, l=1.0, lc=0.356, I=0.16}}'
+    over = ["iterations=3", "dt=0.002", "T=3.0", 'trial_length={kind="uniform", low=2.0, high=3.0}',
+            f"agents=[{{id=1, offset=[0.1, 0.1]}}, {light}]"]
+    exp = config.load(None, over)
+    g = exp.gains
+    assert g.loop_arm == 2.0
+    rows = simulate(experiment=exp, out=tmp_path / "run", trial_dtype="float64")
+    assert [r["status"] for r in rows] == ["complete"] * 6
+    ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]],
+              arms=[(1.0, 1.0, 0.5, 0.5, 9.81), (2.58, 1.0, 0.356, 0.16, 9.81)], lengths=drawn_lengths(exp), T=3.0,
+              dt=exp.dt, P=lambda k: g.P_at(k, 2, exp.dt)[0], f_q=exp.q_filter.f_q, normalise=g.normalise,
+              loop_gain=g.loop_gain, loop_arm=g.loop_arm, estimate=True, hold_start=True, extend=True,
+              **rates(g, exp.dt))
+    check(rows, tmp_path / "run", ref)
+    off = simulate(experiment=config.load(None, [*over, "iterations=1", "gains.loop_arm=0"]))
+    assert off[1]["status"].startswith("safety stop: agent 2"), off[1]["status"]

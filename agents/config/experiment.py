@@ -309,6 +309,18 @@ class Gains(Strict):
     # hops. depth_ref = 0: off (the paper's law has no bound).
     depth_ref: int = Field(default=6, ge=0)
     depth_rate: float = Field(default=20.0, gt=0, allow_inf_nan=False)  # [1/s]
+    # A bound per sample on the fastest loop through a two-link arm whose D is 1: the
+    # law assumes an arm of about unit inertia, and the torque of step 9 also carries
+    # what sigma, r and theta learn from this sample's e (theta through Psi Psi^T, whose
+    # gravity columns are g cos q) and the neighbours' share of delta_i, which may move
+    # the other way. alpha_max dt X_i <= loop_arm, X_i the largest eigenvalue of M(q)^-1
+    # S(q) over the agent's nominal path (coordinator.arm_loop), applied as a lower
+    # loop_gain (and loop_total in the same ratio). 2 is the limit of a sampled
+    # first-order loop x <- (1 - g) x. Arms past the two-link suite's ranges (a link of
+    # I = 0.12-0.16 kg m^2, or a heavy one gravity loads) ended every trial at 2 ms
+    # without it; the suite's 1 ms points keep their bytes (docs/learning.md, "Light
+    # arms"). 0: off (the paper's law has no bound).
+    loop_arm: float = Field(default=2.0, ge=0, allow_inf_nan=False)
     # With an input scale from the inertia ("full", "inertia"): the bound takes the arm's
     # own gain along its way too, alpha (P c_i (d_i + l_i) + Lambda) dt lambda_i <= loop_gain,
     # lambda_i the largest eigenvalue of M(q)^-1 D over the agent's nominal path
@@ -823,6 +835,7 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["loop_gain"] = 0.0
         gains["loop_total"] = 0.0
         gains["depth_ref"] = 0
+        gains["loop_arm"] = 0.0
         gains["loop_inertia"] = False
         gains["revert"] = False
         gains["backoff"] = 1.0
@@ -864,7 +877,8 @@ def _arm_tables(data: dict[str, Any]) -> list[dict[str, Any]]:
 # config.toml (which holds every value in force) written before one of them lacks it,
 # and its run ran with the value given here (the law before the setting). Read with
 # today's default instead, a resumed run would go on with another law than it began.
-ADDED_LATER = {"gains": {"start_line": 0.0, "input_path": "off", "loop_total": 0.0, "depth_ref": 0}}
+ADDED_LATER = {"gains": {"start_line": 0.0, "input_path": "off", "loop_total": 0.0, "depth_ref": 0,
+                         "loop_arm": 0.0}}
 
 
 def load_text(text: str, base: Path) -> Experiment:

@@ -96,6 +96,64 @@ def depth_cap(exp: Experiment, i: int, loop_gain: float) -> float | None:
     return cap if deep and unit and cap < loop_gain else None
 
 
+def arm_loop(exp: Experiment, i: int, arm: ArmSlice, offset: list[float]) -> tuple[float, float] | None:
+    """gains.loop_arm: (X_i, K_i) of a two-link agent whose D is 1, where the bound acts.
+
+    X_i is the largest gain from e to the arm's next velocity per unit alpha dt, over
+    the agent's nominal path q_0(t) + eps_i0 (every 10 ms): the largest generalised
+    eigenvalue of (S(q), M(q)) with
+
+        S(q) = (max_j (P_j (c_i (d_i + l_i) + c_i d_i) + Lambda_j) + w (eta_sigma + eta_r)) I
+               + w eta_theta Psi(q, 0) Psi(q, 0)^T
+
+    the feedback's own and its neighbours' share (they may answer in the opposite
+    direction), the learning's feedthrough (sigma, r and theta learn from this sample's
+    e), w = 1 for a leader (e = gamma_i, no eta_r) and 2 for a follower (e carries its
+    neighbours' gamma too). P and Lambda are the first trial's. K_i = max_j (P_j c_i
+    (d_i + l_i) + Lambda_j), the gain loop_gain bounds. None where the bound is off, or
+    does not apply (a URDF arm, a D from the inertia or given)."""
+    g = exp.gains
+    if not g.loop_arm > 0 or arm.model != "two_link" or input_scale(exp, arm.model) != "unit":
+        return None
+    from ..core import impedance, kernels
+
+    lam = impedance.split(*exp.impedance.at(1)).lam
+    P = g.P_at(1, exp.n, exp.dt)
+    rates = g.rates_at(exp.dt)
+    leader = i in exp.graph.leaders
+    d = sum(w for _, w in exp.graph.neighbours(i))
+    c = 1.0 / (d + leader) if g.normalise else 1.0
+    if g.estimate:
+        w = 1.0 if leader else 2.0
+    else:  # e = c_i delta_i: its own and its neighbours' share, as the feedback's
+        w = c * (d + leader) + c * d
+    K = max(p * c * (d + leader) + la for p, la in zip(P, lam))
+    own = max(p * (c * (d + leader) + c * d) + la for p, la in zip(P, lam))
+    own += w * (rates["eta_sigma"] + (0.0 if leader else rates["eta_r"]))
+    Psi, zero = np.zeros((2, 3)), np.zeros(2)
+    X = 0.0
+    for t in np.arange(0.0, exp.T + 1e-12, INERTIA_STEP):
+        q = np.array([a + b for a, b in zip(exp.reference.value(float(t), 0), offset)])
+        kernels.two_link_regressor(arm.g, q, zero, Psi)
+        S = own * np.eye(2) + w * rates["eta_theta"] * (Psi @ Psi.T)
+        M = np.asarray(arms.inertia_matrix(arm, list(q)), dtype=np.float64)
+        X = max(X, float(scipy.linalg.eigh(S, M, eigvals_only=True, check_finite=False)[-1]))
+    return X, K
+
+
+def arm_cap(exp: Experiment, i: int, arm: ArmSlice, offset: list[float], loop_gain: float) -> float | None:
+    """The loop_gain that keeps agent i's fastest loop at most gains.loop_arm per sample,
+    alpha_max dt X_i <= loop_arm, that is loop_gain <= loop_arm K_i / X_i, where it is
+    below ``loop_gain``; else None."""
+    if not loop_gain > 0:
+        return None
+    xk = arm_loop(exp, i, arm, offset)
+    if xk is None:
+        return None
+    cap = exp.gains.loop_arm * xk[1] / xk[0]
+    return cap if cap < loop_gain else None
+
+
 def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
     """What agent i may know: its plant, its neighbours with eps_ij, and (a leader
     only) the reference and eps_i0."""
@@ -130,6 +188,10 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         loop_total /= ratio  # the arm's own gain along its path is in this bound always
     cap = depth_cap(exp, i, loop_gain)
     if cap is not None:  # a deep graph: a loop rate of depth_rate at most
+        loop_total *= cap / loop_gain
+        loop_gain = cap
+    cap = arm_cap(exp, i, arm, spec.offset, loop_gain)
+    if cap is not None:  # a light arm, or one that gravity loads: its fastest loop within loop_arm
         loop_total *= cap / loop_gain
         loop_gain = cap
     theta0 = None
