@@ -47,8 +47,10 @@ def check(
                    "same ratio")
     from dilic.agents.services.coordinator import arm_cap, arm_slice
 
-    light = []
+    light, before = [], exp.gains.loop_gain
     for a in exp.agents:
+        if exp.arm_of(a.id).model != "two_link":  # the bound is the two-link model's
+            continue
         before = depth_cap(exp, a.id, exp.gains.loop_gain) or exp.gains.loop_gain
         cap = arm_cap(exp, a.id, arm_slice(exp.arm_of(a.id)), a.offset, before)
         if cap is not None:
@@ -56,7 +58,7 @@ def check(
     if light:
         typer.echo(f"arms: gains.loop_arm = {exp.gains.loop_arm:g} lowers the loop_gain of "
                    + ", ".join(f"agent {i} to {g:.3g}" for i, g in light)
-                   + f" (not {exp.gains.loop_gain:g}), and its loop_total in the same ratio: the fastest loop through each arm's inertia, with the "
+                   + f" (not {before:g}), and its loop_total in the same ratio: the fastest loop through each arm's inertia, with the "
                      "learning's own feedback and gravity's in it, stays within loop_arm per sample "
                      "(docs/learning.md, \"Light arms\")")
     if not dry_run:

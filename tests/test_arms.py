@@ -443,7 +443,7 @@ def test_loop_arm_lowers_the_loop_gain_of_a_light_two_link_arm_and_its_star_keep
     where that is below the team's, X_i the largest eigenvalue of M^-1 S over its nominal
     path (coordinator.arm_loop; tests/test_reference.py computes it on its own). The
     bound is per sample and does not depend on dt. The extension's star of 7 (a leader of
-    I = 0.16 kg m^2, a follower of 0.53 kg) ended every trial at 2 ms without it, trial 1
+    I = 0.16 kg m^2, a follower of 0.53 kg) ended 99 of 100 trials at 2 ms without it, trial 1
     at sample 606 on the leader; with it trial 1 runs whole."""
     from dilic.agents.services.coordinator import arm_loop, arm_slice
 

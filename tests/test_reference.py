@@ -116,8 +116,9 @@ def test_a_light_arm_whose_fastest_loop_loop_arm_bounds_matches_the_independent_
     """gains.loop_arm: a follower of I = 0.16 kg m^2 (its M^-1 reaches 11) and a heavy
     link that gravity loads. Its loop_gain is loop_arm K / X (0.046, not 0.11); the
     reference computes X on its own (numpy's eigvals of M^-1 S, its own M and Psi).
-    Without the bound trial 1 ends on a safety stop at 2 ms, so alpha reached the
-    lowered alpha_max in the run that matches."""
+    The follower's alpha_max, 0.0455 / (25 dt) = 0.91 at 2 ms, is below alpha's start
+    of 1, so the clip acts from sample 0 on: a wrong X shows in alpha. Without the
+    bound trial 1 ends on a safety stop."""
     light = '{id=2, offset=[0.2, 0.2], arm={m=2.58, l=1.0, lc=0.356, I=0.16}}'
     over = ["iterations=3", "dt=0.002", "T=3.0", 'trial_length={kind="uniform", low=2.0, high=3.0}',
             f"agents=[{{id=1, offset=[0.1, 0.1]}}, {light}]"]

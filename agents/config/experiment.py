@@ -317,8 +317,8 @@ class Gains(Strict):
     # S(q) over the agent's nominal path (coordinator.arm_loop), applied as a lower
     # loop_gain (and loop_total in the same ratio). 2 is the limit of a sampled
     # first-order loop x <- (1 - g) x. Arms past the two-link suite's ranges (a link of
-    # I = 0.12-0.16 kg m^2, or a heavy one gravity loads) ended every trial at 2 ms
-    # without it; the suite's 1 ms points keep their bytes (docs/learning.md, "Light
+    # I = 0.12-0.16 kg m^2, or a heavy one gravity loads) ended 99-100 of 100 trials at
+    # 2 ms without it; the suite's 1 ms points keep their bytes (docs/learning.md, "Light
     # arms"). 0: off (the paper's law has no bound).
     loop_arm: float = Field(default=2.0, ge=0, allow_inf_nan=False)
     # With an input scale from the inertia ("full", "inertia"): the bound takes the arm's
