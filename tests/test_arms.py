@@ -344,8 +344,8 @@ def test_the_loop_gain_bound_with_the_arms_inertia_divides_it_by_the_largest_gai
     # off, or with D = 1 (the two-link default) or the exact law: the bound as given
     plain = config.load(EXAMPLES / "panda.toml", ["T=2.0", 'trial_length={kind="fixed"}'])
     assert {agent_slice(plain, a.id).loop_gain for a in plain.agents} == {plain.gains.loop_gain}
-    two = config.load(None, ["gains.loop_inertia=true"])
-    assert {agent_slice(two, a.id).loop_gain for a in two.agents} == {two.gains.loop_gain}
+    two, without = config.load(None, ["gains.loop_inertia=true"]), config.load(None)
+    assert [agent_slice(two, a.id) for a in two.agents] == [agent_slice(without, a.id) for a in without.agents]
     exact = config.load(EXAMPLES / "panda.toml", ["gains.loop_inertia=true"], exact=True)
     assert not exact.gains.loop_inertia and {agent_slice(exact, a.id).loop_gain for a in exact.agents} == {0.0}
 
@@ -406,14 +406,16 @@ def test_a_graph_deeper_than_depth_ref_hops_caps_its_loop_rate_and_its_line_keep
     without the cap (docs/learning.md, "Deep graphs"), and runs its trial with it."""
     docs = Path(__file__).parent.parent / "docs" / "learning"
     six, deep = docs / "teams" / "01-line1-N7.toml", docs / "teams-wide" / "07-deep-line2-N16.toml"
-    exp = config.load(six, ["dt=0.002"])
+    # (gains.loop_arm lowers some of these agents' loop_gain on its own: off here, the
+    # depth cap alone; loop_arm alone also keeps trial 1 of the line below)
+    exp = config.load(six, ["dt=0.002", "gains.loop_arm=0"])
     assert (exp.gains.depth_ref, exp.gains.depth_rate) == (6, 20.0) and "depth_ref = 6" in exp.to_toml()
     assert max(exp.graph.hops().values()) == 6
     assert {agent_slice(exp, a.id).loop_gain for a in exp.agents} == {exp.gains.loop_gain}
     for dt, over, gain in ((0.002, [], 0.04), (0.001, [], 0.02), (0.002, ["gains.depth_rate=10"], 0.02),
                            (0.002, ["gains.depth_rate=100"], 0.11), (0.002, ["gains.depth_ref=15"], 0.11),
                            (0.002, ["gains.depth_ref=0"], 0.11)):
-        e = config.load(deep, [f"dt={dt}", "gains.loop_total=0.5", *over])
+        e = config.load(deep, [f"dt={dt}", "gains.loop_total=0.5", "gains.loop_arm=0", *over])
         assert max(e.graph.hops().values()) == 15 and e.gains.loop_gain == 0.11
         for a in e.agents:
             c = agent_slice(e, a.id)
@@ -432,7 +434,7 @@ def test_a_graph_deeper_than_depth_ref_hops_caps_its_loop_rate_and_its_line_keep
             config.load(deep, [bad])
     ends = {}
     for ref in (6, 0):
-        e = config.load(deep, ["dt=0.002", "iterations=1", f"gains.depth_ref={ref}"])
+        e = config.load(deep, ["dt=0.002", "iterations=1", f"gains.depth_ref={ref}", "gains.loop_arm=0"])
         ends[ref] = simulate(experiment=e)[0]["status"]
     assert ends[6] == "complete"
     assert ends[0].startswith("safety stop: agent 15") and "at sample 23" in ends[0], ends[0]

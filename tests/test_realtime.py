@@ -280,7 +280,50 @@ def test_an_agent_stalled_mid_trial_ends_it_with_deadline_and_the_next_trial_run
         status.setdefault(int(r["iteration"]), set()).add((r["status"], int(r["samples"])))
     assert status[1] == {("complete", 3000)} and status[3] == {("complete", 3000)}, status
     ((text, samples),) = status[2]
-    assert text.startswith("deadline: agent 2 had no state from agent 1 for sample ") and \
-        text.endswith(" within 30 periods (30 ms)"), text
+    # agent 2's deadline names agent 1; or, where agent 1 woke and found agent 2 stopped
+    # before the trial's stop reached it (seen in full test runs, the machine loaded),
+    # agent 1's names its own stall: the late one is agent 1 either way
+    assert re.fullmatch(r"deadline: (agent 2 had no state from agent 1|agent 1 stalled for \d+ ms at sample \d+ \(its "
+                        r"own loop did not run\), then had no state from agent 2) for sample \d+ within 30 periods "
+                        r"\(30 ms\)", text), text
     # stopped where agent 1 was stalled: after the samples seen, within a second or so of them
     assert min(st.sample for st in seen.values()) <= samples < 2500, (status, seen)
+
+
+def test_an_agent_whose_own_stall_passed_the_hold_names_its_stall_not_its_neighbour(procs, tmp_path):
+    """The race of the test above, forced: the coordinator and agent 2 are stopped first, then
+    agent 1 for 50 ms, longer than the hold. Agent 1, back, lacks agent 2's state (agent 2 is
+    still stopped, and no stop of the trial can reach it): its deadline names its own stall
+    first, where it would have named agent 2 alone, and the trial ends there for the team;
+    the next runs in full. (Agent 2, woken 100 ms later, may say the same of its own stall.)"""
+    port = free_port()
+    out = tmp_path / "run"
+    co = procs.start("coordinator", "--iterations", "2", "--dt", "0.001", "--set", "T=3.0",
+                     "--set", 'trial_length={kind="fixed"}', "--rate", "1000", "--hold", "30", "--verbose",
+                     "--no-plots", "--listen", f"tcp/127.0.0.1:{port}", "--out", str(out), name="co")
+    agents = [procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
+                          "--listen", f"tcp/127.0.0.1:{free_port()}", "--checkpoint", str(tmp_path / f"a{i}.npz"),
+                          name=f"agent{i}") for i in (1, 2)]
+    with TeamWatch(f"tcp/127.0.0.1:{port}") as watch:
+        watch.wait_at(1, 1000, 120)
+    stopped = [co.pid, agents[1].pid, agents[0].pid]
+    try:
+        for pid in stopped:
+            os.kill(pid, signal.SIGSTOP)
+        time.sleep(0.05)
+        os.kill(agents[0].pid, signal.SIGCONT)
+        time.sleep(0.1)  # agent 1 judges agent 2 once the hold (30 ms) has passed since it came back
+    finally:
+        for pid in stopped:
+            os.kill(pid, signal.SIGCONT)
+    code = procs.wait(co, 120)
+    assert code in (0, 3), procs.log(co)
+    status = {}
+    for r in rows(out / "metrics.csv"):
+        status.setdefault(int(r["iteration"]), set()).add((r["status"], int(r["samples"])))
+    ((text, samples),) = status[1]
+    m = re.fullmatch(r"deadline: agent ([12]) stalled for (\d+) ms at sample \d+ \(its own loop did not run\), then "
+                     r"had no state from agent [12] for sample \d+ within 30 periods \(30 ms\)", text)
+    assert m, (text, procs.log(co))
+    assert 45 <= int(m.group(2)) < 2000, text
+    assert 1000 <= samples < 2500 and status[2] == {("complete", 3000)}, status

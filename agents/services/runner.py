@@ -164,6 +164,7 @@ class TrialRunner:
         self._warned = 0  # monotonic time [ns] of the last warning of a missed period (one a second)
         self.tick = 0  # monotonic time [ns] of the pacing loop's last look at a paced trial
         self.resumed = 0  # ... and of its first look after a stall of its own (0: none yet)
+        self.stall = (0, -1)  # that stall: how long [ns], and the sample it held the agent at
         self._warm = False  # the compiled step has run once in this process
         # the last trial's report, kept until the next trial starts: sent again while no start
         # comes (a report lost on the way holds the coordinator, which waits for every one)
@@ -232,7 +233,7 @@ class TrialRunner:
         # no collection pauses in a paced trial: what exists now is frozen, nothing is collected until it ends
         gc.freeze()
         gc.disable()
-        self.tick, self.resumed = max(now, t0), 0
+        self.tick, self.resumed, self.stall = max(now, t0), 0, (0, -1)
         return Pacer(t0, round(pace.period * 1e9), pace.hold, samples)
 
     def _publish_state(self) -> None:

@@ -289,13 +289,22 @@ class AgentService:
         # passed again since it came back (a neighbour that waited on it meanwhile has said
         # so by then, naming the right agent)
         if now - r.tick > 2 * p.period:
-            r.resumed = now
+            r.resumed, r.stall = now, (now - r.tick, t.s)
         r.tick = now
         back = now - r.resumed <= p.hold * p.period
         if not t.halted and not back and p.overdue(now):
-            r.halt(ends.status(
-                ends.DEADLINE, f"agent {self.id} had no state from agent {self._missing(t)} for sample {t.s} "
-                f"within {p.hold} periods ({p.hold * p.period / 1e6:g} ms)", agent=self.id, sample=t.s))
+            if r.stall[0] > p.hold * p.period:
+                # a stall of its own longer than the hold, in this trial: its neighbours have ended
+                # the trial on it by the same rule, and the one it lacks most likely stopped there
+                # (the trial's stop had not reached this agent within the hold after it came back):
+                # the stall is the cause, and the text says it first
+                text = (f"agent {self.id} stalled for {r.stall[0] / 1e6:.0f} ms at sample {r.stall[1]} (its own loop "
+                        f"did not run), then had no state from agent {self._missing(t)} for sample {t.s} within "
+                        f"{p.hold} periods ({p.hold * p.period / 1e6:g} ms)")
+            else:
+                text = (f"agent {self.id} had no state from agent {self._missing(t)} for sample {t.s} "
+                        f"within {p.hold} periods ({p.hold * p.period / 1e6:g} ms)")
+            r.halt(ends.status(ends.DEADLINE, text, agent=self.id, sample=t.s))
 
     def status(self) -> Status:
         t = self.trial
