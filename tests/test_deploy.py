@@ -132,3 +132,19 @@ def test_the_acl_lets_each_agent_write_only_its_own_keys_and_read_its_neighbours
     puts = {r["id"]: r["key_exprs"] for r in acl["rules"] if r["messages"] == ["put"] and r["flows"] == ["ingress"]}
     assert puts["agent-3 writes"] == [f"dilic/x/agent/3/{k}" for k in ("state", "hello", "halted", "report", "status")]
     assert {s["id"]: s["cert_common_names"] for s in acl["subjects"]}["agent-3"] == ["agent-3"]
+
+
+def test_dilic_run_gives_its_coordinator_and_each_agent_a_port_of_its_own(monkeypatch):
+    """free_port checks a port free and lets it go, so two draws may give one port; a team's
+    ports come from free_ports, no two the same (a full test run saw an agent of `dilic run`
+    refused: "cannot listen on tcp/127.0.0.1:11216: the address is in use")."""
+    from dilic.agents import config
+    from dilic.agents.services import launch
+    from dilic.agents.transport import ports
+
+    assert len(set(ports.free_ports(5))) == 5  # the real draws
+    draws = iter([11216, 11216, 12000, 12000, 12000, 13000])
+    monkeypatch.setattr(ports, "free_port", lambda: next(draws))
+    endpoint, _, opts = launch.local_team(config.load(None))  # the paper's pair
+    listen = [o[o.index("--listen") + 1] for o in opts.values()]
+    assert endpoint == "tcp/127.0.0.1:11216" and listen == ["tcp/127.0.0.1:12000", "tcp/127.0.0.1:13000"]

@@ -32,7 +32,7 @@ from ..errors import DilicError
 from ..results.folder import ResultsWriter, checkpoint_file
 from ..results.storage import atomic_write_text, state_folder
 from ..transport.bus import Bus
-from ..transport.ports import free_port
+from ..transport.ports import free_ports
 
 log = logging.getLogger(__name__)
 
@@ -163,9 +163,10 @@ def local_team(exp: Experiment, sockets: Path | None = None) -> tuple[str, Path 
     a tool given only the coordinator's endpoint (`dilic record`) still finds the
     agents and links to them."""
     if sockets is None:
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        first, *ports = free_ports(1 + len(exp.agents))
+        endpoint = f"tcp/127.0.0.1:{first}"
         return endpoint, None, {a.id: ["--mode", "peer", "--connect", endpoint, "--listen",
-                                       f"tcp/127.0.0.1:{free_port()}"] for a in exp.agents}
+                                       f"tcp/127.0.0.1:{port}"] for a, port in zip(exp.agents, ports)}
     config = sockets / "zenoh.json5"
     config.write_text('{ scouting: { gossip: { autoconnect: { peer: [] } } } }\n')
     endpoint = f"unixsock-stream/{sockets / 'coordinator.sock'}"

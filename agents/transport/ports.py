@@ -41,3 +41,15 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def free_ports(n: int) -> list[int]:
+    """``n`` ports as :func:`free_port` gives them, no two the same (each is checked free
+    and let go at once, so two calls may draw one port: a run of three that did listened
+    twice on it, and its second listener failed with "address in use")."""
+    ports: list[int] = []
+    while len(ports) < n:
+        port = free_port()
+        if port not in ports:
+            ports.append(port)
+    return ports
