@@ -65,13 +65,18 @@ def arm_slice(arm: Arm) -> ArmSlice:
 INERTIA_STEP = 0.01  # [s] between the poses of an agent's nominal path where lambda_i is taken
 
 
+def nominal_poses(exp: Experiment, offset: list[float]):
+    """An agent's nominal path q_0(t) + eps_i0, t = 0, 10 ms, ... up to T (lists)."""
+    for t in np.arange(0.0, exp.T + 1e-12, INERTIA_STEP):
+        yield [a + b for a, b in zip(exp.reference.value(float(t), 0), offset)]
+
+
 def inertia_ratio(exp: Experiment, arm: ArmSlice, model, offset: list[float], D) -> float:
     """lambda_i (gains.loop_inertia): the largest eigenvalue of M(q)^-1 D over the agent's
     nominal path q_0(t) + eps_i0, t = 0, 10 ms, ..., T, and at least 1."""
     D = np.asarray(D, dtype=np.float64)
     worst = 1.0
-    for t in np.arange(0.0, exp.T + 1e-12, INERTIA_STEP):
-        q = [a + b for a, b in zip(exp.reference.value(float(t), 0), offset)]
+    for q in nominal_poses(exp, offset):
         M = model.inertia_array(q) if model is not None else np.asarray(arms.inertia_matrix(arm, q), dtype=np.float64)
         worst = max(worst, float(scipy.linalg.eigh(D, M, eigvals_only=True, check_finite=False)[-1]))
     return worst
@@ -132,11 +137,10 @@ def arm_loop(exp: Experiment, i: int, arm: ArmSlice, offset: list[float]) -> tup
     own += w * (rates["eta_sigma"] + (0.0 if leader else rates["eta_r"]))
     Psi, zero = np.zeros((2, 3)), np.zeros(2)
     X = 0.0
-    for t in np.arange(0.0, exp.T + 1e-12, INERTIA_STEP):
-        q = np.array([a + b for a, b in zip(exp.reference.value(float(t), 0), offset)])
-        kernels.two_link_regressor(arm.g, q, zero, Psi)
+    for q in nominal_poses(exp, offset):
+        kernels.two_link_regressor(arm.g, np.array(q), zero, Psi)
         S = own * np.eye(2) + w * rates["eta_theta"] * (Psi @ Psi.T)
-        M = np.asarray(arms.inertia_matrix(arm, list(q)), dtype=np.float64)
+        M = np.asarray(arms.inertia_matrix(arm, q), dtype=np.float64)
         X = max(X, float(scipy.linalg.eigh(S, M, eigvals_only=True, check_finite=False)[-1]))
     return X, K
 
