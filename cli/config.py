@@ -35,9 +35,10 @@ def check(
 
     exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     typer.echo(f"ok: {exp.name}, {len(exp.agents)} agents, {exp.iterations} iterations, {exp.samples} samples per trial")
-    from dilic.agents.services.coordinator import depth_cap
+    from dilic.agents.services.coordinator import agent_bounds
 
-    capped = [a.id for a in exp.agents if depth_cap(exp, a.id, exp.gains.loop_gain) is not None]
+    bounds = {a.id: agent_bounds(exp, a.id) for a in exp.agents}  # as each agent's slice gets them
+    capped = [i for i, b in bounds.items() if b.depth is not None]
     if capped:
         who = ("every agent's loop_gain" if len(capped) == len(exp.agents) else
                f"the loop_gain of agents {', '.join(map(str, capped))} (whose D is not from the inertia)")
@@ -45,20 +46,12 @@ def check(
                    f"{exp.gains.depth_ref}: {who} is {exp.gains.depth_rate * exp.dt:g} (depth_rate "
                    f"{exp.gains.depth_rate:g} /s), not {exp.gains.loop_gain:g}, and its loop_total is lowered in the "
                    "same ratio")
-    from dilic.agents.services.coordinator import arm_cap, arm_slice
-
-    light, before = [], exp.gains.loop_gain
-    for a in exp.agents:
-        if exp.arm_of(a.id).model != "two_link":  # the bound is the two-link model's
-            continue
-        before = depth_cap(exp, a.id, exp.gains.loop_gain) or exp.gains.loop_gain
-        cap = arm_cap(exp, a.id, arm_slice(exp.arm_of(a.id)), a.offset, before)
-        if cap is not None:
-            light.append((a.id, cap))
+    light = [(i, b.arm) for i, b in bounds.items() if b.arm is not None]
+    before = sorted({f"{bounds[i].before_arm:g}" for i, _ in light})
     if light:
         typer.echo(f"arms: gains.loop_arm = {exp.gains.loop_arm:g} lowers the loop_gain of "
                    + ", ".join(f"agent {i} to {g:.3g}" for i, g in light)
-                   + f" (not {before:g}), and its loop_total in the same ratio: the fastest loop through each arm's inertia, with the "
+                   + f" (not {' or '.join(before)}), and its loop_total in the same ratio: the fastest loop through each arm's inertia, with the "
                      "learning's own feedback and gravity's in it, stays within loop_arm per sample "
                      "(docs/learning.md, \"Light arms\")")
     if not dry_run:

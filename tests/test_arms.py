@@ -470,7 +470,7 @@ def test_loop_arm_lowers_the_loop_gain_of_a_light_two_link_arm_and_its_star_keep
     for bad in ("gains.loop_arm=-1", "gains.loop_arm=inf"):
         with pytest.raises(ConfigError, match="loop_arm"):
             config.load(star, [bad])
-    # a URDF arm (D = M) and a two-link arm with a D given are not its
+    # a URDF arm (D = M) and a two-link arm with a D given are not its (without loop_arm_all)
     panda = config.load(EXAMPLES / "panda.toml")
     assert [agent_slice(panda, a.id) for a in panda.agents] == [
         agent_slice(config.load(EXAMPLES / "panda.toml", ["gains.loop_arm=0"]), a.id) for a in panda.agents]
@@ -482,3 +482,60 @@ def test_loop_arm_lowers_the_loop_gain_of_a_light_two_link_arm_and_its_star_keep
         ends[arm_bound] = simulate(experiment=e)[0]["status"]
     assert ends[2] == "complete"
     assert ends[0].startswith("safety stop: agent 3") and "at sample 606" in ends[0], ends[0]
+
+
+def test_loop_arm_all_bounds_a_urdf_arms_fastest_loop_as_written_and_is_off_by_default():
+    """gains.loop_arm_all (an option, default false): loop_arm's bound for a URDF arm
+    too, with S = s_i D + w eta_theta Psi Psi^T D^-1 through M(q)^-1, D the law's at each
+    pose (a leader's along its nominal path under input_path "leaders") and Psi the
+    gravity columns in the law's units. X_i is computed here on its own, from
+    Pinocchio's regressor and inertia, for a line of four SO-101 arms drawn after the
+    default was chosen. Off, the slices are those of before; a two-link arm given
+    D = [1, 1] gets the loop_gain of the default D = 1 to the last digit."""
+    line = ROOT / "docs" / "learning" / "held-out" / "so101-line-N4.toml"
+    full = pin.buildModelFromXML(Path(model_files.resolve(
+        "example-robot-data:so_arm_description/urdf/so101.urdf", None)).read_text())
+    model = pin.buildReducedModel(full, [full.getJointId("gripper")], pin.neutral(full))
+    data = model.createData()
+
+    def inertia(q):
+        M = pin.crba(model, data, q)
+        return np.triu(M) + np.triu(M, 1).T
+
+    lowered = {}
+    for dt in (0.001, 0.002):
+        e = config.load(line, [f"dt={dt}", "gains.loop_arm_all=true"])
+        off = config.load(line, [f"dt={dt}"])
+        assert not off.gains.loop_arm_all and e.gains.loop_arm == 2.0
+        lam = split(*e.impedance.at(1)).lam
+        team = 110 * dt
+        lowered[dt] = []
+        for a in e.agents:
+            c, before = agent_slice(e, a.id), agent_slice(off, a.id)
+            assert before.loop_gain == team
+            leader = c.leader is not None
+            w = 1.0 if leader else 2.0
+            d = sum(nb.weight for nb in c.neighbours)
+            share = 1.0 + d / (d + leader)  # c_i (d_i + l_i) + c_i d_i, normalised
+            s = max(10.0 * share + la for la in lam) + w * (c.eta_sigma + (0.0 if leader else c.eta_r))
+            K = max(10.0 + la for la in lam)
+            start = inertia(np.array(e.reference.value(0.0, 0)) + a.offset)
+            X = 0.0
+            for t in np.arange(0.0, e.T + 1e-12, 0.01):
+                q = np.array(e.reference.value(float(t), 0)) + a.offset
+                M = inertia(q)
+                D = M if leader else start
+                Y = pin.computeJointTorqueRegressor(model, data, q, np.zeros(5), np.zeros(5))
+                Psi = Y[:, c.arm.columns] / np.array(c.arm.column_scale)
+                S = s * D + w * c.eta_theta * Psi @ Psi.T @ np.linalg.inv(D)
+                X = max(X, np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, S)))))
+            assert c.loop_gain == pytest.approx(min(team, 2.0 * K / X), rel=1e-9)
+            assert c.loop_total == pytest.approx(before.loop_total * c.loop_gain / team, rel=1e-12)
+            if c.loop_gain < team:
+                lowered[dt].append(a.id)
+    assert lowered == {0.001: [1], 0.002: [1, 3]}
+    star = ROOT / "docs" / "learning" / "teams-wide" / "02-wide-star3-N7.toml"
+    unit = config.load(star, ["dt=0.002"])
+    given = config.load(star, ["dt=0.002", "gains.input_scale=[1.0, 1.0]", "gains.loop_arm_all=true"])
+    assert [agent_slice(given, a.id).loop_gain for a in given.agents] == [
+        agent_slice(unit, a.id).loop_gain for a in unit.agents]

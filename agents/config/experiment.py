@@ -309,11 +309,11 @@ class Gains(Strict):
     # hops. depth_ref = 0: off (the paper's law has no bound).
     depth_ref: int = Field(default=6, ge=0)
     depth_rate: float = Field(default=20.0, gt=0, allow_inf_nan=False)  # [1/s]
-    # A bound per sample on the fastest loop through a two-link arm whose D is 1: the
-    # law assumes an arm of about unit inertia, and the torque of step 9 also carries
-    # what sigma, r and theta learn from this sample's e (theta through Psi Psi^T, whose
-    # gravity columns are g cos q) and the neighbours' share of delta_i, which may move
-    # the other way. alpha_max dt X_i <= loop_arm, X_i the largest eigenvalue of M(q)^-1
+    # A bound per sample on the fastest loop through the arm (a two-link arm whose D is
+    # 1 first; every arm with loop_arm_all, below): the law assumes M^-1 D near 1, and
+    # the torque of step 9 also carries what sigma, r and theta learn from this
+    # sample's e (theta through Psi Psi^T, whose gravity columns are g cos q) and the
+    # neighbours' share of delta_i, which may move the other way. alpha_max dt X_i <= loop_arm, X_i the largest eigenvalue of M(q)^-1
     # S(q) over the agent's nominal path (coordinator.arm_loop), applied as a lower
     # loop_gain (and loop_total in the same ratio). 2 is the limit of a sampled
     # first-order loop x <- (1 - g) x. Arms past the two-link suite's ranges (a link of
@@ -321,6 +321,16 @@ class Gains(Strict):
     # 2 ms without it; the suite's 1 ms points keep their bytes (docs/learning.md, "Light
     # arms"). 0: off (the paper's law has no bound).
     loop_arm: float = Field(default=2.0, ge=0, allow_inf_nan=False)
+    # loop_arm for every agent, not only a two-link one whose D is 1: a URDF arm (and a
+    # two-link arm with another D), with S = s_i D + w eta_theta Psi Psi^T D^-1 through
+    # M(q)^-1 (D the law's at each pose of the path, the regressor's gravity columns in
+    # the law's units). Measured, not adopted: an SO-101 leader that rang at the Nyquist
+    # frequency at 2 ms (alpha dt X rising past 2 where its gravity columns grow against
+    # its light wrist) still ended 56 of 100 trials (70 without), later in each trial,
+    # where its velocities, and with them the Coriolis columns the bound takes at
+    # q' = 0, grow; a mixed SO line of the suite learned worse (rms k = 100 0.195 % to
+    # 5.5 %) (docs/learning.md, "Light arms"). false: the two-link arm with D = 1 only.
+    loop_arm_all: bool = False
     # With an input scale from the inertia ("full", "inertia"): the bound takes the arm's
     # own gain along its way too, alpha (P c_i (d_i + l_i) + Lambda) dt lambda_i <= loop_gain,
     # lambda_i the largest eigenvalue of M(q)^-1 D over the agent's nominal path

@@ -4,6 +4,7 @@ every eps_i0)."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
 import math
@@ -101,24 +102,31 @@ def depth_cap(exp: Experiment, i: int, loop_gain: float) -> float | None:
     return cap if deep and unit and cap < loop_gain else None
 
 
-def arm_loop(exp: Experiment, i: int, arm: ArmSlice, offset: list[float]) -> tuple[float, float] | None:
-    """gains.loop_arm: (X_i, K_i) of a two-link agent whose D is 1, where the bound acts.
+def arm_loop(exp: Experiment, i: int, arm: ArmSlice, offset: list[float], model=None) -> tuple[float, float] | None:
+    """gains.loop_arm: (X_i, K_i) of agent i, where the bound acts.
 
     X_i is the largest gain from e to the arm's next velocity per unit alpha dt, over
-    the agent's nominal path q_0(t) + eps_i0 (every 10 ms): the largest generalised
-    eigenvalue of (S(q), M(q)) with
+    the agent's nominal path q_0(t) + eps_i0 (every 10 ms): the largest eigenvalue of
+    M(q)^-1 S(q) with
 
-        S(q) = (max_j (P_j (c_i (d_i + l_i) + c_i d_i) + Lambda_j) + w (eta_sigma + eta_r)) I
-               + w eta_theta Psi(q, 0) Psi(q, 0)^T
+        S(q) = s_i D + w eta_theta Psi(q, 0) Psi(q, 0)^T D^-1
+        s_i  = max_j (P_j (c_i (d_i + l_i) + c_i d_i) + Lambda_j) + w (eta_sigma + eta_r)
 
     the feedback's own and its neighbours' share (they may answer in the opposite
     direction), the learning's feedthrough (sigma, r and theta learn from this sample's
     e), w = 1 for a leader (e = gamma_i, no eta_r) and 2 for a follower (e carries its
-    neighbours' gamma too). P and Lambda are the first trial's. K_i = max_j (P_j c_i
-    (d_i + l_i) + Lambda_j), the gain loop_gain bounds. None where the bound is off, or
-    does not apply (a URDF arm, a D from the inertia or given)."""
+    neighbours' gamma too). P and Lambda are the first trial's. D is the law's input
+    scale at that pose (along the path where `input_path` moves it, else the start
+    pose's), Psi the regressor in the law's units (a URDF arm's divided by its column
+    scales: ``arm.column_scale`` is set). For the two-link arm with D = 1, S is symmetric
+    and X_i is scipy's eigh(S, M). K_i = max_j (P_j c_i (d_i + l_i) + Lambda_j), the gain
+    loop_gain bounds. None where the bound is off, or (``loop_arm_all`` false) for an
+    agent other than a two-link one whose D is 1. ``model``: a URDF arm's UrdfModel,
+    built here if not given."""
     g = exp.gains
-    if not g.loop_arm > 0 or arm.model != "two_link" or input_scale(exp, arm.model) != "unit":
+    scale = input_scale(exp, arm.model)
+    unit_two_link = arm.model == "two_link" and scale == "unit"
+    if not g.loop_arm > 0 or not (unit_two_link or g.loop_arm_all):
         return None
     from ..core import impedance, kernels
 
@@ -135,27 +143,134 @@ def arm_loop(exp: Experiment, i: int, arm: ArmSlice, offset: list[float]) -> tup
     K = max(p * c * (d + leader) + la for p, la in zip(P, lam))
     own = max(p * (c * (d + leader) + c * d) + la for p, la in zip(P, lam))
     own += w * (rates["eta_sigma"] + (0.0 if leader else rates["eta_r"]))
-    Psi, zero = np.zeros((2, 3)), np.zeros(2)
     X = 0.0
+    if unit_two_link:
+        Psi, zero = np.zeros((2, 3)), np.zeros(2)
+        for q in nominal_poses(exp, offset):
+            kernels.two_link_regressor(arm.g, np.array(q), zero, Psi)
+            S = own * np.eye(2) + w * rates["eta_theta"] * (Psi @ Psi.T)
+            M = np.asarray(arms.inertia_matrix(arm, q), dtype=np.float64)
+            X = max(X, float(scipy.linalg.eigh(S, M, eigvals_only=True, check_finite=False)[-1]))
+        return X, K
+    n = len(offset)
+    if arm.model == "urdf":
+        model = model if model is not None else arms.urdf_model(arm)
+        inertia = model.inertia_array
+        # the model divides by its own scales: the law's columns are divided by the slice's
+        rescale = model.scale / np.asarray(arm.column_scale, dtype=np.float64)
+
+        def regressor(q, Psi):
+            model.regressor(q, np.zeros(n), Psi)
+            Psi *= rescale
+    else:
+        def inertia(q):
+            return np.asarray(arms.inertia_matrix(arm, list(q)), dtype=np.float64)
+
+        def regressor(q, Psi):
+            kernels.two_link_regressor(arm.g, q, np.zeros(n), Psi)
+    p = arms.params(arm)
+    from_inertia = scale in ("full", "inertia")
+    path = from_inertia and (g.input_path == "own" or (g.input_path == "leaders" and leader))
+
+    def law_D(q):
+        if not from_inertia:
+            return np.eye(n) if scale == "unit" else np.diag(np.asarray(scale, dtype=np.float64))
+        M = inertia(q)
+        return M if scale == "full" else np.diag(np.diag(M))
+
+    D0 = None
+    Psi = np.zeros((n, p))
     for q in nominal_poses(exp, offset):
-        kernels.two_link_regressor(arm.g, np.array(q), zero, Psi)
-        S = own * np.eye(2) + w * rates["eta_theta"] * (Psi @ Psi.T)
-        M = np.asarray(arms.inertia_matrix(arm, q), dtype=np.float64)
-        X = max(X, float(scipy.linalg.eigh(S, M, eigvals_only=True, check_finite=False)[-1]))
+        q = np.asarray(q, dtype=np.float64)
+        if D0 is None:
+            D0 = law_D(q)  # the start pose's: the path's first
+        D = law_D(q) if path else D0
+        regressor(q, Psi)
+        S = own * D + w * rates["eta_theta"] * (Psi @ Psi.T) @ np.linalg.inv(D)
+        X = max(X, float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(inertia(q), S))))))
     return X, K
 
 
-def arm_cap(exp: Experiment, i: int, arm: ArmSlice, offset: list[float], loop_gain: float) -> float | None:
+def arm_cap(exp: Experiment, i: int, arm: ArmSlice, offset: list[float], loop_gain: float,
+            model=None) -> float | None:
     """The loop_gain that keeps agent i's fastest loop at most gains.loop_arm per sample,
     alpha_max dt X_i <= loop_arm, that is loop_gain <= loop_arm K_i / X_i, where it is
     below ``loop_gain``; else None."""
     if not loop_gain > 0:
         return None
-    xk = arm_loop(exp, i, arm, offset)
+    xk = arm_loop(exp, i, arm, offset, model)
     if xk is None:
         return None
     cap = exp.gains.loop_arm * xk[1] / xk[0]
     return cap if cap < loop_gain else None
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopBounds:
+    """Agent i's loop_gain and loop_total after the bounds that lower them, in the order
+    they act: the arm's inertia along its path (lambda_i), a deep graph (depth_cap), the
+    fastest loop through the arm (arm_cap). ``depth`` and ``arm`` are the loop_gain each of the
+    last two set, where it acted (None where not); ``before_arm`` the loop_gain the arm
+    bound started from."""
+
+    loop_gain: float
+    loop_total: float
+    depth: float | None = None
+    arm: float | None = None
+    before_arm: float = 0.0
+
+
+def loop_bounds(exp: Experiment, i: int, arm: ArmSlice, model, D) -> LoopBounds:
+    """Agent i's bounds on alpha (ALGORITHM.md 6b). ``D`` is its input scale where it is
+    from the inertia (the full matrix, or the diagonal's), else None; ``model`` its URDF
+    model (None for the two-link arm)."""
+    offset = exp.agent(i).offset
+    loop_gain, loop_total = exp.gains.loop_gain, exp.gains.loop_total
+    if D is not None and ((exp.gains.loop_inertia and loop_gain > 0) or loop_total > 0):
+        ratio = inertia_ratio(exp, arm, model, offset, D)
+        if exp.gains.loop_inertia:
+            loop_gain /= ratio
+        loop_total /= ratio  # the arm's own gain along its path is in this bound always
+    depth = depth_cap(exp, i, loop_gain)
+    if depth is not None:  # a deep graph: a loop rate of depth_rate at most
+        loop_total *= depth / loop_gain
+        loop_gain = depth
+    before = loop_gain
+    light = arm_cap(exp, i, arm, offset, loop_gain, model)
+    if light is not None:  # a light arm, or one that gravity loads: its fastest loop within loop_arm
+        loop_total *= light / loop_gain
+        loop_gain = light
+    return LoopBounds(loop_gain, loop_total, depth, light, before)
+
+
+def agent_input(exp: Experiment, i: int):
+    """Agent i's arm slice (a URDF arm's with its column scales), URDF model (None for
+    the two-link arm) and input scale: (arm, model, scale, matrix, D). Where D is from
+    the inertia, scale is its diagonal (a list), matrix the full D ("full", else None)
+    and D the matrix the bounds see (the full D or the diagonal's); else D is None and
+    scale as given."""
+    spec = exp.agent(i)
+    arm = arm_slice(exp.arm_of(i))
+    start = [a + b for a, b in zip(exp.reference.value(0.0, 0), spec.offset)]
+    scale = input_scale(exp, arm.model)
+    # a URDF arm's model, built once: the slice has no column scales yet (they depend on D)
+    model = arms.urdf_model(arm) if arm.model == "urdf" else None
+    matrix, from_inertia = None, scale in ("full", "inertia")
+    if from_inertia:
+        M = model.inertia_matrix(start) if model is not None else arms.inertia_matrix(arm, start)
+        matrix = M if scale == "full" else None
+        scale = [row[j] for j, row in enumerate(M)]
+    D = (matrix if matrix is not None else np.diag(scale)) if from_inertia else None
+    if model is not None:
+        arm.column_scale = model.column_scale(
+            matrix if matrix is not None else [1.0] * len(start) if scale == "unit" else scale)
+    return arm, model, scale, matrix, D
+
+
+def agent_bounds(exp: Experiment, i: int) -> LoopBounds:
+    """Agent i's bounds on alpha, as its slice gets them (for `dilic config check`)."""
+    arm, model, _, _, D = agent_input(exp, i)
+    return loop_bounds(exp, i, arm, model, D)
 
 
 def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
@@ -164,44 +279,22 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
     spec = exp.agent(i)
     graph = exp.graph
     eps = {a.id: a.offset for a in exp.agents}
-    q0 = exp.reference.value(0.0, 0)
     q0d = exp.reference.value(0.0, 1)
     hops = graph.hops()
     leader = None
     if i in graph.leaders:
         leader = LeaderSlice(weight=1.0, eps=spec.offset, reference=exp.reference)
-    arm = arm_slice(exp.arm_of(i))
-    start = [a + b for a, b in zip(q0, spec.offset)]
-    scale = input_scale(exp, arm.model)
-    # a URDF arm's model, built once: the slice has no column scales yet (they depend on D)
-    model = arms.urdf_model(arm) if arm.model == "urdf" else None
-    matrix, from_inertia = None, scale in ("full", "inertia")
+    arm, model, scale, matrix, D = agent_input(exp, i)
+    from_inertia = D is not None
+    start = [a + b for a, b in zip(exp.reference.value(0.0, 0), spec.offset)]
     # D along a path: "own", the agent's measured poses (its start pose in trial 1);
     # "leaders", a leader's nominal path, a follower's start pose throughout
     mode = exp.gains.input_path
     path = from_inertia and (mode == "own" or (mode == "leaders" and leader is not None))
-    if from_inertia:
-        M = model.inertia_matrix(start) if model is not None else arms.inertia_matrix(arm, start)
-        matrix = M if scale == "full" else None
-        scale = [row[j] for j, row in enumerate(M)]
-    loop_gain, loop_total = exp.gains.loop_gain, exp.gains.loop_total
-    if from_inertia and ((exp.gains.loop_inertia and loop_gain > 0) or loop_total > 0):
-        ratio = inertia_ratio(exp, arm, model, spec.offset, matrix if matrix is not None else np.diag(scale))
-        if exp.gains.loop_inertia:
-            loop_gain /= ratio
-        loop_total /= ratio  # the arm's own gain along its path is in this bound always
-    cap = depth_cap(exp, i, loop_gain)
-    if cap is not None:  # a deep graph: a loop rate of depth_rate at most
-        loop_total *= cap / loop_gain
-        loop_gain = cap
-    cap = arm_cap(exp, i, arm, spec.offset, loop_gain)
-    if cap is not None:  # a light arm, or one that gravity loads: its fastest loop within loop_arm
-        loop_total *= cap / loop_gain
-        loop_gain = cap
+    bounds = loop_bounds(exp, i, arm, model, D)
+    loop_gain, loop_total = bounds.loop_gain, bounds.loop_total
     theta0 = None
     if model is not None:
-        arm.column_scale = model.column_scale(
-            matrix if matrix is not None else [1.0] * len(start) if scale == "unit" else scale)
         if exp.gains.theta0 == "model":  # the model's theta in the law's units: times the column scales
             theta0 = [float(x) for x in model.theta * np.array(arm.column_scale, dtype=np.float64)]
             k = int(np.argmax(np.abs(theta0)))
