@@ -313,13 +313,13 @@ class Gains(Strict):
     # 1 first; every arm with loop_arm_all, below): the law assumes M^-1 D near 1, and
     # the torque of step 9 also carries what sigma, r and theta learn from this
     # sample's e (theta through Psi Psi^T, whose gravity columns are g cos q) and the
-    # neighbours' share of delta_i, which may move the other way. alpha_max dt X_i <= loop_arm, X_i the largest eigenvalue of M(q)^-1
-    # S(q) over the agent's nominal path (coordinator.arm_loop), applied as a lower
-    # loop_gain (and loop_total in the same ratio). 2 is the limit of a sampled
-    # first-order loop x <- (1 - g) x. Arms past the two-link suite's ranges (a link of
-    # I = 0.12-0.16 kg m^2, or a heavy one gravity loads) ended 99-100 of 100 trials at
-    # 2 ms without it; the suite's 1 ms points keep their bytes (docs/learning.md, "Light
-    # arms"). 0: off (the paper's law has no bound).
+    # neighbours' share of delta_i, which may move the other way. alpha_max dt X_i <=
+    # loop_arm, X_i the largest eigenvalue of M(q)^-1 S(q) over the agent's nominal path
+    # (coordinator.arm_loop), applied as a lower loop_gain (and loop_total in the same
+    # ratio). 2 is the limit of a sampled first-order loop x <- (1 - g) x. Arms past the
+    # two-link suite's ranges (a link of I = 0.12-0.16 kg m^2, or a heavy one gravity
+    # loads) ended 99-100 of 100 trials at 2 ms without it; the suite's 1 ms points keep
+    # their bytes (docs/learning.md, "Light arms"). 0: off (the paper's law has no bound).
     loop_arm: float = Field(default=2.0, ge=0, allow_inf_nan=False)
     # loop_arm for every agent, not only a two-link one whose D is 1: a URDF arm (and a
     # two-link arm with another D), with S = s_i D + w eta_theta Psi Psi^T D^-1 through

@@ -155,7 +155,6 @@ def arm_loop(exp: Experiment, i: int, arm: ArmSlice, offset: list[float], model=
     n = len(offset)
     if arm.model == "urdf":
         model = model if model is not None else arms.urdf_model(arm)
-        inertia = model.inertia_array
         # the model divides by its own scales: the law's columns are divided by the slice's
         rescale = model.scale / np.asarray(arm.column_scale, dtype=np.float64)
 
@@ -163,11 +162,9 @@ def arm_loop(exp: Experiment, i: int, arm: ArmSlice, offset: list[float], model=
             model.regressor(q, np.zeros(n), Psi)
             Psi *= rescale
     else:
-        def inertia(q):
-            return np.asarray(arms.inertia_matrix(arm, list(q)), dtype=np.float64)
-
         def regressor(q, Psi):
             kernels.two_link_regressor(arm.g, q, np.zeros(n), Psi)
+    inertia = arms.inertia_function(arm, model)
     p = arms.params(arm)
     from_inertia = scale in ("full", "inertia")
     path = from_inertia and (g.input_path == "own" or (g.input_path == "leaders" and leader))
@@ -178,12 +175,10 @@ def arm_loop(exp: Experiment, i: int, arm: ArmSlice, offset: list[float], model=
         M = inertia(q)
         return M if scale == "full" else np.diag(np.diag(M))
 
-    D0 = None
+    D0 = law_D(np.add(exp.reference.value(0.0, 0), offset))  # the start pose's
     Psi = np.zeros((n, p))
     for q in nominal_poses(exp, offset):
         q = np.asarray(q, dtype=np.float64)
-        if D0 is None:
-            D0 = law_D(q)  # the start pose's: the path's first
         D = law_D(q) if path else D0
         regressor(q, Psi)
         S = own * D + w * rates["eta_theta"] * (Psi @ Psi.T) @ np.linalg.inv(D)
