@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from dilic.agents.transport.ports import free_port  # noqa: F401 (the tests take their ports from here)
+from dilic.agents.transport.ports import free_port, free_ports  # noqa: F401 (the tests take their ports from here)
 
 
 def wait_until(cond: Callable[[], bool], timeout: float, what: str = "condition") -> None:

@@ -16,7 +16,7 @@ import pytest
 from dilic.agents.core.metrics import COLUMNS, TIMING_COLUMNS
 
 from .conftest import SHORT, simulated_metrics
-from .procs import free_port, wait_until
+from .procs import free_port, free_ports, wait_until
 from .teamwatch import TeamWatch, endpoint_of
 
 pytestmark = pytest.mark.integration
@@ -226,14 +226,14 @@ def test_agents_pinned_to_cpus_with_a_spin_run_a_paced_team_and_a_cpu_it_lacks_i
     warning that names the CPUs there are, and that agent runs on unpinned."""
     ncpu = os.cpu_count()
     args = ["--iterations", "2", "--dt", "0.002", *SHORT]
-    port = free_port()
+    port, *listen = free_ports(3)
     out = tmp_path / "run"
     co = procs.start("coordinator", *args, "--rate", "500", "--hold", "200", "--no-plots",
                      "--listen", f"tcp/127.0.0.1:{port}", "--out", str(out), name="co")
     cpus = {1: str(min(1, ncpu - 1)), 2: "0"}
     spin = {1: "300", 2: "0"}
     agents = {i: procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
-                             "--listen", f"tcp/127.0.0.1:{free_port()}", "--checkpoint", str(tmp_path / f"a{i}.npz"),
+                             "--listen", f"tcp/127.0.0.1:{listen[i - 1]}", "--checkpoint", str(tmp_path / f"a{i}.npz"),
                              "--cpus", cpus[i], "--spin-us", spin[i], name=f"agent{i}") for i in (1, 2)}
     with TeamWatch(f"tcp/127.0.0.1:{port}") as watch:
         watch.wait_at(1, 1, 120)
@@ -259,14 +259,14 @@ def test_agents_pinned_to_cpus_with_a_spin_run_a_paced_team_and_a_cpu_it_lacks_i
 def paced_pair(procs, tmp_path, iterations: int):
     """The paper's pair paced at 1 kHz with a hold of 30 periods, trials of 3 s, over Zenoh
     on loopback: (the coordinator's process, the agents', the results folder, the coordinator's endpoint)."""
-    port = free_port()
+    port, *listen = free_ports(3)  # one draw each could give two of them one port
     out = tmp_path / "run"
     co = procs.start("coordinator", "--iterations", str(iterations), "--dt", "0.001", "--set", "T=3.0",
                      "--set", 'trial_length={kind="fixed"}', "--rate", "1000", "--hold", "30", "--verbose",
                      "--no-plots", "--listen", f"tcp/127.0.0.1:{port}", "--out", str(out), name="co")
     endpoint = f"tcp/127.0.0.1:{port}"
     agents = [procs.start("agent", "--id", str(i), "--connect", endpoint,
-                          "--listen", f"tcp/127.0.0.1:{free_port()}", "--checkpoint", str(tmp_path / f"a{i}.npz"),
+                          "--listen", f"tcp/127.0.0.1:{listen[i - 1]}", "--checkpoint", str(tmp_path / f"a{i}.npz"),
                           name=f"agent{i}") for i in (1, 2)]
     return co, agents, out, endpoint
 
