@@ -18,18 +18,18 @@ from dilic.agents.results import read
 from dilic.agents.results.folder import trial_file
 
 from .conftest import simulated_metrics, trial_files
-from .procs import free_port, wait_until
+from .procs import free_ports, wait_until
 from .teamwatch import TeamWatch, endpoint_of
 
 pytestmark = pytest.mark.integration
 
 
 def team(procs, tmp_path, args, *, agents=(1, 2), verbose=False):
-    port = free_port()
+    port, *listen = free_ports(1 + len(agents))
     out = tmp_path / "run"
     co = procs.start("coordinator", *args, "--listen", f"tcp/127.0.0.1:{port}", "--out", str(out), "--verbose",
                      name="co")
-    eps = {i: f"tcp/127.0.0.1:{free_port()}" for i in agents}
+    eps = {i: f"tcp/127.0.0.1:{p}" for i, p in zip(agents, listen)}
 
     def agent(i, name=None):
         extra = ["--verbose"] if verbose else []

@@ -17,7 +17,7 @@ from dilic.protocol.codec import CHUNK, chunks, encode
 from dilic.protocol.messages import PROTOCOL_VERSION, Ending, Halted, Hello
 
 from .conftest import simulated_metrics
-from .procs import free_port, wait_until
+from .procs import free_ports, wait_until
 from .teamwatch import TeamWatch
 
 pytestmark = pytest.mark.integration
@@ -29,7 +29,7 @@ LONG = ["--iterations", "2", "--dt", "0.002", "--set", 'trial_length={kind="fixe
 def team(procs, tmp_path, args) -> tuple:
     """The coordinator, a watch of the test's own that the coordinator routes to (it sees
     every trial start), then the agents."""
-    port = free_port()
+    port, *listen = free_ports(3)
     co = procs.start("coordinator", *args, "--listen", f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "run"),
                      "--verbose", name="co")
     watch = TeamWatch(f"tcp/127.0.0.1:{port}")
@@ -38,9 +38,9 @@ def team(procs, tmp_path, args) -> tuple:
     except BaseException:
         watch.close()
         raise
-    for i in (1, 2):
+    for i, own in zip((1, 2), listen):
         procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
-                    "--listen", f"tcp/127.0.0.1:{free_port()}", "--checkpoint", str(tmp_path / f"agent-{i}.npz"),
+                    "--listen", f"tcp/127.0.0.1:{own}", "--checkpoint", str(tmp_path / f"agent-{i}.npz"),
                     name=f"agent{i}")
     return co, watch
 

@@ -17,7 +17,7 @@ import pytest
 from dilic.agents import results
 
 from .conftest import SHORT
-from .procs import free_port, read_line, wait_until
+from .procs import free_ports, read_line, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -34,7 +34,7 @@ def test_a_ros2_node_receives_the_teams_joint_states_and_metrics_in_order(ros_do
                                 stdout=subprocess.PIPE, text=True)
     try:
         assert read_line(listener, 60, "the ROS 2 listener").strip() == "ready"
-        port = free_port()
+        port, *listen = free_ports(3)
         args = ["--iterations", "2", "--dt", "0.002", *SHORT]
         co = procs.start("coordinator", *args, "--no-plots", "--trial-dtype", "float64", "--listen",
                          f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "run"), name="coordinator")
@@ -46,7 +46,7 @@ def test_a_ros2_node_receives_the_teams_joint_states_and_metrics_in_order(ros_do
         wait_until(lambda: "the coordinator of 'paper' is reached" in procs.log(bridge), 30,
                    "the bridge to reach the team")
         agents = [procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
-                              "--listen", f"tcp/127.0.0.1:{free_port()}", name=f"agent{i}") for i in (1, 2)]
+                              "--listen", f"tcp/127.0.0.1:{own}", name=f"agent{i}") for i, own in zip((1, 2), listen)]
         assert procs.wait(co, 180) == 0, procs.log(co)
         # it ends at the experiment's end, once the listener has acknowledged every message
         assert procs.wait(bridge, 60) == 0, procs.log(bridge)

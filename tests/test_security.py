@@ -14,7 +14,7 @@ import pytest
 from dilic.protocol import keys
 
 from .conftest import cli_overrides, experiment, make_test_ca, simulated_metrics
-from .procs import free_port, wait_until
+from .procs import free_port, free_ports, wait_until
 
 pytestmark = [
     pytest.mark.integration,
@@ -230,13 +230,13 @@ def test_no_member_certificate_can_serve_as_the_router(procs, tmp_path):
     certs = tmp_path / "certs"
     make_test_ca(certs, *TEAM, "agent-3")
     assert not (certs / "ca.key").exists() and (tmp_path / "certs.ca" / "ca.key").exists()  # the CA key apart
-    port = free_port()
+    port, *fakes = free_ports(4)  # the router's, and one for each fake router below
     conf_dir = lockdown(procs, tmp_path, "--certs", str(certs), "--endpoint", f"tls/localhost:{port}",
                         "--listen", f"tls/127.0.0.1:{port}")
 
     def fake_router(cert: str) -> tuple[int, Path]:
         conf = json.loads((conf_dir / "router.json5").read_text())
-        fake = free_port()
+        fake = fakes.pop()
         conf["listen"]["endpoints"] = [f"tls/127.0.0.1:{fake}"]
         conf["transport"]["link"]["tls"].update(listen_certificate=str(certs / f"{cert}.pem"),
                                                 listen_private_key=str(certs / f"{cert}.key"))

@@ -11,7 +11,7 @@ import pytest
 from dilic.protocol import keys
 
 from .conftest import SHORT, cli_overrides, simulated_metrics, trial_files
-from .procs import free_port, wait_until
+from .procs import free_port, free_ports, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -90,14 +90,14 @@ def test_a_stop_at_a_given_sample_gives_the_numbers_of_simulate(procs, tmp_path)
     from dilic.agents import config
     from dilic.agents.services.simulate import simulate
 
-    port = free_port()
+    port, *listen = free_ports(3)
     out = tmp_path / "run"
     args = ["--iterations", "2", "--set", "T=20.0", "--set", 'trial_length={kind="fixed"}']
     co = procs.start("coordinator", *args, "--verbose", "--listen", f"tcp/127.0.0.1:{port}", "--out", str(out),
                      name="co")
-    for i in (1, 2):
+    for i, own in zip((1, 2), listen):
         procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
-                    "--listen", f"tcp/127.0.0.1:{free_port()}", name=f"agent{i}")
+                    "--listen", f"tcp/127.0.0.1:{own}", name=f"agent{i}")
     wait_until(lambda: "trial 1: started" in procs.log(co), 60, "the first trial to start")
     s = procs.start("stop", "--connect", f"tcp/127.0.0.1:{port}", "--at-sample", "1500", name="stop")
     assert procs.wait(s, 20) == 0, procs.log(s)
@@ -113,12 +113,12 @@ def test_a_stop_at_a_given_sample_gives_the_numbers_of_simulate(procs, tmp_path)
 
 
 def test_coordinator_and_agents_started_separately(procs, tmp_path):
-    port = free_port()
+    port, *listen = free_ports(3)
     out = tmp_path / "run"
     args = ["--iterations", "2", "--dt", "0.002"]
     co = procs.start("coordinator", *args, "--listen", f"tcp/127.0.0.1:{port}", "--out", str(out), name="coordinator")
     agents = [procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
-                          "--listen", f"tcp/127.0.0.1:{free_port()}", name=f"agent{i}") for i in (1, 2)]
+                          "--listen", f"tcp/127.0.0.1:{own}", name=f"agent{i}") for i, own in zip((1, 2), listen)]
     assert procs.wait(co, 180) == 0, procs.log(co)
     for a in agents:
         assert procs.wait(a, 20) == 0, procs.log(a)
@@ -146,7 +146,7 @@ def test_an_agent_that_cannot_listen_says_so_at_once(procs):
 
 
 def test_coordinator_names_the_missing_agents(procs, tmp_path):
-    port = free_port()
+    port, other = free_ports(2)
     co = procs.start("coordinator", "--listen", f"tcp/127.0.0.1:{port}", "--join-timeout", "3",
                      "--out", str(tmp_path / "o"), name="co")
     a = procs.start("agent", "--id", "1", "--connect", f"tcp/127.0.0.1:{port}", "--join-timeout", "3", name="a1")
@@ -155,20 +155,20 @@ def test_coordinator_names_the_missing_agents(procs, tmp_path):
     procs.wait(a, 30)
     # it gave up before any trial: its folder is gone, and the same --out serves the next try
     assert "nothing was recorded" in procs.log(co) and not (tmp_path / "o").exists()
-    again = procs.start("coordinator", "--listen", f"tcp/127.0.0.1:{free_port()}", "--join-timeout", "1",
+    again = procs.start("coordinator", "--listen", f"tcp/127.0.0.1:{other}", "--join-timeout", "1",
                         "--out", str(tmp_path / "o"), name="co2")
     assert procs.wait(again, 30) == 1 and "already holds a run" not in procs.log(again)
 
 
 def test_dilic_stop_ends_the_trial_for_everyone_and_the_next_trial_runs(procs, tmp_path):
-    port = free_port()
+    port, *listen = free_ports(3)
     out = tmp_path / "run"
     # full 12 s trials at dt = 1 ms take several seconds each: time to stop one
     co = procs.start("coordinator", "--iterations", "2", "--set", "T=40.0", "--set", 'trial_length={kind="fixed"}',
                      "--verbose", "--listen", f"tcp/127.0.0.1:{port}", "--out", str(out), name="co")
-    for i in (1, 2):
+    for i, own in zip((1, 2), listen):
         procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
-                    "--listen", f"tcp/127.0.0.1:{free_port()}", name=f"agent{i}")
+                    "--listen", f"tcp/127.0.0.1:{own}", name=f"agent{i}")
 
     wait_until(lambda: "trial 1: started" in procs.log(co), 60, "the first trial to start")
 
@@ -280,7 +280,7 @@ def test_dilic_record_records_a_team_from_a_subscriber_of_its_own(procs, tmp_pat
 
     from .conftest import cli_overrides
 
-    port = free_port()
+    port, *listen = free_ports(3)
     args = ["--iterations", "2", "--dt", "0.002", *SHORT]
     co = procs.start("coordinator", *args, "--no-plots", "--listen", f"tcp/127.0.0.1:{port}",
                      "--out", str(tmp_path / "run"), name="coordinator")
@@ -289,7 +289,7 @@ def test_dilic_record_records_a_team_from_a_subscriber_of_its_own(procs, tmp_pat
     # the recorder's subscriptions are at the coordinator once its query there is answered
     wait_until(lambda: "the coordinator of 'paper' is reached" in procs.log(rec), 30, "the recorder to reach the team")
     agents = [procs.start("agent", "--id", str(i), "--connect", f"tcp/127.0.0.1:{port}",
-                          "--listen", f"tcp/127.0.0.1:{free_port()}", name=f"agent{i}") for i in (1, 2)]
+                          "--listen", f"tcp/127.0.0.1:{own}", name=f"agent{i}") for i, own in zip((1, 2), listen)]
     assert procs.wait(co, 180) == 0, procs.log(co)
     assert procs.wait(rec, 30) == 0, procs.log(rec)  # it stops at the experiment's end
     for a in agents:
@@ -330,12 +330,12 @@ def test_dilic_record_reaches_the_agents_of_a_low_latency_run(procs, tmp_path):
 
 
 def test_dilic_watch_shows_each_agent_and_its_last_trials_while_the_team_runs(procs, tmp_path):
-    port = free_port()
+    port, *listen = free_ports(3)
     ep = f"tcp/127.0.0.1:{port}"
     co = procs.start("coordinator", "--iterations", "6", "--dt", "0.002", "--no-plots", "--listen", ep,
                      "--out", str(tmp_path / "run"), name="coordinator")
-    agents = [procs.start("agent", "--id", str(i), "--connect", ep, "--listen", f"tcp/127.0.0.1:{free_port()}",
-                          name=f"agent{i}") for i in (1, 2)]
+    agents = [procs.start("agent", "--id", str(i), "--connect", ep, "--listen", f"tcp/127.0.0.1:{own}",
+                          name=f"agent{i}") for i, own in zip((1, 2), listen)]
     live = procs.start("watch", "--connect", ep, "--period", "0.2", name="live")
     wait_until(lambda: (tmp_path / "run" / "metrics.csv").exists(), 120, "the first trial to be recorded")
     once = procs.start("watch", "--once", "--connect", ep, name="once")
