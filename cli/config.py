@@ -46,6 +46,12 @@ def check(
                    f"{exp.gains.depth_ref}: {who} is {exp.gains.depth_rate * exp.dt:g} (depth_rate "
                    f"{exp.gains.depth_rate:g} /s), not {exp.gains.loop_gain:g}, and its loop_total is lowered in the "
                    "same ratio")
+    hops = exp.graph.hops()
+    held = [a.id for a in exp.agents if hops[a.id] > exp.gains.hold_hops > 0]
+    if held:
+        typer.echo(f"graph: agents {', '.join(map(str, held))} are more than gains.hold_hops = {exp.gains.hold_hops} "
+                   "hops from a leader: after each trial each gives its profiles' first h samples (h its hops) "
+                   "those of sample h, where its estimate held no leader's error yet")
     light = [(i, b.arm) for i, b in bounds.items() if b.arm is not None]
     before = sorted({f"{bounds[i].before_arm:g}" for i, _ in light})
     if light:

@@ -35,7 +35,7 @@ from dilic.agents.core.signals import Signal
 # 15: an agent's configuration carries input_path (D from the inertia along its own path)
 # 16: an agent's configuration carries loop_total (the loop-gain bound with the learning's gains in it)
 # 17: an agent's configuration carries path_nominal (a leader's D along its nominal path)
-PROTOCOL_VERSION = 17
+PROTOCOL_VERSION = 18
 
 
 def _finite_floats(v: Any) -> list[float]:
@@ -211,6 +211,9 @@ class AgentConfig:
     estimate: bool = False  # learn from gamma_hat (the agent's estimate of its gamma_i) instead of c_i delta_i
     hold_start: bool = False  # after a trial, the profiles at sample 0 take the values at sample 1
     start_line: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0  # [s] after a trial, theta of the samples before it continues the line of the two after; 0: off
+    # after a trial, the profiles of the samples before this one take its values: a
+    # follower's hops from a leader, where they are more than gains.hold_hops; 0: off
+    hold_hops: Annotated[int, Field(ge=0)] = 0
     extend: bool = False  # after a trial longer than any before, the samples beyond it take its last sample's profiles
     theta0: FloatVec | None = None  # theta_hat before the first trial at every sample (None: zeros)
     input_scale: FloatVec | None = None  # D (n,): the law's torque is D times the paper's; None: 1

@@ -72,7 +72,8 @@ def arm_loop_gain(loop_arm, arm, eps, T, P1, *, leader, c, degree, d, estimate, 
 
 def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=10.0,
         eta_a=0.1, eta_th=0.1, eta_s=0.1, eta_r=10.0, normalise=False, loop_gain=None, qd_max=np.inf,
-        q_max=np.inf, revert=False, backoff=1.0, estimate=False, hold_start=False, extend=False, loop_arm=None):
+        q_max=np.inf, revert=False, backoff=1.0, estimate=False, hold_start=False, extend=False, loop_arm=None,
+        hold_hops=0):
     """Per iteration (the metrics, a list of per-agent dicts; the team's S_k; the series,
     a list of per-agent dicts) for the drawn S_k list; P(k) is the gain. ``edges``:
     (i, j) or (i, j, a_ij). The series of an agent: per executed sample its ``q``,
@@ -91,6 +92,8 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
     profiles of sample 0 are those of sample 1. ``extend``: after a trial longer than
     every one before, the samples beyond it take the profiles of its last sample.
     ``loop_arm``: agent i's loop_gain is at most loop_arm K_i / X_i (arm_loop_gain).
+    ``hold_hops``: after a trial (and hold_start), a follower h > hold_hops hops from a
+    leader gives its profiles of samples 0 .. h - 1 those of sample h (0: off).
     """
     S = round(T / dt)
     A = np.zeros((N, N))
@@ -220,6 +223,11 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
             if hold_start and S_k > 1:
                 for arr in new:
                     arr[:, 0] = arr[:, 1]
+            for i in range(N):
+                h = int(hop[i])
+                if hold_hops and h > hold_hops and S_k > h:
+                    for arr in new:
+                        arr[i, :h] = arr[i, h]
             if extend and reach < S_k < S:
                 for arr in new:
                     arr[:, S_k:] = arr[:, S_k - 1:S_k]

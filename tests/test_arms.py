@@ -440,6 +440,56 @@ def test_a_graph_deeper_than_depth_ref_hops_caps_its_loop_rate_and_its_line_keep
     assert ends[0].startswith("safety stop: agent 15") and "at sample 23" in ends[0], ends[0]
 
 
+def test_a_follower_beyond_hold_hops_holds_its_first_h_samples_and_a_deep_line_learns_its_start(tmp_path):
+    """gains.hold_hops (6): after each trial a follower more than 6 hops from a leader
+    gives its profiles' first h samples (h its hops) the values of sample h, where its
+    gamma_hat held no leader's error yet. The slice carries h; the nearer followers,
+    the leaders, a graph of 6 hops (the two-link suite's deepest) and the exact law
+    carry 0. On the extension's line 08 (12 hops) at 2 ms the worst agent's max |gamma|
+    at k = 50 is 1.74 % of k = 1 without it and 0.536 % with it (docs/learning.md,
+    "Deep graphs"), and the profiles the run keeps hold those samples as written."""
+    from dilic.agents.results import read
+
+    docs = Path(__file__).parent.parent / "docs" / "learning"
+    six, deep = docs / "teams" / "01-line1-N7.toml", docs / "teams-wide" / "08-deep-line3-N13.toml"
+    exp = config.load(six)
+    assert exp.gains.hold_hops == 6 and "hold_hops = 6" in exp.to_toml()
+    assert max(exp.graph.hops().values()) == 6
+    assert {agent_slice(exp, a.id).hold_hops for a in exp.agents} == {0}
+    hops = config.load(deep).graph.hops()
+    assert max(hops.values()) == 12
+    for over, beyond in (([], 6), (["gains.hold_hops=9"], 9), (["gains.hold_hops=0"], None)):
+        x = config.load(deep, over)
+        got = {a.id: agent_slice(x, a.id).hold_hops for a in x.agents}
+        assert got == {i: h if beyond is not None and h > beyond else 0 for i, h in hops.items()}, over
+    exact = config.load(deep, exact=True)
+    assert exact.gains.hold_hops == 0 and {agent_slice(exact, i).hold_hops for i in hops} == {0}
+    from typer.testing import CliRunner
+
+    from dilic.cli.main import app
+
+    said = CliRunner().invoke(app, ["config", "check", str(deep), "--no-dry-run"])
+    assert said.exit_code == 0 and "agents 8, 9, 10, 11, 12, 13 are more than gains.hold_hops = 6" in said.output
+    said = CliRunner().invoke(app, ["config", "check", str(six), "--no-dry-run"])
+    assert said.exit_code == 0 and "hold_hops" not in said.output
+    with pytest.raises(ConfigError, match="hold_hops"):
+        config.load(deep, ["gains.hold_hops=-1"])
+    worst = {}
+    for hold in (6, 0):
+        x = config.load(deep, ["dt=0.002", "iterations=50", f"gains.hold_hops={hold}"])
+        rows = simulate(experiment=x, out=tmp_path / str(hold))
+        ratio = {(r["iteration"], r["agent"]): r["gamma_max"] for r in rows}
+        worst[hold] = max(ratio[50, a] / ratio[1, a] for a in hops)
+    assert worst[6] < 0.01 < 0.015 < worst[0], worst  # the target of 1 %: met with the hold only
+    kept = read(tmp_path / "6").trial(50)
+    for i, h in hops.items():
+        if h < 2:  # a leader has no samples to hold; at 1 hop hold_start holds sample 0 already
+            continue
+        for name in ("alpha", "theta", "sigma", "r"):
+            arr = kept[f"agent{i}/{name}"]
+            assert np.all(arr[:h] == arr[h]) == (h > 6), (i, name)
+
+
 def test_loop_arm_lowers_the_loop_gain_of_a_light_two_link_arm_and_its_star_keeps_its_trials():
     """gains.loop_arm (2): a two-link agent whose D is 1 gets loop_gain = loop_arm K_i / X_i
     where that is below the team's, X_i the largest eigenvalue of M^-1 S over its nominal

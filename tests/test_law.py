@@ -215,6 +215,22 @@ def test_start_line_continues_thetas_line_through_the_two_samples_after_the_star
     np.testing.assert_array_equal(short.theta, b)
 
 
+def test_hold_hops_gives_a_followers_first_h_samples_the_profiles_of_sample_h():
+    prof = random_profiles(np.random.default_rng(6), 12)
+    before = prof.copy()
+    law.hold_hops(prof, executed=9, samples=4)
+    for name, arr in prof.arrays().items():  # all four profiles
+        b = before.arrays()[name]
+        for s in range(4):
+            np.testing.assert_array_equal(arr[s], b[4], err_msg=name)
+        np.testing.assert_array_equal(arr[4:], b[4:], err_msg=name)
+    for executed, samples in ((4, 4), (3, 4), (9, 0)):  # sample h not run, or off: nothing moves
+        same = before.copy()
+        law.hold_hops(same, executed=executed, samples=samples)
+        for name, arr in same.arrays().items():
+            np.testing.assert_array_equal(arr, before.arrays()[name], err_msg=name)
+
+
 def test_extend_gives_the_samples_no_trial_reached_the_profiles_of_the_last_one_that_ran():
     prof = random_profiles(np.random.default_rng(4), 10)
     before = prof.copy()

@@ -43,11 +43,11 @@ def gaps(rows, out, ref) -> dict[str, float]:
     return worst
 
 
-def check(rows, out, ref) -> None:
+def check(rows, out, ref, rel: float = REL) -> None:
     worst = gaps(rows, out, ref)
     assert set(worst) == set(METRICS + SAMPLED + PROFILES)
-    bad = {k: v for k, v in worst.items() if not v <= REL}
-    assert not bad, f"relative gaps above {REL}: {bad} (all: {worst})"
+    bad = {k: v for k, v in worst.items() if not v <= rel}
+    assert not bad, f"relative gaps above {rel}: {bad} (all: {worst})"
 
 
 def rates(gains, dt):
@@ -110,6 +110,38 @@ def test_a_team_whose_followers_are_one_to_three_hops_from_the_leader_matches_th
               T=3.0, dt=exp.dt, P=lambda k: g.P_at(k, 2, exp.dt)[0], f_q=exp.q_filter.f_q, normalise=g.normalise,
               loop_gain=g.loop_gain, loop_arm=g.loop_arm, estimate=True, hold_start=True, extend=True, **rates(g, exp.dt))
     check(rows, tmp_path, ref)
+
+
+def test_a_line_whose_far_followers_hold_their_first_samples_matches_the_independent_implementation(tmp_path):
+    """gains.hold_hops, lowered to 2 so that a line of nine (8 hops) holds six of its
+    followers: after each trial a follower h > 2 hops out gives its profiles of samples
+    0 .. h - 1 those of sample h. (The depth cap is off here: the reference has the
+    loop_gain bound only.)"""
+    N = 9
+    edges = [(i, i + 1, 1.0 + 0.1 * (i % 3)) for i in range(1, N)]
+    offsets = [[0.05 * (i % 4), 0.1 - 0.03 * (i % 3)] for i in range(N)]
+    agents = ", ".join(f"{{id={i + 1}, offset={o}}}" for i, o in enumerate(offsets))
+    exp = config.load(None, ["iterations=3", "dt=0.002", "T=3.0", 'trial_length={kind="uniform", low=2.0, high=3.0}',
+                             f"agents=[{agents}]", f"edges={[list(e) for e in edges]}", "leaders=[1]",
+                             "gains.hold_hops=2", "gains.depth_ref=0"])
+    rows = simulate(experiment=exp, out=tmp_path, trial_dtype="float64")
+    g = exp.gains
+    assert max(exp.graph.hops().values()) == 8 and g.hold_hops == 2
+    ref = run(N=N, edges=edges, leaders={1}, eps=offsets, arms=[(1.0, 1.0, 0.5, 0.5, 9.81)] * N,
+              lengths=drawn_lengths(exp), T=3.0, dt=exp.dt, P=lambda k: g.P_at(k, 2, exp.dt)[0], f_q=exp.q_filter.f_q,
+              normalise=g.normalise, loop_gain=g.loop_gain, loop_arm=g.loop_arm, estimate=True, hold_start=True,
+              extend=True, hold_hops=2, **rates(g, exp.dt))
+    series = ref[-1][2]
+    assert np.all(series[8]["theta"][:8] == series[8]["theta"][8]) and not np.all(
+        series[2]["theta"][:2] == series[2]["theta"][2])  # held 8 hops out, not 2
+    # the rounding adds along the line's estimates: measured 2.2e-13 on this line with
+    # and without the hold (1e-13 on the shallow teams above)
+    check(rows, tmp_path, ref, rel=5e-13)
+    unheld = run(N=N, edges=edges, leaders={1}, eps=offsets, arms=[(1.0, 1.0, 0.5, 0.5, 9.81)] * N,
+                 lengths=drawn_lengths(exp), T=3.0, dt=exp.dt, P=lambda k: g.P_at(k, 2, exp.dt)[0],
+                 f_q=exp.q_filter.f_q, normalise=g.normalise, loop_gain=g.loop_gain, loop_arm=g.loop_arm,
+                 estimate=True, hold_start=True, extend=True, **rates(g, exp.dt))
+    assert gaps(rows, tmp_path, unheld)["theta"] > 1e-6  # the hold is what the two share
 
 
 def test_a_light_arm_whose_fastest_loop_loop_arm_bounds_matches_the_independent_implementation(tmp_path):

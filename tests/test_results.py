@@ -161,7 +161,7 @@ def test_a_paced_runs_timing_columns_read_back_and_sum_up_per_agent(tmp_path):
 def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_todays_default(tmp_path):
     """A results folder's config.toml holds every value in force; one written before
     gains.start_line (whose default changed a URDF team's law), gains.input_path and
-    gains.loop_total (and gains.depth_ref, gains.loop_arm) lacks them. Resumed, it goes on without the
+    gains.loop_total (and gains.depth_ref, gains.loop_arm, gains.hold_hops) lacks them. Resumed, it goes on without the
     line, with D at the start pose and without the second bound or the depth's, as it
     ran, where today's default would give 6 ms, 1.15 and 6 hops."""
     import hashlib
@@ -174,6 +174,7 @@ def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_toda
     exp = config.load(three, ["iterations=2", "T=0.2", "trial_length={kind=\"uniform\", low=0.1, high=0.2}"])
     assert exp.gains.start_line == 0.006 and exp.gains.input_path == INPUT_PATH_URDF and exp.gains.loop_total == 1.15
     assert exp.gains.depth_ref == 6 and "depth_ref = 6" in exp.to_toml() and "loop_arm = 2.0" in exp.to_toml()
+    assert exp.gains.hold_hops == 6 and "hold_hops = 6" in exp.to_toml()
     out = tmp_path / "run"
     simulate(experiment=exp, out=out)
     lines = (out / "manifest.jsonl").read_text().splitlines(keepends=True)
@@ -182,7 +183,8 @@ def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_toda
     assert today.start_line == 0.006 and f'input_path = "{INPUT_PATH_URDF}"' in (out / "config.toml").read_text()
     text = (out / "config.toml").read_text()
     old = "".join(line for line in text.splitlines(keepends=True)
-                  if not line.startswith(("start_line", "input_path", "loop_total", "depth_ref", "loop_arm")))
+                  if not line.startswith(("start_line", "input_path", "loop_total", "depth_ref", "loop_arm",
+                                          "hold_hops")))
     assert old != text
     (out / "config.toml").write_text(old)  # as a dilic of before start_line wrote it
     head = json.loads(lines[0])
@@ -191,6 +193,7 @@ def test_a_folder_written_before_start_line_resumes_with_the_law_it_ran_not_toda
     w = ResultsWriter.resume(out)
     for gains in (w.exp.gains, read(out).experiment.gains):
         assert gains.start_line == 0.0 and gains.input_path == "off" and gains.loop_total == 0.0
-        assert gains.depth_ref == 0 and gains.loop_arm == 0.0
-    today = {"start_line": 0.006, "loop_total": 1.15, "input_path": INPUT_PATH_URDF, "depth_ref": 6, "loop_arm": 2.0}
+        assert gains.depth_ref == 0 and gains.loop_arm == 0.0 and gains.hold_hops == 0
+    today = {"start_line": 0.006, "loop_total": 1.15, "input_path": INPUT_PATH_URDF, "depth_ref": 6, "loop_arm": 2.0,
+             "hold_hops": 6}
     assert w.exp.gains.model_copy(update=today) == exp.gains  # nothing else differs

@@ -364,6 +364,16 @@ class Gains(Strict):
     # (6 ms) for a team with a URDF arm, START_LINE_TWO_LINK for two-link arms.
     # docs/learning.md, "The start of the trial", has the measurements.
     start_line: float | None = Field(default=None, ge=0, allow_inf_nan=False)
+    # After each trial (and start_line), a follower more than hold_hops hops from a
+    # leader gives its profiles' first h samples (h its hops) the values of sample h.
+    # In the first h samples of a trial its gamma_hat holds no leader's error yet, only
+    # its differences to its nearer neighbours; what each hop leaves of it there adds
+    # along the line, and was the largest error left on lines of 12-15 hops (max
+    # |gamma| at k = 50 up to 2.9 % of k = 1). Held for every follower, it cost the
+    # shallow teams (the two-link suite: max k = 50 0.3-0.65 % to 0.48-1.07 %); the
+    # deepest graphs the default was tuned on have 6 hops, as for depth_ref.
+    # docs/learning.md, "Deep graphs", has the measurements. 0: off (the paper's law).
+    hold_hops: int = Field(default=6, ge=0)
     # After a trial longer than any before it, the samples beyond it (which no trial
     # has reached: they hold the initial profiles) take the profiles of its last
     # sample. Without it, each trial that ran further than the others before it had
@@ -852,6 +862,7 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["estimate"] = False
         gains["hold_start"] = False
         gains["start_line"] = 0.0
+        gains["hold_hops"] = 0
         gains["extend"] = False
         gains["input_scale"] = "unit"
         gains["input_path"] = "off"
@@ -888,7 +899,7 @@ def _arm_tables(data: dict[str, Any]) -> list[dict[str, Any]]:
 # and its run ran with the value given here (the law before the setting). Read with
 # today's default instead, a resumed run would go on with another law than it began.
 ADDED_LATER = {"gains": {"start_line": 0.0, "input_path": "off", "loop_total": 0.0, "depth_ref": 0,
-                         "loop_arm": 0.0}}
+                         "loop_arm": 0.0, "hold_hops": 0}}
 
 
 def load_text(text: str, base: Path) -> Experiment:

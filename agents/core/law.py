@@ -73,6 +73,23 @@ def hold_start(profiles: Profiles, executed: int) -> None:
             arr[0] = arr[1]
 
 
+def hold_hops(profiles: Profiles, executed: int, samples: int) -> None:
+    """The profiles at samples 0 .. ``samples`` - 1 take the values at ``samples``, in
+    place (``gains.hold_hops``: ``samples`` is a follower's hops from a leader, beyond
+    the setting). Skipped unless the trial ran past ``samples``.
+
+    A follower h hops from a leader reads, at sample s, estimates its neighbours made
+    from states up to one sample older, so in the first h samples of a trial its
+    gamma_hat still holds no leader's error, only its differences to its nearer
+    neighbours: the profiles of those samples learn from an error relative to theirs,
+    and what each hop leaves of it adds along a deep line. Sample h is the first that
+    learns from its own gamma (docs/learning.md, "Deep graphs")."""
+    if samples < 1 or executed <= samples:
+        return
+    for arr in profiles.arrays().values():
+        arr[:samples] = arr[samples]
+
+
 def start_line(profiles: Profiles, executed: int, samples: int, bound: float) -> None:
     """theta_hat at samples 0 .. ``samples`` - 1 continues the straight line through its
     values at ``samples`` and ``samples`` + 1, in place (``gains.start_line``, after

@@ -316,6 +316,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         **exp.gains.rates_at(exp.dt), normalise=exp.gains.normalise,
         loop_gain=loop_gain, loop_total=loop_total, revert=exp.gains.revert, estimate=exp.gains.estimate,
         hold_start=exp.gains.hold_start, start_line=exp.gains.start_line, extend=exp.gains.extend,
+        hold_hops=hops[i] if leader is None and 0 < exp.gains.hold_hops < hops[i] else 0,
         input_scale=None if scale == "unit" else scale, input_matrix=matrix, input_path=path,
         path_nominal=path and mode == "leaders",
         theta0=theta0,

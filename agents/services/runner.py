@@ -18,7 +18,7 @@ from dilic.protocol.messages import AgentConfig, AgentReport, AgentState, Ending
 
 from ..core import arms, ends, tables
 from ..core.impedance import split
-from ..core.law import Profiles, end_trial, extend, hold_start, q_filter, start_line
+from ..core.law import Profiles, end_trial, extend, hold_hops, hold_start, q_filter, start_line
 from ..core.pacing import Pacer
 from ..transport.bus import Bus
 from .checkpointer import Checkpointer
@@ -45,6 +45,8 @@ def learned_profiles(c: AgentConfig, prof: Profiles, prev: Profiles, *, samples:
         hold_start(prof, samples)
     if c.start_line > 0:
         start_line(prof, samples, round(c.start_line / c.dt), c.bounds.theta)
+    if c.hold_hops > 0:
+        hold_hops(prof, samples, c.hold_hops)
     if c.extend and samples > prev.reach:
         extend(prof, samples)
     prof.reach = max(prev.reach, samples)
