@@ -35,7 +35,7 @@ def check(
 
     exp = load_experiment(config, set_, iterations, dt, seed, exact_law)
     typer.echo(f"ok: {exp.name}, {len(exp.agents)} agents, {exp.iterations} iterations, {exp.samples} samples per trial")
-    from dilic.agents.services.coordinator import agent_bounds
+    from dilic.agents.services.coordinator import agent_bounds, hold_hops
 
     bounds = {a.id: agent_bounds(exp, a.id) for a in exp.agents}  # as each agent's slice gets them
     capped = [i for i, b in bounds.items() if b.depth is not None]
@@ -46,8 +46,7 @@ def check(
                    f"{exp.gains.depth_ref}: {who} is {exp.gains.depth_rate * exp.dt:g} (depth_rate "
                    f"{exp.gains.depth_rate:g} /s), not {exp.gains.loop_gain:g}, and its loop_total is lowered in the "
                    "same ratio")
-    hops = exp.graph.hops()
-    held = [a.id for a in exp.agents if hops[a.id] > exp.gains.hold_hops > 0]
+    held = [i for i, h in hold_hops(exp).items() if h]
     if held:
         typer.echo(f"graph: agents {', '.join(map(str, held))} are more than gains.hold_hops = {exp.gains.hold_hops} "
                    "hops from a leader: after each trial each gives its profiles' first h samples (h its hops) "

@@ -35,6 +35,7 @@ from dilic.agents.core.signals import Signal
 # 15: an agent's configuration carries input_path (D from the inertia along its own path)
 # 16: an agent's configuration carries loop_total (the loop-gain bound with the learning's gains in it)
 # 17: an agent's configuration carries path_nominal (a leader's D along its nominal path)
+# 18: an agent's configuration carries hold_hops (a far follower's first samples held after a trial)
 PROTOCOL_VERSION = 18
 
 

@@ -113,7 +113,10 @@ def test_config_check_says_where_a_deep_graph_caps_the_loop_gain():
     six = run_cli("config", "check", "--no-dry-run", str(docs / "teams" / "01-line1-N7.toml"))
     ur5 = run_cli("config", "check", "--no-dry-run", str(docs / "deep" / "ur5-line-N12.toml"))  # D = M: no cap
     assert off.returncode == six.returncode == ur5.returncode == 0
-    assert "hops" not in off.stdout + six.stdout + ur5.stdout
+    assert "depth_ref" not in off.stdout + six.stdout + ur5.stdout
+    # gains.hold_hops is another setting: it holds the far followers of both lines, none of the six's
+    assert "agents 8, 9, 10, 11, 12 are more than gains.hold_hops = 6" in ur5.stdout
+    assert "hops" not in six.stdout
 
 
 def test_config_check_says_which_light_arms_loop_arm_lowers_the_loop_gain_of():

@@ -268,6 +268,14 @@ def agent_bounds(exp: Experiment, i: int) -> LoopBounds:
     return loop_bounds(exp, i, arm, model, D)
 
 
+def hold_hops(exp: Experiment) -> dict[int, int]:
+    """Each agent's ``hold_hops`` (gains.hold_hops): a follower's hops from a leader where
+    they are more than the setting, else 0 (a leader, a nearer follower, or the setting 0)."""
+    hops = exp.graph.hops()
+    return {a.id: hops[a.id] if a.id not in exp.graph.leaders and 0 < exp.gains.hold_hops < hops[a.id] else 0
+            for a in exp.agents}
+
+
 def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
     """What agent i may know: its plant, its neighbours with eps_ij, and (a leader
     only) the reference and eps_i0."""
@@ -316,7 +324,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
         **exp.gains.rates_at(exp.dt), normalise=exp.gains.normalise,
         loop_gain=loop_gain, loop_total=loop_total, revert=exp.gains.revert, estimate=exp.gains.estimate,
         hold_start=exp.gains.hold_start, start_line=exp.gains.start_line, extend=exp.gains.extend,
-        hold_hops=hops[i] if leader is None and 0 < exp.gains.hold_hops < hops[i] else 0,
+        hold_hops=hold_hops(exp)[i],
         input_scale=None if scale == "unit" else scale, input_matrix=matrix, input_path=path,
         path_nominal=path and mode == "leaders",
         theta0=theta0,
