@@ -46,7 +46,7 @@ def check(
                    f"{exp.gains.depth_ref}: {who} is {exp.gains.depth_rate * exp.dt:g} (depth_rate "
                    f"{exp.gains.depth_rate:g} /s), not {exp.gains.loop_gain:g}, and its loop_total is lowered in the "
                    "same ratio")
-    held = [i for i, h in hold_hops(exp).items() if h]
+    held = sorted(i for i, h in hold_hops(exp).items() if h)
     if held:
         typer.echo(f"graph: agents {', '.join(map(str, held))} are more than gains.hold_hops = {exp.gains.hold_hops} "
                    "hops from a leader: after each trial each gives its profiles' first h samples (h its hops) "

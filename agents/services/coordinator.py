@@ -269,11 +269,10 @@ def agent_bounds(exp: Experiment, i: int) -> LoopBounds:
 
 
 def hold_hops(exp: Experiment) -> dict[int, int]:
-    """Each agent's ``hold_hops`` (gains.hold_hops): a follower's hops from a leader where
-    they are more than the setting, else 0 (a leader, a nearer follower, or the setting 0)."""
-    hops = exp.graph.hops()
-    return {a.id: hops[a.id] if a.id not in exp.graph.leaders and 0 < exp.gains.hold_hops < hops[a.id] else 0
-            for a in exp.agents}
+    """Each agent's ``hold_hops`` (gains.hold_hops): its hops from a leader where they are
+    more than the setting, else 0 (a nearer follower, a leader at 0 hops, or the setting 0)."""
+    setting = exp.gains.hold_hops
+    return {i: h if 0 < setting < h else 0 for i, h in exp.graph.hops().items()}
 
 
 def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
