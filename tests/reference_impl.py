@@ -73,7 +73,7 @@ def arm_loop_gain(loop_arm, arm, eps, T, P1, *, leader, c, degree, d, estimate, 
 def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=10.0,
         eta_a=0.1, eta_th=0.1, eta_s=0.1, eta_r=10.0, normalise=False, loop_gain=None, qd_max=np.inf,
         q_max=np.inf, revert=False, backoff=1.0, estimate=False, hold_start=False, extend=False, loop_arm=None,
-        hold_hops=0):
+        hold_hops=0, leader_sigma_r=False):
     """Per iteration (the metrics, a list of per-agent dicts; the team's S_k; the series,
     a list of per-agent dicts) for the drawn S_k list; P(k) is the gain. ``edges``:
     (i, j) or (i, j, a_ij). The series of an agent: per executed sample its ``q``,
@@ -94,6 +94,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
     ``loop_arm``: agent i's loop_gain is at most loop_arm K_i / X_i (arm_loop_gain).
     ``hold_hops``: after a trial (and hold_start), a follower h > hold_hops hops from a
     leader gives its profiles of samples 0 .. h - 1 those of sample h (0: off).
+    ``leader_sigma_r``: a leader's sigma learns at eta_s + leader_sigma_r eta_r (its loop bound counts it).
     """
     S = round(T / dt)
     A = np.zeros((N, N))
@@ -116,12 +117,13 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
         frontier = nxt
     up = np.array([[A[i, j] if A[i, j] and hop[j] == hop[i] - 1 else 0.0 for j in range(N)] for i in range(N)])
     eps = np.asarray(eps, dtype=float)
+    eta_si = [eta_s + leader_sigma_r * eta_r if leader_sigma_r and ldiag[i] else eta_s for i in range(N)]  # each agent's sigma rate
     gains = np.full(N, loop_gain or 0.0)
     if loop_gain and loop_arm:
         for i in range(N):
             gains[i] = min(loop_gain, arm_loop_gain(
                 loop_arm, arms[i], eps[i], T, P(1), leader=bool(ldiag[i]), c=c[i], degree=degree[i],
-                d=A[i].sum(), estimate=estimate, eta_s=eta_s, eta_r=eta_r, eta_th=eta_th))
+                d=A[i].sum(), estimate=estimate, eta_s=eta_si[i], eta_r=eta_r, eta_th=eta_th))
     alpha = np.ones((N, S))
     theta = np.zeros((N, S, 3))
     sigma = np.zeros((N, S, 2))
@@ -172,7 +174,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
                 q_hist[i].append(q[i].copy())
                 Y = Psi(q[i], qd[i], arms[i][4])
                 th = np.clip(theta[i, s] - eta_th * Y.T @ learn, -20, 20)
-                sg = np.clip(sigma[i, s] - eta_s * learn, -20, 20)
+                sg = np.clip(sigma[i, s] - eta_si[i] * learn, -20, 20)
                 if ldiag[i]:
                     rho = q0dd_fn(t) + lam * q0d_fn(t)
                     r_new = rr[i, s]

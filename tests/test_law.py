@@ -281,3 +281,42 @@ def test_an_agent_of_a_urdf_team_keeps_thetas_first_6_ms_on_the_line_after_each_
         on_line = np.allclose(th[:6], th[6] + np.arange(6, 0, -1)[:, None] * (th[6] - th[7]), rtol=1e-9, atol=1e-12)
         assert on_line == sl
         np.testing.assert_array_equal(kept.sigma[0], kept.sigma[1])  # hold_start for the others, as before
+
+
+def test_a_leader_learns_sigma_at_a_followers_rate_and_its_error_where_theta_cannot_learn_falls():
+    """gains.leader_sigma_r = 1 (an option; default 0): a leader's sigma learns at
+    eta_sigma + eta_r, the rate at which a follower learns its per-sample torque (sigma
+    and r); the slice carries it as the leader's eta_sigma. A leader whose path crosses
+    q1 + q2 = pi/2, where theta's column g cos(q1 + q2) vanishes and only sigma learns
+    joint 2, keeps an error there without it: rms gamma at k = 50 0.37 % of k = 1 off,
+    0.045 % on."""
+    from dilic.agents import config
+    from dilic.agents.services.coordinator import agent_slice
+    from dilic.agents.services.simulate import simulate
+
+    pair = ["iterations=50", "dt=0.002", "T=4.0", 'trial_length={kind="uniform", low=3.0, high=4.0}',
+            "agents=[{id=1, offset=[0.3, 0.5]}, {id=2, offset=[0.2, 0.2]}]"]
+    off = config.load(None, pair)
+    g = off.gains
+    assert g.leader_sigma_r == 0.0 and "leader_sigma_r = 0.0" in off.to_toml()
+    assert agent_slice(off, 1).eta_sigma == agent_slice(off, 2).eta_sigma == g.eta_sigma
+    exp = config.load(None, [*pair, "gains.leader_sigma_r=1"])
+    assert (agent_slice(exp, 1).eta_sigma, agent_slice(exp, 2).eta_sigma) == (g.eta_sigma + g.eta_r, g.eta_sigma)
+    half = config.load(None, [*pair, "gains.leader_sigma_r=0.5"])
+    assert agent_slice(half, 1).eta_sigma == g.eta_sigma + 0.5 * g.eta_r
+    with pytest.raises(ConfigError, match="leader_sigma_r"):
+        config.load(None, [*pair, "gains.leader_sigma_r=-1"])
+    exact = config.load(None, pair, exact=True)
+    assert exact.gains.leader_sigma_r == 0.0 and agent_slice(exact, 1).eta_sigma == 0.1
+    # q1 + q2 of the leader's path: 0.54 + 0.8 + 0.27 (sin + cos), across pi/2
+    t = np.arange(0.0, 4.0, 0.01)
+    q12 = 1.34 + 0.27 * (np.sin(0.5 * np.pi * t) + np.cos(0.5 * np.pi * t))
+    assert q12.min() < np.pi / 2 < q12.max()
+
+    def leader(e):
+        rows = {(r["iteration"], r["agent"]): r for r in simulate(experiment=e)}
+        assert all(r["status"] == "complete" for r in rows.values())
+        return rows[50, 1]["gamma_rms"] / rows[1, 1]["gamma_rms"]
+
+    on, without = leader(exp), leader(off)
+    assert on < 1e-3 and without > 2e-3, (on, without)

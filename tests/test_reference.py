@@ -52,7 +52,8 @@ def check(rows, out, ref, rel: float = REL) -> None:
 
 def rates(gains, dt):
     r = gains.rates_at(dt)
-    return dict(eta_a=r["eta_alpha"], eta_th=r["eta_theta"], eta_s=r["eta_sigma"], eta_r=r["eta_r"])
+    return dict(eta_a=r["eta_alpha"], eta_th=r["eta_theta"], eta_s=r["eta_sigma"], eta_r=r["eta_r"],
+                leader_sigma_r=gains.leader_sigma_r)
 
 
 def drawn_lengths(exp):
@@ -70,11 +71,19 @@ def test_simulation_matches_independent_implementation(exact, tmp_path):
     lengths = drawn_lengths(exp)
     assert len(set(lengths)) > 1, "the check should cover trials of different lengths"
     arms = [(1.0, 1.0, 0.5, 0.5, 9.81)] * 2
-    ref = run(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]], arms=arms, lengths=lengths,
-              T=12.0, dt=0.002, P=lambda k: g.P_at(k, 2, exp.dt)[0], f_q=exp.q_filter.f_q, normalise=g.normalise,
-              loop_gain=g.loop_gain, loop_arm=g.loop_arm, estimate=g.estimate, hold_start=g.hold_start, extend=g.extend,
-              **rates(g, exp.dt))
-    check(rows, tmp_path, ref)
+    pair = dict(N=2, edges=[(1, 2)], leaders={1}, eps=[[0.1, 0.1], [0.2, 0.2]], arms=arms, lengths=lengths,
+                T=12.0, dt=0.002, P=lambda k: g.P_at(k, 2, exp.dt)[0], f_q=exp.q_filter.f_q, normalise=g.normalise,
+                loop_gain=g.loop_gain, loop_arm=g.loop_arm, estimate=g.estimate, hold_start=g.hold_start,
+                extend=g.extend)
+    check(rows, tmp_path, run(**pair, **rates(g, exp.dt)))
+    if exact:
+        return
+    # gains.leader_sigma_r: the leader's sigma at eta_sigma + 0.5 eta_r (the slice's eta_sigma)
+    assert g.leader_sigma_r == 0.0
+    half = config.load(None, ["iterations=3", "dt=0.002", "gains.leader_sigma_r=0.5"])
+    rows = simulate(experiment=half, out=tmp_path / "half", trial_dtype="float64")
+    check(rows, tmp_path / "half", run(**pair, **rates(half.gains, half.dt)))
+    assert gaps(rows, tmp_path / "half", run(**pair, **rates(g, exp.dt)))["sigma"] > 1e-3
 
 
 def test_trials_that_end_on_a_safety_stop_match_the_independent_implementation(tmp_path):

@@ -374,6 +374,18 @@ class Gains(Strict):
     # deepest graphs the default was tuned on have 6 hops, as for depth_ref.
     # docs/learning.md, "Deep graphs", has the measurements. 0: off (the paper's law).
     hold_hops: int = Field(default=6, ge=0)
+    # A leader's sigma learns at eta_sigma + leader_sigma_r eta_r; 1: the rate at which a
+    # follower learns its per-sample torque (a follower's sigma and r both learn from
+    # one e; a leader knows r_i and has only sigma). Where the regressor's columns
+    # vanish along the path (the two-link arm's g cos(q1 + q2) at q1 + q2 = pi/2),
+    # theta learns nothing and these rates are all that learn: a leader's error there
+    # stayed (seed 2030's line 08: max |gamma| at k = 50 2 % of k = 1, 0.7 % with 1).
+    # The slice carries the leader's rate as its eta_sigma, and the bounds on alpha
+    # count it. An option, measured and not the default: it lowers most real-arm
+    # points' errors and costs the 3-link line and tree at 2 ms (docs/learning.md,
+    # "The deep lines' mid-trial hump, and a leader's error where theta cannot
+    # learn"). 0: eta_sigma (the paper's law).
+    leader_sigma_r: float = Field(default=0.0, ge=0, allow_inf_nan=False)
     # After a trial longer than any before it, the samples beyond it (which no trial
     # has reached: they hold the initial profiles) take the profiles of its last
     # sample. Without it, each trial that ran further than the others before it had
@@ -863,6 +875,7 @@ def load(path: str | Path | None = None, overrides: list[str] | None = None, *, 
         gains["hold_start"] = False
         gains["start_line"] = 0.0
         gains["hold_hops"] = 0
+        gains["leader_sigma_r"] = 0.0
         gains["extend"] = False
         gains["input_scale"] = "unit"
         gains["input_path"] = "off"

@@ -114,7 +114,8 @@ def arm_loop(exp: Experiment, i: int, arm: ArmSlice, offset: list[float], model=
 
     the feedback's own and its neighbours' share (they may answer in the opposite
     direction), the learning's feedthrough (sigma, r and theta learn from this sample's
-    e), w = 1 for a leader (e = gamma_i, no eta_r) and 2 for a follower (e carries its
+    e; a leader's eta_sigma is its own, eta_sigma + leader_sigma_r eta_r),
+    w = 1 for a leader (e = gamma_i, no eta_r) and 2 for a follower (e carries its
     neighbours' gamma too). P and Lambda are the first trial's. D is the law's input
     scale at that pose (along the path where `input_path` moves it, else the start
     pose's), Psi the regressor in the law's units (a URDF arm's divided by its column
@@ -132,7 +133,7 @@ def arm_loop(exp: Experiment, i: int, arm: ArmSlice, offset: list[float], model=
 
     lam = impedance.split(*exp.impedance.at(1)).lam
     P = g.P_at(1, exp.n, exp.dt)
-    rates = g.rates_at(exp.dt)
+    rates = agent_rates(exp, i)  # a leader's eta_sigma with leader_sigma_r
     leader = i in exp.graph.leaders
     d = sum(w for _, w in exp.graph.neighbours(i))
     c = 1.0 / (d + leader) if g.normalise else 1.0
@@ -268,6 +269,17 @@ def agent_bounds(exp: Experiment, i: int) -> LoopBounds:
     return loop_bounds(exp, i, arm, model, D)
 
 
+def agent_rates(exp: Experiment, i: int) -> dict[str, float]:
+    """Agent i's learning rates at the experiment's dt (``Gains.rates_at``); a leader's
+    eta_sigma is eta_sigma + gains.leader_sigma_r eta_r (1: a follower's rate for its
+    per-sample torque, its sigma and r together; 0: eta_sigma)."""
+    rates = exp.gains.rates_at(exp.dt)
+    share = exp.gains.leader_sigma_r
+    if share > 0 and i in exp.graph.leaders:
+        rates = dict(rates, eta_sigma=rates["eta_sigma"] + share * rates["eta_r"])
+    return rates
+
+
 def hold_hops(exp: Experiment) -> dict[int, int]:
     """Each agent's ``hold_hops`` (gains.hold_hops): its hops from a leader where they are
     more than the setting, else 0 (a nearer follower, a leader at 0 hops, or the setting 0)."""
@@ -320,7 +332,7 @@ def agent_slice(exp: Experiment, i: int, run: str = "") -> AgentConfig:
             for j, w in graph.neighbours(i)
         ],
         leader=leader,
-        **exp.gains.rates_at(exp.dt), normalise=exp.gains.normalise,
+        **agent_rates(exp, i), normalise=exp.gains.normalise,
         loop_gain=loop_gain, loop_total=loop_total, revert=exp.gains.revert, estimate=exp.gains.estimate,
         hold_start=exp.gains.hold_start, start_line=exp.gains.start_line, extend=exp.gains.extend,
         hold_hops=hold_hops(exp)[i],
