@@ -73,7 +73,7 @@ def arm_loop_gain(loop_arm, arm, eps, T, P1, *, leader, c, degree, d, estimate, 
 def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=10.0,
         eta_a=0.1, eta_th=0.1, eta_s=0.1, eta_r=10.0, normalise=False, loop_gain=None, qd_max=np.inf,
         q_max=np.inf, revert=False, backoff=1.0, estimate=False, hold_start=False, extend=False, loop_arm=None,
-        hold_hops=0, leader_sigma_r=False):
+        hold_hops=0, leader_sigma_r=0.0):
     """Per iteration (the metrics, a list of per-agent dicts; the team's S_k; the series,
     a list of per-agent dicts) for the drawn S_k list; P(k) is the gain. ``edges``:
     (i, j) or (i, j, a_ij). The series of an agent: per executed sample its ``q``,
@@ -117,7 +117,7 @@ def run(*, N, edges, leaders, eps, arms, lengths, T, dt, P=lambda k: 10.0, f_q=1
         frontier = nxt
     up = np.array([[A[i, j] if A[i, j] and hop[j] == hop[i] - 1 else 0.0 for j in range(N)] for i in range(N)])
     eps = np.asarray(eps, dtype=float)
-    eta_si = [eta_s + leader_sigma_r * eta_r if leader_sigma_r and ldiag[i] else eta_s for i in range(N)]  # each agent's sigma rate
+    eta_si = [eta_s + leader_sigma_r * eta_r if ldiag[i] else eta_s for i in range(N)]  # each agent's sigma rate
     gains = np.full(N, loop_gain or 0.0)
     if loop_gain and loop_arm:
         for i in range(N):
